@@ -1,0 +1,187 @@
+//! The interface between the engine and the stages: what a stage declares (inputs,
+//! outputs with their column schemas and units, typed params, code fingerprint) and
+//! the one function it exposes, from input tables and params to output tables.
+
+use std::collections::BTreeMap;
+
+use polars::prelude::DataFrame;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+/// One input slot of a stage. `many` slots take a list of references in the spec.
+#[derive(Debug, Clone, Copy)]
+pub struct InputDecl {
+    pub slot: &'static str,
+    pub many: bool,
+    pub doc: &'static str,
+}
+
+/// One column of an output table: its name carries the unit (`x_m`, `scatter_mm`).
+#[derive(Debug, Clone, Copy)]
+pub struct ColumnDecl {
+    pub name: &'static str,
+    pub doc: &'static str,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct OutputDecl {
+    pub name: &'static str,
+    pub doc: &'static str,
+    pub columns: &'static [ColumnDecl],
+}
+
+/// A table handed to a stage, with the label of where it came from (a data file
+/// path or `stage.output`) so that errors can name it.
+#[derive(Debug, Clone)]
+pub struct Table {
+    pub source: String,
+    pub frame: DataFrame,
+}
+
+/// The tables of every input slot, in the order the spec lists them.
+#[derive(Debug, Default)]
+pub struct Inputs {
+    pub slots: BTreeMap<String, Vec<Table>>,
+}
+
+impl Inputs {
+    pub fn one(&self, slot: &str) -> Result<&Table, StageError> {
+        match self.slots.get(slot).map(Vec::as_slice) {
+            Some([table]) => Ok(table),
+            _ => Err(StageError::Invalid {
+                artifact: format!("input slot `{slot}`"),
+                message: "expected exactly one table".into(),
+            }),
+        }
+    }
+
+    pub fn many(&self, slot: &str) -> Result<&[Table], StageError> {
+        self.slots
+            .get(slot)
+            .map(Vec::as_slice)
+            .ok_or_else(|| StageError::Invalid {
+                artifact: format!("input slot `{slot}`"),
+                message: "missing".into(),
+            })
+    }
+}
+
+/// What a stage returns: one frame per declared output, and a few summary lines
+/// for people (printed by the engine after the stage ran).
+#[derive(Debug, Default)]
+pub struct StageOutput {
+    pub tables: BTreeMap<String, DataFrame>,
+    pub summary: Vec<String>,
+}
+
+/// Errors a stage reports. Input errors name the artifact, column and row; numerical
+/// failures name what diverged.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    #[error("{artifact}: missing column `{column}`")]
+    MissingColumn { artifact: String, column: String },
+    #[error("{artifact}: column `{column}` has type {found}, expected {expected}{at}")]
+    WrongType {
+        artifact: String,
+        column: String,
+        expected: &'static str,
+        found: String,
+        at: String,
+    },
+    #[error("{artifact}: column `{column}`, row {row}: {message}")]
+    BadValue {
+        artifact: String,
+        column: String,
+        row: usize,
+        message: String,
+    },
+    #[error("{artifact}: no rows")]
+    Empty { artifact: String },
+    #[error("{artifact}: {message}")]
+    Invalid { artifact: String, message: String },
+    #[error("numerical failure: {0}")]
+    Numerical(String),
+    #[error("internal: {0}")]
+    Polars(#[from] polars::error::PolarsError),
+}
+
+/// A stage: typed params, declared inputs and outputs, and a pure run function.
+pub trait Stage {
+    const KIND: &'static str;
+    const DOC: &'static str;
+    /// Path of the stage's module relative to `stages/src`.
+    const MODULE: &'static str;
+    /// Shared modules the stage uses, relative to `stages/src`; part of its code
+    /// fingerprint. A test checks every `crate::` module a stage imports is listed.
+    const SHARED: &'static [&'static str];
+    const INPUTS: &'static [InputDecl];
+    const OUTPUTS: &'static [OutputDecl];
+    type Params: DeserializeOwned + Serialize + Default;
+
+    fn run(params: &Self::Params, inputs: &Inputs) -> Result<StageOutput, StageError>;
+}
+
+/// A stage kind with its type erased, as the engine's registry holds it.
+#[derive(Clone)]
+pub struct StageKind {
+    pub name: &'static str,
+    pub doc: &'static str,
+    pub module: &'static str,
+    pub shared: &'static [&'static str],
+    pub inputs: &'static [InputDecl],
+    pub outputs: &'static [OutputDecl],
+    /// Parses params against the typed struct (unknown keys are errors) and returns
+    /// them with every default filled in: the canonical form that goes into the key.
+    pub canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
+    pub run: fn(&serde_yaml_ng::Value, &Inputs) -> Result<StageOutput, StageError>,
+}
+
+impl StageKind {
+    pub fn of<S: Stage>() -> Self {
+        StageKind {
+            name: S::KIND,
+            doc: S::DOC,
+            module: S::MODULE,
+            shared: S::SHARED,
+            inputs: S::INPUTS,
+            outputs: S::OUTPUTS,
+            canonical_params: canonical_params::<S>,
+            run: run_erased::<S>,
+        }
+    }
+
+    /// Blake3 (hex) of the stage's module and its declared shared modules.
+    pub fn code_fingerprint(&self) -> String {
+        crate::fingerprint::fingerprint(self.module, self.shared)
+    }
+}
+
+fn parse_params<S: Stage>(value: &serde_yaml_ng::Value) -> Result<S::Params, String> {
+    if value.is_null() {
+        return Ok(S::Params::default());
+    }
+    serde_yaml_ng::from_value(value.clone()).map_err(|e| e.to_string())
+}
+
+fn canonical_params<S: Stage>(value: &serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String> {
+    let params = parse_params::<S>(value)?;
+    serde_yaml_ng::to_value(&params).map_err(|e| e.to_string())
+}
+
+fn run_erased<S: Stage>(value: &serde_yaml_ng::Value, inputs: &Inputs) -> Result<StageOutput, StageError> {
+    let params = parse_params::<S>(value).map_err(|message| StageError::Invalid {
+        artifact: format!("params of {}", S::KIND),
+        message,
+    })?;
+    let out = S::run(&params, inputs)?;
+    for decl in S::OUTPUTS {
+        if !out.tables.contains_key(decl.name) {
+            return Err(StageError::Numerical(format!(
+                "{} did not produce its declared output `{}`",
+                S::KIND,
+                decl.name
+            )));
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,21 @@
+//! The domain half of wheelrail: one module per pipeline stage, the shared railway
+//! models they use, and the small interface the engine drives them through.
+//!
+//! Stages are pure: tables and params in, tables out. They never see paths, hashes or
+//! the lock; the engine owns those.
+
+pub mod api;
+pub mod fingerprint;
+pub mod models;
+pub mod table;
+
+pub mod station_sync;
+pub mod survey_ingest;
+
+/// Every stage kind a `pipeline.yaml` may name with `uses:`.
+pub fn registry() -> Vec<api::StageKind> {
+    vec![
+        api::StageKind::of::<survey_ingest::SurveyIngest>(),
+        api::StageKind::of::<station_sync::StationSync>(),
+    ]
+}

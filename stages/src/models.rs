@@ -1,0 +1,4 @@
+//! Shared railway models: plain, tested libraries the stages (and the twin) use.
+
+pub mod rigid;
+pub mod track;

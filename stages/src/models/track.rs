@@ -1,0 +1,712 @@
+//! The ideal track (DOMAIN.md section 2, thesis 2.2 and 5.2.3): the centre line from a
+//! horizontal table (s_start, curvature, cant) and a vertical table (s_vertex,
+//! transition radius, slope); position, heading, curvature, cant and roll, slope,
+//! the track frame at any s, and the closest point on the centre line of any point.
+//!
+//! s is the horizontal arc length. Heading is the integral of curvature, which is
+//! piecewise linear in s, so heading is piecewise quadratic and x, y are integrals of
+//! its cosine and sine: evaluated by Gauss-Legendre quadrature over pieces of at most
+//! `NODE_SPACING_M`, exact to rounding for these smooth integrands.
+
+use nalgebra::{Matrix3, Vector3};
+
+/// One row of the horizontal table: from `s_m` a section begins whose curvature runs
+/// linearly to the next row's. `cant_mm` is read only on circular sections.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HorizontalRow {
+    pub s_m: f64,
+    pub curvature_1_m: f64,
+    pub cant_mm: f64,
+}
+
+/// One row of the vertical table: from `s_m` a section of constant `slope_rad`
+/// begins, entered through a parabolic transition of radius `radius_m` (signed as the
+/// slope change: sag > 0, crest < 0; 0 means a slope break).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerticalRow {
+    pub s_m: f64,
+    pub radius_m: f64,
+    pub slope_rad: f64,
+}
+
+/// Tables 2.5 and 2.7 of the thesis (optimised), as corrected in DOMAIN.md.
+pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
+    [
+        (0.0, 0.0, 0.0),
+        (21.235, 0.0, 0.0),
+        (22.593, -0.0419, 1.3),
+        (47.732, -0.0419, 0.0),
+        (54.990, 0.0, 0.0),
+        (59.473, 0.0, 0.0),
+        (62.239, 0.169, 5.18),
+        (73.228, 0.0, 0.0),
+        (75.397, 0.0, 0.0),
+        (89.957, 0.0, 0.0),
+    ]
+    .into_iter()
+    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow { s_m, curvature_1_m, cant_mm })
+    .collect()
+}
+
+pub fn thesis_optimised_vertical() -> Vec<VerticalRow> {
+    [
+        (0.0, 0.0, 0.0),
+        (20.9, 10.0, 0.00035),
+        (36.1, 0.0, 0.0),
+        (77.0, 10.4, 0.032),
+        (81.7, -10.0, 0.0),
+        (83.7, -10.5, -0.047),
+        (86.9, 10.0, 0.0),
+        (87.5, 0.0, 0.0),
+    ]
+    .into_iter()
+    .map(|(s_m, radius_m, slope_rad)| VerticalRow { s_m, radius_m, slope_rad })
+    .collect()
+}
+
+/// Design gauge of the 1:10 track (thesis 2.1).
+pub const DESIGN_GAUGE_M: f64 = 0.127;
+
+const NODE_SPACING_M: f64 = 0.5;
+const COARSE_SPACING_M: f64 = 0.25;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SectionKind {
+    Tangent,
+    Circular,
+    Transition,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrackError {
+    #[error("horizontal table: at least two rows needed (a start and an end)")]
+    TooFewRows,
+    #[error("{table} table, row {row}: s = {s} m does not increase on the row before")]
+    NotIncreasing { table: &'static str, row: usize, s: f64 },
+    #[error("{table} table, row {row}: {message}")]
+    BadRow { table: &'static str, row: usize, message: String },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Section {
+    s0: f64,
+    length: f64,
+    k0: f64,
+    k1: f64,
+    cant0_mm: f64,
+    cant1_mm: f64,
+    kind: SectionKind,
+}
+
+impl Section {
+    fn curvature(&self, u: f64) -> f64 {
+        if self.length > 0.0 {
+            self.k0 + (self.k1 - self.k0) * u / self.length
+        } else {
+            self.k0
+        }
+    }
+    /// Heading change from the section start to local abscissa u.
+    fn heading_gain(&self, u: f64) -> f64 {
+        let dk = if self.length > 0.0 { (self.k1 - self.k0) / self.length } else { 0.0 };
+        self.k0 * u + 0.5 * dk * u * u
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    s: f64,
+    section: usize,
+    x: f64,
+    y: f64,
+    heading: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct VerticalSection {
+    s0: f64,
+    z0: f64,
+    slope_before: f64,
+    slope_after: f64,
+    transition_length: f64,
+    radius: f64,
+}
+
+/// The closest point on the centre line of a point P, and P in the track frame there.
+#[derive(Debug, Clone, Copy)]
+pub struct Projection {
+    pub s_m: f64,
+    pub point: Vector3<f64>,
+    /// (R_P - R_Q) in the track frame at Q: x along, y left, z up (Eq. 2.12-2.13).
+    pub local: Vector3<f64>,
+}
+
+/// The ideal track: horizontal and vertical alignment, cant, and the frames built on them.
+#[derive(Debug, Clone)]
+pub struct Track {
+    horizontal: Vec<HorizontalRow>,
+    vertical: Vec<VerticalRow>,
+    sections: Vec<Section>,
+    nodes: Vec<Node>,
+    vsections: Vec<VerticalSection>,
+    gauge_m: f64,
+    coarse: Vec<(f64, Vector3<f64>)>,
+}
+
+// 10-point Gauss-Legendre on [-1, 1].
+const GL_X: [f64; 5] = [
+    0.148_874_338_981_631_2,
+    0.433_395_394_129_247_2,
+    0.679_409_568_299_024_4,
+    0.865_063_366_688_984_5,
+    0.973_906_528_517_171_7,
+];
+const GL_W: [f64; 5] = [
+    0.295_524_224_714_752_9,
+    0.269_266_719_309_996_4,
+    0.219_086_362_515_982_0,
+    0.149_451_349_150_580_6,
+    0.066_671_344_308_688_1,
+];
+
+fn gauss_legendre(a: f64, b: f64, f: impl Fn(f64) -> (f64, f64)) -> (f64, f64) {
+    let half = 0.5 * (b - a);
+    let mid = 0.5 * (a + b);
+    let (mut sx, mut sy) = (0.0, 0.0);
+    for (x, w) in GL_X.iter().zip(GL_W) {
+        for sign in [-1.0, 1.0] {
+            let (fx, fy) = f(mid + sign * half * x);
+            sx += w * fx;
+            sy += w * fy;
+        }
+    }
+    (sx * half, sy * half)
+}
+
+impl Track {
+    /// Builds the track. `gauge_m` sets the roll angle from the cant height.
+    pub fn new(horizontal: &[HorizontalRow], vertical: &[VerticalRow], gauge_m: f64) -> Result<Track, TrackError> {
+        if horizontal.len() < 2 {
+            return Err(TrackError::TooFewRows);
+        }
+        check_rows("horizontal", horizontal.iter().map(|r| (r.s_m, [r.curvature_1_m, r.cant_mm])))?;
+        check_rows("vertical", vertical.iter().map(|r| (r.s_m, [r.radius_m, r.slope_rad])))?;
+        if vertical.is_empty() {
+            return Err(TrackError::BadRow { table: "vertical", row: 0, message: "no rows".into() });
+        }
+        if !(gauge_m > 0.0) {
+            return Err(TrackError::BadRow { table: "horizontal", row: 0, message: format!("gauge {gauge_m} m must be positive") });
+        }
+        let kinds: Vec<SectionKind> = horizontal
+            .windows(2)
+            .map(|w| {
+                let (k0, k1) = (w[0].curvature_1_m, w[1].curvature_1_m);
+                if k0 == 0.0 && k1 == 0.0 {
+                    SectionKind::Tangent
+                } else if k0 == k1 {
+                    SectionKind::Circular
+                } else {
+                    SectionKind::Transition
+                }
+            })
+            .collect();
+        // Cant at each row's point: a circular section's own cant at both its ends;
+        // at the apex where two transitions meet (DOMAIN's second curve), the cant
+        // written on that row; 0 elsewhere. Transitions interpolate between the two.
+        let row_cant = |i: usize| -> f64 {
+            let circular = |k: Option<usize>| k.filter(|&k| k < kinds.len() && kinds[k] == SectionKind::Circular);
+            if let Some(k) = circular(Some(i)).or(circular(i.checked_sub(1))) {
+                horizontal[k].cant_mm
+            } else if horizontal[i].curvature_1_m != 0.0 {
+                horizontal[i].cant_mm
+            } else {
+                0.0
+            }
+        };
+        let mut sections = Vec::with_capacity(kinds.len());
+        for (i, kind) in kinds.iter().copied().enumerate() {
+            let (cant0_mm, cant1_mm) = match kind {
+                SectionKind::Tangent => (0.0, 0.0),
+                SectionKind::Circular => (horizontal[i].cant_mm, horizontal[i].cant_mm),
+                SectionKind::Transition => (row_cant(i), row_cant(i + 1)),
+            };
+            if cant0_mm < 0.0 || cant1_mm < 0.0 || cant0_mm.max(cant1_mm) * 1e-3 >= gauge_m {
+                return Err(TrackError::BadRow {
+                    table: "horizontal",
+                    row: i,
+                    message: format!("cant must lie in [0, gauge): got {cant0_mm} .. {cant1_mm} mm"),
+                });
+            }
+            sections.push(Section {
+                s0: horizontal[i].s_m,
+                length: horizontal[i + 1].s_m - horizontal[i].s_m,
+                k0: horizontal[i].curvature_1_m,
+                k1: horizontal[i + 1].curvature_1_m,
+                cant0_mm,
+                cant1_mm,
+                kind,
+            });
+        }
+        let mut nodes = Vec::new();
+        let (mut x, mut y, mut heading) = (0.0, 0.0, 0.0);
+        for (i, sec) in sections.iter().enumerate() {
+            let pieces = (sec.length / NODE_SPACING_M).ceil().max(1.0) as usize;
+            for p in 0..pieces {
+                let u0 = sec.length * p as f64 / pieces as f64;
+                let u1 = sec.length * (p + 1) as f64 / pieces as f64;
+                nodes.push(Node { s: sec.s0 + u0, section: i, x, y, heading });
+                let h0 = heading - sec.heading_gain(u0);
+                let (dx, dy) = gauss_legendre(u0, u1, |u| {
+                    let h = h0 + sec.heading_gain(u);
+                    (h.cos(), h.sin())
+                });
+                x += dx;
+                y += dy;
+                heading = h0 + sec.heading_gain(u1);
+            }
+        }
+        let last = sections.len() - 1;
+        nodes.push(Node { s: horizontal[last + 1].s_m, section: last, x, y, heading });
+
+        let mut vsections = Vec::with_capacity(vertical.len());
+        let mut z = 0.0;
+        let mut slope_before = vertical[0].slope_rad;
+        for (i, row) in vertical.iter().enumerate() {
+            let change = row.slope_rad - slope_before;
+            let length = if i == 0 || row.radius_m == 0.0 { 0.0 } else { (row.radius_m * change).abs() };
+            if i > 0 && row.radius_m != 0.0 && change != 0.0 && row.radius_m.signum() != change.signum() {
+                return Err(TrackError::BadRow {
+                    table: "vertical",
+                    row: i,
+                    message: format!(
+                        "transition radius {} m has the opposite sign of the slope change {change:+}",
+                        row.radius_m
+                    ),
+                });
+            }
+            if let Some(next) = vertical.get(i + 1) {
+                if row.s_m + length > next.s_m + 1e-12 {
+                    return Err(TrackError::BadRow {
+                        table: "vertical",
+                        row: i,
+                        message: format!(
+                            "transition of {length:.3} m overruns the next vertex at {} m",
+                            next.s_m
+                        ),
+                    });
+                }
+            }
+            let sec = VerticalSection {
+                s0: row.s_m,
+                z0: z,
+                slope_before,
+                slope_after: row.slope_rad,
+                transition_length: length,
+                radius: row.radius_m,
+            };
+            if let Some(next) = vertical.get(i + 1) {
+                z = sec.elevation(next.s_m);
+            }
+            slope_before = row.slope_rad;
+            vsections.push(sec);
+        }
+
+        let mut track = Track {
+            horizontal: horizontal.to_vec(),
+            vertical: vertical.to_vec(),
+            sections,
+            nodes,
+            vsections,
+            gauge_m,
+            coarse: Vec::new(),
+        };
+        let n = ((track.length_m()) / COARSE_SPACING_M).ceil() as usize;
+        track.coarse = (0..=n)
+            .map(|i| {
+                let s = track.s_start() + track.length_m() * i as f64 / n as f64;
+                (s, track.position(s))
+            })
+            .collect();
+        Ok(track)
+    }
+
+    pub fn horizontal(&self) -> &[HorizontalRow] {
+        &self.horizontal
+    }
+    pub fn vertical(&self) -> &[VerticalRow] {
+        &self.vertical
+    }
+    pub fn gauge_m(&self) -> f64 {
+        self.gauge_m
+    }
+    pub fn s_start(&self) -> f64 {
+        self.horizontal[0].s_m
+    }
+    pub fn s_end(&self) -> f64 {
+        self.horizontal[self.horizontal.len() - 1].s_m
+    }
+    pub fn length_m(&self) -> f64 {
+        self.s_end() - self.s_start()
+    }
+
+    fn section_index(&self, s: f64) -> usize {
+        let i = self.sections.partition_point(|sec| sec.s0 <= s);
+        i.saturating_sub(1).min(self.sections.len() - 1)
+    }
+
+    pub fn section_kind(&self, s: f64) -> SectionKind {
+        self.sections[self.section_index(s)].kind
+    }
+
+    /// Horizontal curvature (1/m, > 0 turning left).
+    pub fn curvature(&self, s: f64) -> f64 {
+        let sec = &self.sections[self.section_index(s)];
+        sec.curvature((s - sec.s0).clamp(0.0, sec.length))
+    }
+
+    /// Heading of the tangent from the global X axis (rad).
+    pub fn heading(&self, s: f64) -> f64 {
+        self.plan(s).2
+    }
+
+    /// (x, y, heading) of the centre line at s; beyond the ends the track is extended
+    /// along its end tangents so that projections near the ends stay well defined.
+    fn plan(&self, s: f64) -> (f64, f64, f64) {
+        let first = &self.nodes[0];
+        let last = &self.nodes[self.nodes.len() - 1];
+        if s <= first.s {
+            let d = s - first.s;
+            return (first.x + d * first.heading.cos(), first.y + d * first.heading.sin(), first.heading);
+        }
+        if s >= last.s {
+            let d = s - last.s;
+            return (last.x + d * last.heading.cos(), last.y + d * last.heading.sin(), last.heading);
+        }
+        let i = self.nodes.partition_point(|n| n.s <= s).saturating_sub(1);
+        let node = &self.nodes[i];
+        let sec = &self.sections[node.section];
+        let u0 = node.s - sec.s0;
+        let u1 = s - sec.s0;
+        let h0 = node.heading - sec.heading_gain(u0);
+        let (dx, dy) = gauss_legendre(u0, u1, |u| {
+            let h = h0 + sec.heading_gain(u);
+            (h.cos(), h.sin())
+        });
+        (node.x + dx, node.y + dy, h0 + sec.heading_gain(u1))
+    }
+
+    fn vsection(&self, s: f64) -> &VerticalSection {
+        let i = self.vsections.partition_point(|v| v.s0 <= s).saturating_sub(1);
+        &self.vsections[i]
+    }
+
+    /// Elevation of the centre line (m).
+    pub fn elevation(&self, s: f64) -> f64 {
+        self.vsection(s).elevation(s)
+    }
+
+    /// Vertical slope dz/ds (> 0 ascending).
+    pub fn slope(&self, s: f64) -> f64 {
+        self.vsection(s).slope(s)
+    }
+
+    /// Vertical curvature d2z/ds2 (1/m).
+    pub fn vertical_curvature(&self, s: f64) -> f64 {
+        self.vsection(s).curvature(s)
+    }
+
+    /// Cant height (mm, >= 0, raising the outer rail).
+    pub fn cant_mm(&self, s: f64) -> f64 {
+        let sec = &self.sections[self.section_index(s)];
+        let u = ((s - sec.s0) / sec.length).clamp(0.0, 1.0);
+        sec.cant0_mm + (sec.cant1_mm - sec.cant0_mm) * u
+    }
+
+    /// Track roll angle (rad), positive lifting the left rail:
+    /// phi = -sign(kappa) asin(h / d). On a transition the sign is that of the curve
+    /// it leads into or out of.
+    pub fn roll(&self, s: f64) -> f64 {
+        let sec = &self.sections[self.section_index(s)];
+        let h = self.cant_mm(s) * 1e-3;
+        let side = (sec.k0 + sec.k1).signum();
+        if h == 0.0 || sec.k0 + sec.k1 == 0.0 {
+            0.0
+        } else {
+            -side * (h / self.gauge_m).asin()
+        }
+    }
+
+    /// Centre-line point in the global frame.
+    pub fn position(&self, s: f64) -> Vector3<f64> {
+        let (x, y, _) = self.plan(s);
+        Vector3::new(x, y, self.elevation(s))
+    }
+
+    /// Rotation from the track frame at s to the global frame: columns are the
+    /// tangent, the lateral (left) and the normal (up) vectors.
+    /// A_t = R_z(heading) R_y(-atan(slope)) R_x(roll).
+    pub fn frame(&self, s: f64) -> Matrix3<f64> {
+        let psi = self.heading(s);
+        let theta = self.slope(s).atan();
+        let phi = self.roll(s);
+        rot_z(psi) * rot_y(-theta) * rot_x(phi)
+    }
+
+    /// dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length).
+    fn derivatives(&self, s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let (_, _, h) = self.plan(s);
+        let k = if s < self.s_start() || s > self.s_end() { 0.0 } else { self.curvature(s) };
+        let d1 = Vector3::new(h.cos(), h.sin(), self.slope(s));
+        let d2 = Vector3::new(-h.sin() * k, h.cos() * k, self.vertical_curvature(s));
+        (d1, d2)
+    }
+
+    /// The closest point Q on the centre line of P: (R_P - R_Q) . R'(s_Q) = 0, found by a
+    /// coarse scan then safeguarded Newton. `hint` (a nearby s) skips the scan.
+    pub fn project(&self, p: &Vector3<f64>, hint: Option<f64>) -> Projection {
+        let s_guess = match hint {
+            Some(s) => s,
+            None => {
+                let best = self
+                    .coarse
+                    .iter()
+                    .min_by(|a, b| (a.1 - p).norm_squared().total_cmp(&(b.1 - p).norm_squared()))
+                    .map(|c| c.0)
+                    .unwrap_or(self.s_start());
+                best
+            }
+        };
+        let mut lo = s_guess - COARSE_SPACING_M * 1.5;
+        let mut hi = s_guess + COARSE_SPACING_M * 1.5;
+        let g = |s: f64| {
+            let (d1, d2) = self.derivatives(s);
+            let r = p - self.position(s);
+            (r.dot(&d1), -d1.norm_squared() + r.dot(&d2))
+        };
+        let mut s = s_guess;
+        for _ in 0..60 {
+            let (f, df) = g(s);
+            if f > 0.0 { lo = s } else { hi = s }
+            let mut next = if df < 0.0 { s - f / df } else { f64::NAN };
+            if !(next > lo && next < hi) {
+                next = 0.5 * (lo + hi);
+            }
+            let step = (next - s).abs();
+            s = next;
+            if step < 1e-13 {
+                break;
+            }
+        }
+        let point = self.position(s);
+        let local = self.frame(s).transpose() * (p - point);
+        Projection { s_m: s, point, local }
+    }
+}
+
+impl VerticalSection {
+    fn elevation(&self, s: f64) -> f64 {
+        let u = s - self.s0;
+        if u <= self.transition_length {
+            let k = if self.transition_length > 0.0 { 1.0 / self.radius } else { 0.0 };
+            self.z0 + self.slope_before * u + 0.5 * k * u * u
+        } else {
+            let l = self.transition_length;
+            let z_end = self.z0 + self.slope_before * l
+                + if l > 0.0 { 0.5 * l * l / self.radius } else { 0.0 };
+            z_end + self.slope_after * (u - l)
+        }
+    }
+    fn slope(&self, s: f64) -> f64 {
+        let u = s - self.s0;
+        if u < self.transition_length {
+            self.slope_before + u / self.radius
+        } else {
+            self.slope_after
+        }
+    }
+    fn curvature(&self, s: f64) -> f64 {
+        let u = s - self.s0;
+        if u >= 0.0 && u < self.transition_length {
+            1.0 / self.radius
+        } else {
+            0.0
+        }
+    }
+}
+
+fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) -> Result<(), TrackError> {
+    let mut prev = f64::NEG_INFINITY;
+    for (row, (s, values)) in rows.enumerate() {
+        if !s.is_finite() || values.iter().any(|v| !v.is_finite()) {
+            return Err(TrackError::BadRow { table, row, message: "value is not finite".into() });
+        }
+        if s <= prev {
+            return Err(TrackError::NotIncreasing { table, row, s });
+        }
+        prev = s;
+    }
+    Ok(())
+}
+
+pub fn rot_x(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+}
+pub fn rot_y(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+}
+pub fn rot_z(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// straight 10 m, clothoid 5 m to R 20 m (left), circle 10 m, clothoid 5 m back, straight.
+    fn layout() -> Track {
+        let k = 0.05;
+        let h = [
+            HorizontalRow { s_m: 0.0, curvature_1_m: 0.0, cant_mm: 0.0 },
+            HorizontalRow { s_m: 10.0, curvature_1_m: 0.0, cant_mm: 0.0 },
+            HorizontalRow { s_m: 15.0, curvature_1_m: k, cant_mm: 4.0 },
+            HorizontalRow { s_m: 25.0, curvature_1_m: k, cant_mm: 0.0 },
+            HorizontalRow { s_m: 30.0, curvature_1_m: 0.0, cant_mm: 0.0 },
+            HorizontalRow { s_m: 40.0, curvature_1_m: 0.0, cant_mm: 0.0 },
+        ];
+        let v = [
+            VerticalRow { s_m: 0.0, radius_m: 0.0, slope_rad: 0.0 },
+            VerticalRow { s_m: 12.0, radius_m: 100.0, slope_rad: 0.01 },
+            VerticalRow { s_m: 30.0, radius_m: -50.0, slope_rad: 0.0 },
+        ];
+        Track::new(&h, &v, DESIGN_GAUGE_M).unwrap()
+    }
+
+    /// Clothoid of length L from curvature 0 to k: x, y by series of the Fresnel integrals.
+    fn clothoid_series(l: f64, k: f64, u: f64) -> (f64, f64) {
+        // heading = a u^2 with a = k / (2 L)
+        let a = k / (2.0 * l);
+        let (mut x, mut y) = (0.0, 0.0);
+        for n in 0..20 {
+            let p = (4 * n + 1) as f64;
+            let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
+            x += sign * a.powi(2 * n as i32) * u.powf(p) / (p * fact(2 * n));
+            y += sign * a.powi(2 * n as i32 + 1) * u.powf(p + 2.0) / ((p + 2.0) * fact(2 * n + 1));
+        }
+        (x, y)
+    }
+    fn fact(n: usize) -> f64 {
+        (1..=n).map(|i| i as f64).product()
+    }
+
+    #[test]
+    fn straight_then_clothoid_then_circle_match_analytic_values() {
+        let t = layout();
+        let p = t.position(7.0);
+        assert!((p.x - 7.0).abs() < 1e-12 && p.y.abs() < 1e-12);
+        for u in [1.0, 2.5, 5.0] {
+            let (x, y) = clothoid_series(5.0, 0.05, u);
+            let p = t.position(10.0 + u);
+            assert!((p.x - 10.0 - x).abs() < 1e-11, "x at u={u}: {} vs {}", p.x - 10.0, x);
+            assert!((p.y - y).abs() < 1e-11, "y at u={u}");
+            assert!((t.heading(10.0 + u) - 0.05 * u * u / 10.0).abs() < 1e-14);
+        }
+        // circle: centre at distance R left of the clothoid's end
+        let r = 20.0;
+        let e = t.position(15.0);
+        let h = t.heading(15.0);
+        let centre = Vector3::new(e.x - r * h.sin(), e.y + r * h.cos(), 0.0);
+        for s in [16.0, 20.0, 25.0] {
+            let p = t.position(s);
+            let d = ((p.x - centre.x).powi(2) + (p.y - centre.y).powi(2)).sqrt();
+            assert!((d - r).abs() < 1e-10, "radius at s={s}: {d}");
+            assert!((t.heading(s) - (h + (s - 15.0) / r)).abs() < 1e-13);
+        }
+        // total heading change: two clothoids (k L / 2 each) and the circle (k L)
+        assert!((t.heading(35.0) - (0.05 * 2.5 * 2.0 + 0.05 * 10.0)).abs() < 1e-13);
+    }
+
+    #[test]
+    fn position_heading_and_curvature_are_continuous_at_every_joint() {
+        let t = layout();
+        for s in [10.0, 15.0, 25.0, 30.0, 12.0, 13.0, 30.5] {
+            let e = 1e-9;
+            assert!((t.position(s - e) - t.position(s + e)).norm() < 1e-8, "position at {s}");
+            assert!((t.heading(s - e) - t.heading(s + e)).abs() < 1e-9, "heading at {s}");
+            assert!((t.curvature(s - e) - t.curvature(s + e)).abs() < 1e-9, "curvature at {s}");
+            assert!((t.slope(s - e) - t.slope(s + e)).abs() < 1e-9, "slope at {s}");
+        }
+        // the parabolic transition ends exactly at the new slope
+        assert!((t.slope(12.0 + 1.0) - 0.01).abs() < 1e-15);
+        assert!((t.slope(11.999) - 0.0).abs() < 1e-15);
+        assert!((t.slope(30.0 + 0.25) - 0.005).abs() < 1e-12);
+        assert!((t.elevation(20.0) - (0.5 * 0.01 + 0.01 * 7.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn cant_and_roll_follow_the_sign_convention() {
+        let t = layout();
+        assert_eq!(t.cant_mm(5.0), 0.0);
+        assert!((t.cant_mm(12.5) - 2.0).abs() < 1e-12);
+        assert_eq!(t.cant_mm(20.0), 4.0);
+        // left-hand curve lifts the right rail: negative roll
+        assert!(t.roll(20.0) < 0.0);
+        assert!((t.roll(20.0) + (0.004 / DESIGN_GAUGE_M).asin()).abs() < 1e-15);
+        let thesis = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
+        assert!(thesis.roll(30.0) > 0.0, "right-hand first curve lifts the left rail");
+        assert!(thesis.roll(65.0) < 0.0);
+        // DOMAIN's second curve: two clothoids meeting at 62.239 m, cant 5.18 mm there
+        assert!((thesis.cant_mm(62.239) - 5.18).abs() < 1e-9);
+        assert!((thesis.cant_mm(59.473 + 0.5 * 2.766) - 2.59).abs() < 1e-9);
+        assert!((thesis.cant_mm(35.0) - 1.3).abs() < 1e-12);
+        assert!((thesis.cant_mm(47.732 + 0.5 * 7.258) - 0.65).abs() < 1e-9);
+        assert_eq!(thesis.section_kind(30.0), SectionKind::Circular);
+        assert_eq!(thesis.section_kind(50.0), SectionKind::Transition);
+        assert_eq!(thesis.section_kind(10.0), SectionKind::Tangent);
+    }
+
+    #[test]
+    fn frame_is_orthonormal_with_tangent_along_the_derivative() {
+        let t = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
+        for s in [1.0, 23.0, 50.0, 65.0, 78.0, 84.0] {
+            let a = t.frame(s);
+            assert!((a.transpose() * a - Matrix3::identity()).norm() < 1e-14);
+            assert!((a.determinant() - 1.0).abs() < 1e-14);
+            let d = (t.position(s + 1e-6) - t.position(s - 1e-6)) / 2e-6;
+            assert!((a.column(0) - d.normalize()).norm() < 1e-8, "tangent at {s}");
+        }
+    }
+
+    #[test]
+    fn projection_round_trips_to_a_nanometre() {
+        let t = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
+        for i in 0..400 {
+            let s = 0.1 + 89.8 * i as f64 / 399.0;
+            let off = Vector3::new(0.0, 0.003 * ((i % 7) as f64 - 3.0), 0.002 * ((i % 5) as f64 - 2.0));
+            let p = t.position(s) + t.frame(s) * off;
+            let q = t.project(&p, None);
+            assert!((q.s_m - s).abs() < 1e-9, "s {s} -> {}", q.s_m);
+            assert!((q.local - off).norm() < 1e-9, "offset at {s}");
+        }
+    }
+
+    #[test]
+    fn bad_tables_are_rejected_with_the_row() {
+        let mut h = thesis_optimised_horizontal();
+        h[3].s_m = 10.0;
+        assert!(matches!(
+            Track::new(&h, &thesis_optimised_vertical(), DESIGN_GAUGE_M),
+            Err(TrackError::NotIncreasing { row: 3, .. })
+        ));
+        let mut v = thesis_optimised_vertical();
+        v[3].radius_m = -10.4;
+        assert!(matches!(
+            Track::new(&thesis_optimised_horizontal(), &v, DESIGN_GAUGE_M),
+            Err(TrackError::BadRow { table: "vertical", row: 3, .. })
+        ));
+    }
+}

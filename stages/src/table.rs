@@ -1,0 +1,226 @@
+//! Reading and checking input columns at the stage boundary, building output frames,
+//! and the one Parquet encoding every artifact and truth file uses.
+//!
+//! Every check names the artifact, the column and the row (0-based data row), so a
+//! bad input file reads as a user's mistake, not as a crash.
+
+use polars::prelude::*;
+
+use crate::api::{StageError, Table};
+
+/// Column values as f64. Integer columns are widened; text columns are rejected with
+/// the first row that does not read as a number.
+pub fn f64_column(table: &Table, name: &str) -> Result<Vec<f64>, StageError> {
+    let column = get(table, name)?;
+    let values: Vec<Option<f64>> = match column.dtype() {
+        DataType::Float64 => column.f64()?.iter().collect(),
+        DataType::Float32 => column.f32()?.iter().map(|v| v.map(f64::from)).collect(),
+        DataType::Int64 => column.i64()?.iter().map(|v| v.map(|v| v as f64)).collect(),
+        DataType::Int32 => column.i32()?.iter().map(|v| v.map(f64::from)).collect(),
+        DataType::UInt32 => column.u32()?.iter().map(|v| v.map(f64::from)).collect(),
+        DataType::String => {
+            let at = column
+                .str()?
+                .iter()
+                .position(|v| v.is_some_and(|s| s.trim().parse::<f64>().is_err()))
+                .map(|row| {
+                    let text = column.str().ok().and_then(|c| c.get(row)).unwrap_or("");
+                    format!(" (row {row} holds {text:?})")
+                })
+                .unwrap_or_default();
+            return Err(wrong_type(table, name, "a number", column.dtype(), at));
+        }
+        other => return Err(wrong_type(table, name, "a number", other, String::new())),
+    };
+    values
+        .into_iter()
+        .enumerate()
+        .map(|(row, v)| {
+            let v = v.ok_or_else(|| bad(table, name, row, "missing value (null)"))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(bad(table, name, row, &format!("value {v} is not finite")))
+            }
+        })
+        .collect()
+}
+
+/// Column values as i64 (integer columns only; floats holding integers are accepted).
+pub fn i64_column(table: &Table, name: &str) -> Result<Vec<i64>, StageError> {
+    let column = get(table, name)?;
+    match column.dtype() {
+        DataType::Int64 | DataType::Int32 | DataType::UInt32 | DataType::UInt64 => {
+            let cast = column.cast(&DataType::Int64)?;
+            cast.i64()?
+                .iter()
+                .enumerate()
+                .map(|(row, v)| v.ok_or_else(|| bad(table, name, row, "missing value (null)")))
+                .collect()
+        }
+        DataType::Float64 => f64_column(table, name)?
+            .into_iter()
+            .enumerate()
+            .map(|(row, v)| {
+                if v.fract() == 0.0 && v.abs() < 9.0e15 {
+                    Ok(v as i64)
+                } else {
+                    Err(bad(table, name, row, &format!("{v} is not an integer")))
+                }
+            })
+            .collect(),
+        other => Err(wrong_type(table, name, "an integer", other, String::new())),
+    }
+}
+
+/// Column values as text; numbers are accepted and printed (ids like `12`).
+pub fn str_column(table: &Table, name: &str) -> Result<Vec<String>, StageError> {
+    let column = get(table, name)?;
+    let cast = column.cast(&DataType::String)?;
+    cast.str()?
+        .iter()
+        .enumerate()
+        .map(|(row, v)| {
+            v.map(str::to_owned)
+                .ok_or_else(|| bad(table, name, row, "missing value (null)"))
+        })
+        .collect()
+}
+
+pub fn bool_column(table: &Table, name: &str) -> Result<Vec<bool>, StageError> {
+    let column = get(table, name)?;
+    match column.dtype() {
+        DataType::Boolean => column
+            .bool()?
+            .iter()
+            .enumerate()
+            .map(|(row, v)| v.ok_or_else(|| bad(table, name, row, "missing value (null)")))
+            .collect(),
+        other => Err(wrong_type(table, name, "a boolean", other, String::new())),
+    }
+}
+
+/// Rejects an input with no rows.
+pub fn require_rows(table: &Table, min_rows: usize) -> Result<(), StageError> {
+    let rows = table.frame.height();
+    if rows == 0 {
+        return Err(StageError::Empty { artifact: table.source.clone() });
+    }
+    if rows < min_rows {
+        return Err(StageError::Invalid {
+            artifact: table.source.clone(),
+            message: format!("{rows} rows, at least {min_rows} needed"),
+        });
+    }
+    Ok(())
+}
+
+/// Checks that a time or position column strictly increases, naming the first row
+/// that does not.
+pub fn require_increasing(table: &Table, name: &str, values: &[f64]) -> Result<(), StageError> {
+    match values.windows(2).position(|w| w[1] <= w[0]) {
+        None => Ok(()),
+        Some(i) => Err(bad(
+            table,
+            name,
+            i + 1,
+            &format!(
+                "not increasing ({} follows {}); the stream must be in time order",
+                values[i + 1],
+                values[i]
+            ),
+        )),
+    }
+}
+
+/// Checks |value| <= limit; a violation by about a factor 1000 is reported as a likely
+/// unit mistake (millimetres where metres are expected).
+pub fn require_magnitude(
+    table: &Table,
+    name: &str,
+    values: &[f64],
+    limit: f64,
+    unit: &str,
+) -> Result<(), StageError> {
+    match values.iter().position(|v| v.abs() > limit) {
+        None => Ok(()),
+        Some(row) => {
+            let v = values[row];
+            let hint = if v.abs() / 1000.0 <= limit {
+                format!("; this looks like a value in milli{unit}, the column must be in {unit}")
+            } else {
+                String::new()
+            };
+            Err(bad(
+                table,
+                name,
+                row,
+                &format!("{v} exceeds the plausible magnitude {limit} {unit}{hint}"),
+            ))
+        }
+    }
+}
+
+fn get<'a>(table: &'a Table, name: &str) -> Result<&'a Column, StageError> {
+    table.frame.column(name).map_err(|_| StageError::MissingColumn {
+        artifact: table.source.clone(),
+        column: name.to_owned(),
+    })
+}
+
+fn wrong_type(table: &Table, name: &str, expected: &'static str, found: &DataType, at: String) -> StageError {
+    StageError::WrongType {
+        artifact: table.source.clone(),
+        column: name.to_owned(),
+        expected,
+        found: found.to_string(),
+        at,
+    }
+}
+
+pub fn bad(table: &Table, column: &str, row: usize, message: &str) -> StageError {
+    StageError::BadValue {
+        artifact: table.source.clone(),
+        column: column.to_owned(),
+        row,
+        message: message.to_owned(),
+    }
+}
+
+/// Builds a frame from named columns of equal length.
+pub fn frame(columns: Vec<Column>) -> Result<DataFrame, StageError> {
+    Ok(DataFrame::new_infer_height(columns)?)
+}
+
+pub fn f64s(name: &str, values: Vec<f64>) -> Column {
+    Column::new(name.into(), values)
+}
+
+pub fn i64s(name: &str, values: Vec<i64>) -> Column {
+    Column::new(name.into(), values)
+}
+
+pub fn strs(name: &str, values: Vec<String>) -> Column {
+    Column::new(name.into(), values)
+}
+
+pub fn bools(name: &str, values: Vec<bool>) -> Column {
+    Column::new(name.into(), values)
+}
+
+/// The project's one Parquet encoding: zstd, statistics on, one row group. Polars
+/// writes no version string and no timestamp, so equal frames give equal bytes.
+pub fn parquet_bytes(frame: &DataFrame) -> Result<Vec<u8>, PolarsError> {
+    let mut frame = frame.clone();
+    let mut bytes = Vec::new();
+    ParquetWriter::new(&mut bytes)
+        .with_compression(ParquetCompression::Zstd(None))
+        .with_row_group_size(Some(usize::MAX / 2))
+        .finish(&mut frame)?;
+    Ok(bytes)
+}
+
+/// Reads Parquet bytes back into a frame.
+pub fn read_parquet(bytes: Vec<u8>) -> Result<DataFrame, PolarsError> {
+    ParquetReader::new(std::io::Cursor::new(bytes)).finish()
+}
