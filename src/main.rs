@@ -1,1 +1,224 @@
-fn main(){}
+//! wheelrail: reruns the analysis of a thesis on wheel-rail contact forces measured on
+//! a 1:10 scaled vehicle, as a declarative pipeline of content-addressed stages.
+//!
+//! Exit codes: 0 success; 1 a check failed (stale `status`, failed `audit` or
+//! `validate`); 2 an error (bad input, bad spec, a failed stage, a busy store).
+
+mod audit;
+mod canon;
+mod digest;
+mod inspect;
+mod key;
+mod lock;
+mod pipeline;
+mod progress;
+mod registry;
+mod run;
+mod spec;
+mod state;
+mod store;
+mod tabular;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+use pipeline::Locations;
+
+#[derive(Parser)]
+#[command(name = "wheelrail", version, about = "The thesis analysis of wheel-rail contact forces on a 1:10 scaled vehicle, as a content-addressed pipeline")]
+struct Cli {
+    /// Project directory (holds pipeline.yaml).
+    #[arg(short = 'C', long = "project", global = true, default_value = ".")]
+    project: PathBuf,
+    /// Campaign directory to read instead of the spec's `data:`; its artifacts and lock
+    /// then live in DIR/.wheelrail unless --store is given.
+    #[arg(long, global = true, env = "WHEELRAIL_DATA", value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Directory for artifacts/ and pipeline.lock.
+    #[arg(long, global = true, env = "WHEELRAIL_STORE", value_name = "DIR")]
+    store: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the stale stages (all, or the named ones and what they need).
+    Run {
+        stages: Vec<String>,
+        /// Stages run at once (default: the number of cores).
+        #[arg(short, long)]
+        jobs: Option<usize>,
+        /// Wait for another run to release the store instead of exiting.
+        #[arg(long)]
+        wait: bool,
+        #[arg(short, long)]
+        quiet: bool,
+    },
+    /// Which stages are stale, and which part of their key changed.
+    Status,
+    /// The stage graph, as text or Graphviz DOT.
+    Dag {
+        #[arg(long)]
+        dot: bool,
+    },
+    /// A stage's key, part by part, against the lock.
+    Explain { stage: String },
+    /// Rehash every artifact and check keys and lineage against the lock.
+    Audit {
+        /// Also rerun everything into a scratch store and compare bytes.
+        #[arg(long)]
+        reproduce: bool,
+        #[arg(short, long)]
+        jobs: Option<usize>,
+    },
+    /// Schema, units and first rows of an artifact (`stage.output`) or a data file.
+    Show {
+        artifact: String,
+        #[arg(short = 'n', long, default_value_t = 10)]
+        rows: usize,
+    },
+    /// Compare artifacts with the twin's truth (DATA/truth).
+    Validate {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a raw campaign and its truth with the digital twin.
+    Twin {
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn jobs_or_default(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+}
+
+fn dispatch(cli: Cli) -> Result<ExitCode> {
+    let loc = Locations { root: cli.project.clone(), data: cli.data.clone(), store: cli.store.clone() };
+    match cli.command {
+        Command::Twin { out, seed, config } => {
+            let mut cfg = match &config {
+                Some(path) => twin::load_config(path)?,
+                None => twin::config::TwinConfig::default(),
+            };
+            if let Some(seed) = seed {
+                cfg.seed = seed;
+            }
+            let summary = twin::generate(&cfg, &out).with_context(|| format!("writing the campaign to {}", out.display()))?;
+            println!("twin: seed {} -> {}", cfg.seed, out.display());
+            for l in &summary.lines {
+                println!("  {l}");
+            }
+            println!("  {} files written", summary.files.len());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Run { stages, jobs, wait, quiet } => {
+            let p = pipeline::load(&loc)?;
+            let opts = run::Options { targets: stages, jobs: jobs_or_default(jobs), wait, force: false };
+            let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
+            if let Some(first) = outcome.failures.first() {
+                for f in &outcome.failures[1..] {
+                    eprintln!("error: {f}");
+                }
+                anyhow::bail!("{first}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Status => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            let (text, fresh) = inspect::status(&p, &lock)?;
+            print!("{text}");
+            Ok(if fresh { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Command::Dag { dot } => {
+            let p = pipeline::load(&loc)?;
+            print!("{}", inspect::dag(&p, dot));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Explain { stage } => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            print!("{}", inspect::explain(&p, &lock, &stage).map_err(anyhow::Error::msg)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Audit { reproduce, jobs } => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            let report = audit::audit(&p, &lock);
+            print!("{}", report.text);
+            let mut problems = report.problems;
+            if reproduce {
+                let r = audit::reproduce(&loc, &lock, jobs_or_default(jobs)).map_err(anyhow::Error::msg)?;
+                print!("{}", r.text);
+                problems += r.problems;
+            }
+            Ok(if problems == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Command::Show { artifact, rows } => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            print!("{}", inspect::show(&p, &lock, &artifact, rows).map_err(anyhow::Error::msg)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Validate { json } => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            let store = store::Store::new(p.project.artifacts());
+            let lookup = |kind: &str, output: &str| -> Option<stages::api::Table> {
+                let s = p.stages.iter().find(|s| s.kind.name == kind)?;
+                let o = lock.stages.get(&s.name)?.outputs.get(output)?;
+                let label = format!("{}.{output}", s.name);
+                let frame = run::read_object(&store, &o.hash, &label).ok()?;
+                Some(stages::api::Table { source: label, frame })
+            };
+            let truth = p.project.data_root.join("truth");
+            let checks = twin::validate::validate(&lookup, &truth)?;
+            let failed = checks.iter().filter(|c| !c.pass).count();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&checks)?);
+            } else {
+                println!("{:<58} {:>12} {:>12} {:<6} result", "quantity", "value", "tolerance", "unit");
+                for c in &checks {
+                    let bound = match c.bound {
+                        twin::validate::Bound::AtMost => "<=",
+                        twin::validate::Bound::AtLeast => ">=",
+                    };
+                    println!(
+                        "{:<58} {:>12.4} {:>2}{:>10} {:<6} {}",
+                        c.quantity,
+                        c.value,
+                        bound,
+                        c.tolerance,
+                        c.unit,
+                        if c.pass { "pass" } else { "FAIL" }
+                    );
+                }
+                println!("{} checks, {} failed (truth: {})", checks.len(), failed, p.project.display(&truth));
+            }
+            if checks.is_empty() {
+                anyhow::bail!("nothing to validate: no truth in {} or no artifacts (run first)", truth.display());
+            }
+            Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+    }
+}

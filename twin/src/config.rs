@@ -70,10 +70,13 @@ pub struct SurveyConfig {
     pub reflector_lost_s: [f64; 2],
     pub gross_probability: f64,
     pub gross_range_error_mm: [f64; 2],
-    /// Sync bars per linked pair, placed along the overlap at these offsets from its middle.
+    /// Sync bars per linked pair: vertical calibrated posts fixed to the track tables,
+    /// at these offsets along the track from the middle of the overlap, alternately
+    /// left and right of the centre line at `bar_lateral_m`, each with a seat for the
+    /// prism at every height of `bar_seat_heights_m` (one sync point per seat).
     pub bar_offsets_m: Vec<f64>,
-    pub bar_points_lateral_m: Vec<f64>,
-    pub bar_heights_m: Vec<f64>,
+    pub bar_lateral_m: f64,
+    pub bar_seat_heights_m: Vec<f64>,
     pub sync_samples: usize,
     pub sync_point_error_mm: f64,
 }
@@ -130,19 +133,19 @@ impl Default for SurveyConfig {
             settle_label_mm: 0.05,
             noise_mm: 0.15,
             noise_mm_per_m: 0.012,
-            stop_error_mm: 0.1,
-            stop_error_mm_per_m: 0.004,
+            stop_error_mm: 0.07,
+            stop_error_mm_per_m: 0.002,
             early_move_probability: 0.004,
             early_hold_s: [0.3, 0.8],
             reflector_lost_probability: 0.01,
-            reflector_lost_s: [0.5, 5.0],
+            reflector_lost_s: [0.5, 3.0],
             gross_probability: 1.0 / 1500.0,
             gross_range_error_mm: [20.0, 500.0],
-            bar_offsets_m: vec![-4.5, -1.5, 1.5, 4.5],
-            bar_points_lateral_m: vec![-0.45, 0.0, 0.45],
-            bar_heights_m: vec![0.02, 0.35, 0.02, 0.35],
-            sync_samples: 100,
-            sync_point_error_mm: 0.04,
+            bar_offsets_m: vec![-7.5, -2.5, 2.5, 7.5],
+            bar_lateral_m: 0.6,
+            bar_seat_heights_m: vec![0.05, 0.55, 1.05],
+            sync_samples: 200,
+            sync_point_error_mm: 0.015,
         }
     }
 }

@@ -1,1 +1,227 @@
+//! wheelrail's digital twin of the Seville 1:10 track: from a config (the truth) it
+//! writes a complete raw campaign in instrument formats, and beside it, in `truth/`,
+//! what the pipeline should recover. Deterministic for a seed.
+//!
+//! Files written (paths relative to the output directory):
+//! - `survey/station{k}.csv`: total-station stream of set-up k, 20 Hz: t_s, x_m, y_m, z_m
+//!   in the station's own frame;
+//! - `survey/sync_{P,Q,..}.csv`: sync points of each linked pair read from both set-ups;
+//! - `truth/`: campaign config, track tables, irregularities, station transforms, the
+//!   true centre point of every stop and the label of every sample.
 
+pub mod config;
+pub mod irregularities;
+pub mod rng;
+pub mod survey;
+pub mod validate;
+pub mod write;
+
+use std::path::{Path, PathBuf};
+
+use stages::models::rigid::RigidTransform;
+use stages::models::track::Track;
+use stages::table::{bools, f64s, frame, i64s, strs};
+
+use config::TwinConfig;
+use irregularities::Irregularities;
+use write::CsvColumn;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TwinError {
+    #[error("{0}: {1}")]
+    Io(String, #[source] std::io::Error),
+    #[error("{0}: {1}")]
+    Config(String, String),
+    #[error("{0}: {1}")]
+    Table(String, String),
+}
+
+/// What `generate` wrote, for the CLI to print.
+pub struct Summary {
+    pub files: Vec<PathBuf>,
+    pub lines: Vec<String>,
+}
+
+pub fn load_config(path: &Path) -> Result<TwinConfig, TwinError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TwinError::Io(path.display().to_string(), e))?;
+    serde_yaml_ng::from_str(&text).map_err(|e| TwinError::Config(path.display().to_string(), e.to_string()))
+}
+
+pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
+    let track = Track::new(&cfg.horizontal, &cfg.vertical, cfg.mean_gauge_mm * 1e-3)
+        .map_err(|e| TwinError::Config("twin config".into(), e.to_string()))?;
+    let irr = Irregularities::generate(cfg.seed, &cfg.irregularities, track.s_start(), track.s_end());
+    let survey = survey::simulate(cfg.seed, &track, &irr, &cfg.survey);
+    let mut files = Vec::new();
+    let mut lines = Vec::new();
+    let table_err = |p: &Path, e: stages::api::StageError| TwinError::Table(p.display().to_string(), e.to_string());
+
+    // raw: total-station streams
+    for setup in &survey.setups {
+        let path = out.join(format!("survey/station{}.csv", setup.station_id));
+        let x: Vec<f64> = setup.readings.iter().map(|p| p.x).collect();
+        let y: Vec<f64> = setup.readings.iter().map(|p| p.y).collect();
+        let z: Vec<f64> = setup.readings.iter().map(|p| p.z).collect();
+        let text = write::csv(&[
+            CsvColumn::Float("t_s", &setup.t_s, 3),
+            CsvColumn::Float("x_m", &x, 5),
+            CsvColumn::Float("y_m", &y, 5),
+            CsvColumn::Float("z_m", &z, 5),
+        ]);
+        write::atomic_write(&path, text.as_bytes())?;
+        lines.push(format!(
+            "set-up {}: {} stops over s {:.2}..{:.2} m, {} samples",
+            setup.station_id,
+            setup.stops.len(),
+            setup.stops.first().map_or(0.0, |s| s.s_m),
+            setup.stops.last().map_or(0.0, |s| s.s_m),
+            setup.t_s.len()
+        ));
+        files.push(path);
+    }
+    // raw: sync points
+    for (k, readings) in survey.sync.iter().enumerate() {
+        let letter = (b'P' + k as u8) as char;
+        let path = out.join(format!("survey/sync_{letter}.csv"));
+        let ids: Vec<String> = readings.iter().map(|r| r.point_id.clone()).collect();
+        let bars: Vec<String> = readings.iter().map(|r| r.bar_id.clone()).collect();
+        let setup: Vec<i64> = readings.iter().map(|r| r.setup).collect();
+        let x: Vec<f64> = readings.iter().map(|r| r.reading.x).collect();
+        let y: Vec<f64> = readings.iter().map(|r| r.reading.y).collect();
+        let z: Vec<f64> = readings.iter().map(|r| r.reading.z).collect();
+        let text = write::csv(&[
+            CsvColumn::Text("point_id", &ids),
+            CsvColumn::Text("bar_id", &bars),
+            CsvColumn::Int("setup", &setup),
+            CsvColumn::Float("x_m", &x, 5),
+            CsvColumn::Float("y_m", &y, 5),
+            CsvColumn::Float("z_m", &z, 5),
+        ]);
+        write::atomic_write(&path, text.as_bytes())?;
+        files.push(path);
+    }
+
+    // truth
+    let truth = out.join("truth");
+    let path = truth.join("campaign.yaml");
+    let yaml = serde_yaml_ng::to_string(cfg).map_err(|e| TwinError::Config("twin config".into(), e.to_string()))?;
+    write::atomic_write(&path, yaml.as_bytes())?;
+    files.push(path);
+
+    let path = truth.join("track_horizontal.csv");
+    let h = &cfg.horizontal;
+    write::atomic_write(
+        &path,
+        write::csv(&[
+            CsvColumn::Float("s_m", &h.iter().map(|r| r.s_m).collect::<Vec<_>>(), 4),
+            CsvColumn::Float("curvature_1_m", &h.iter().map(|r| r.curvature_1_m).collect::<Vec<_>>(), 6),
+            CsvColumn::Float("cant_mm", &h.iter().map(|r| r.cant_mm).collect::<Vec<_>>(), 3),
+        ])
+        .as_bytes(),
+    )?;
+    files.push(path);
+    let path = truth.join("track_vertical.csv");
+    let v = &cfg.vertical;
+    write::atomic_write(
+        &path,
+        write::csv(&[
+            CsvColumn::Float("s_m", &v.iter().map(|r| r.s_m).collect::<Vec<_>>(), 4),
+            CsvColumn::Float("radius_m", &v.iter().map(|r| r.radius_m).collect::<Vec<_>>(), 3),
+            CsvColumn::Float("slope_rad", &v.iter().map(|r| r.slope_rad).collect::<Vec<_>>(), 6),
+        ])
+        .as_bytes(),
+    )?;
+    files.push(path);
+
+    let path = truth.join("irregularities.parquet");
+    let s: Vec<f64> = (0..irr.len()).map(|i| irr.s(i)).collect();
+    let half = |v: &[f64]| v.iter().map(|x| 0.5 * x).collect::<Vec<f64>>();
+    let add = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x + y).collect::<Vec<f64>>();
+    let sub = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
+    let (hg, hc) = (half(&irr.gauge_mm), half(&irr.cross_level_mm));
+    let df = frame(vec![
+        f64s("s_m", s),
+        f64s("alignment_mm", irr.alignment_mm.clone()),
+        f64s("vertical_mm", irr.vertical_mm.clone()),
+        f64s("gauge_mm", irr.gauge_mm.clone()),
+        f64s("cross_level_mm", irr.cross_level_mm.clone()),
+        // Eq. 5.6
+        f64s("y_left_mm", add(&irr.alignment_mm, &hg)),
+        f64s("y_right_mm", sub(&irr.alignment_mm, &hg)),
+        f64s("z_left_mm", add(&irr.vertical_mm, &hc)),
+        f64s("z_right_mm", sub(&irr.vertical_mm, &hc)),
+    ])
+    .map_err(|e| table_err(&path, e))?;
+    write::parquet(&path, &df)?;
+    files.push(path);
+
+    // station transforms: pose of each frame in the global frame, pairs, chained to F1
+    let path = truth.join("station_transforms.parquet");
+    let f1 = survey.setups[0].pose;
+    let mut rows: Vec<(i64, i64, &str, RigidTransform)> = Vec::new();
+    for s in &survey.setups {
+        rows.push((s.station_id, 0, "global", s.pose));
+    }
+    for w in survey.setups.windows(2) {
+        rows.push((w[1].station_id, w[0].station_id, "pair", w[0].pose.inverse().compose(&w[1].pose)));
+    }
+    for s in &survey.setups {
+        rows.push((s.station_id, survey.setups[0].station_id, "chained", f1.inverse().compose(&s.pose)));
+    }
+    let euler: Vec<_> = rows.iter().map(|r| r.3.euler()).collect();
+    let df = frame(vec![
+        i64s("from_station", rows.iter().map(|r| r.0).collect()),
+        i64s("to_station", rows.iter().map(|r| r.1).collect()),
+        strs("kind", rows.iter().map(|r| r.2.to_owned()).collect()),
+        f64s("tx_m", rows.iter().map(|r| r.3.translation.x).collect()),
+        f64s("ty_m", rows.iter().map(|r| r.3.translation.y).collect()),
+        f64s("tz_m", rows.iter().map(|r| r.3.translation.z).collect()),
+        f64s("yaw_deg", euler.iter().map(|e| e.yaw.to_degrees()).collect()),
+        f64s("roll_deg", euler.iter().map(|e| e.roll.to_degrees()).collect()),
+        f64s("pitch_deg", euler.iter().map(|e| e.pitch.to_degrees()).collect()),
+    ])
+    .map_err(|e| table_err(&path, e))?;
+    write::parquet(&path, &df)?;
+    files.push(path);
+
+    // every stop, with its true centre point in the global frame, F1 and its own frame
+    let path = truth.join("survey_stops.parquet");
+    let to_f1 = f1.inverse();
+    let mut cols: [Vec<f64>; 12] = Default::default();
+    let (mut station, mut index, mut valid) = (Vec::new(), Vec::new(), Vec::new());
+    for setup in &survey.setups {
+        let own = setup.pose.inverse();
+        for (k, stop) in setup.stops.iter().enumerate() {
+            station.push(setup.station_id);
+            index.push(k as i64);
+            valid.push(stop.valid);
+            let (pf1, pown) = (to_f1.apply(&stop.centre), own.apply(&stop.centre));
+            let vals = [stop.s_m, stop.t_arrive_s, stop.t_leave_s, stop.centre.x, stop.centre.y, stop.centre.z, pf1.x, pf1.y, pf1.z, pown.x, pown.y, pown.z];
+            for (c, v) in cols.iter_mut().zip(vals) {
+                c.push(v);
+            }
+        }
+    }
+    let names = ["s_m", "t_arrive_s", "t_leave_s", "x_global_m", "y_global_m", "z_global_m", "x_f1_m", "y_f1_m", "z_f1_m", "x_station_m", "y_station_m", "z_station_m"];
+    let mut columns = vec![i64s("station_id", station), i64s("stop_index", index), bools("valid", valid)];
+    columns.extend(names.iter().zip(cols).map(|(n, c)| f64s(n, c)));
+    write::parquet(&path, &frame(columns).map_err(|e| table_err(&path, e))?)?;
+    files.push(path);
+
+    let path = truth.join("survey_samples.parquet");
+    let (mut station, mut sample, mut stop, mut label) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for setup in &survey.setups {
+        for i in 0..setup.t_s.len() {
+            station.push(setup.station_id);
+            sample.push(i as i64);
+            stop.push(setup.stop_of_sample[i].map_or(-1, |k| k as i64));
+            label.push(setup.labels[i].name().to_owned());
+        }
+    }
+    let df = frame(vec![i64s("station_id", station), i64s("sample", sample), i64s("stop_index", stop), strs("label", label)])
+        .map_err(|e| table_err(&path, e))?;
+    write::parquet(&path, &df)?;
+    files.push(path);
+
+    Ok(Summary { files, lines })
+}

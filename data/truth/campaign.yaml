@@ -1,0 +1,127 @@
+seed: 2019
+horizontal:
+- s_m: 0.0
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 21.235
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 22.593
+  curvature_1_m: -0.0419
+  cant_mm: 1.3
+- s_m: 47.732
+  curvature_1_m: -0.0419
+  cant_mm: 0.0
+- s_m: 54.99
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 59.473
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 62.239
+  curvature_1_m: 0.169
+  cant_mm: 5.18
+- s_m: 73.228
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 75.397
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+- s_m: 89.957
+  curvature_1_m: 0.0
+  cant_mm: 0.0
+vertical:
+- s_m: 0.0
+  radius_m: 0.0
+  slope_rad: 0.0
+- s_m: 20.9
+  radius_m: 10.0
+  slope_rad: 0.00035
+- s_m: 36.1
+  radius_m: 0.0
+  slope_rad: 0.0
+- s_m: 77.0
+  radius_m: 10.4
+  slope_rad: 0.032
+- s_m: 81.7
+  radius_m: -10.0
+  slope_rad: 0.0
+- s_m: 83.7
+  radius_m: -10.5
+  slope_rad: -0.047
+- s_m: 86.9
+  radius_m: 10.0
+  slope_rad: 0.0
+- s_m: 87.5
+  radius_m: 0.0
+  slope_rad: 0.0
+mean_gauge_mm: 127.9
+irregularities:
+  grid_step_m: 0.005
+  shortest_wavelength_m: 0.1
+  longest_wavelength_m: 20.0
+  components: 240
+  amplitude_exponent: 1.0
+  alignment_rms_mm: 0.8
+  vertical_rms_mm: 0.6
+  gauge_rms_mm: 0.3
+  cross_level_rms_mm: 0.25
+  joint_spacing_m: 3.0
+  joint_first_m: 1.5
+  joint_width_m: 0.03
+  joint_dip_mm: 0.3
+  joint_kink_mm: 0.15
+survey:
+  sample_rate_hz: 20.0
+  step_m: 0.05
+  setup_ranges_m:
+  - - 0.0
+    - 31.0
+  - - 29.0
+    - 61.0
+  - - 59.0
+    - 89.957
+  station_distance_m: 15.0
+  station_height_m: 0.6
+  station_tilt_deg: 0.01
+  hold_s:
+  - 2.5
+  - 4.0
+  move_s:
+  - 0.8
+  - 1.3
+  placement_jitter_mm: 2.0
+  settle_amplitude_mm:
+  - 0.3
+  - 1.5
+  settle_time_constant_s: 0.1
+  settle_frequency_hz: 4.0
+  settle_label_mm: 0.05
+  noise_mm: 0.15
+  noise_mm_per_m: 0.012
+  stop_error_mm: 0.07
+  stop_error_mm_per_m: 0.002
+  early_move_probability: 0.004
+  early_hold_s:
+  - 0.3
+  - 0.8
+  reflector_lost_probability: 0.01
+  reflector_lost_s:
+  - 0.5
+  - 3.0
+  gross_probability: 0.0006666666666666666
+  gross_range_error_mm:
+  - 20.0
+  - 500.0
+  bar_offsets_m:
+  - -7.5
+  - -2.5
+  - 2.5
+  - 7.5
+  bar_lateral_m: 0.6
+  bar_seat_heights_m:
+  - 0.05
+  - 0.55
+  - 1.05
+  sync_samples: 200
+  sync_point_error_mm: 0.015

@@ -1,0 +1,93 @@
+//! Stable hashing apart from `std::hash::Hash`: a canonical, tagged, length-prefixed
+//! encoding of YAML values into a blake3 hasher (mapping keys sorted, floats by bits),
+//! so a key never depends on map order, formatting or the platform.
+
+use serde_yaml_ng::Value;
+
+pub fn bytes(h: &mut blake3::Hasher, b: &[u8]) {
+    h.update(&(b.len() as u64).to_le_bytes());
+    h.update(b);
+}
+
+pub fn str(h: &mut blake3::Hasher, s: &str) {
+    bytes(h, s.as_bytes());
+}
+
+pub fn value(h: &mut blake3::Hasher, v: &Value) {
+    match v {
+        Value::Null => {
+            h.update(b"n");
+        }
+        Value::Bool(b) => {
+            h.update(if *b { b"t" } else { b"f" });
+        }
+        Value::Number(n) => {
+            if let Some(i) = n.as_i64() {
+                h.update(b"i");
+                h.update(&i.to_le_bytes());
+            } else if let Some(u) = n.as_u64() {
+                h.update(b"u");
+                h.update(&u.to_le_bytes());
+            } else {
+                // integral floats hash as integers so that `20` and `20.0` agree
+                let f = n.as_f64().unwrap_or(f64::NAN);
+                if f.fract() == 0.0 && f.abs() < 9.0e15 {
+                    h.update(b"i");
+                    h.update(&(f as i64).to_le_bytes());
+                } else {
+                    h.update(b"d");
+                    h.update(&f.to_bits().to_le_bytes());
+                }
+            }
+        }
+        Value::String(s) => {
+            h.update(b"s");
+            str(h, s);
+        }
+        Value::Sequence(seq) => {
+            h.update(b"l");
+            h.update(&(seq.len() as u64).to_le_bytes());
+            for x in seq {
+                value(h, x);
+            }
+        }
+        Value::Mapping(m) => {
+            let mut entries: Vec<(String, &Value)> = m
+                .iter()
+                .map(|(k, v)| (serde_yaml_ng::to_string(k).unwrap_or_default(), v))
+                .collect();
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            h.update(b"m");
+            h.update(&(entries.len() as u64).to_le_bytes());
+            for (k, v) in entries {
+                str(h, &k);
+                value(h, v);
+            }
+        }
+        Value::Tagged(t) => {
+            h.update(b"g");
+            str(h, &t.tag.to_string());
+            value(h, &t.value);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn digest(text: &str) -> blake3::Hash {
+        let v: Value = serde_yaml_ng::from_str(text).unwrap();
+        let mut h = blake3::Hasher::new();
+        value(&mut h, &v);
+        h.finalize()
+    }
+
+    #[test]
+    fn map_order_and_number_spelling_do_not_matter_values_do() {
+        assert_eq!(digest("{a: 1, b: 2.5}"), digest("{b: 2.5, a: 1.0}"));
+        assert_ne!(digest("{a: 1, b: 2.5}"), digest("{a: 1, b: 2.6}"));
+        assert_ne!(digest("[1, 2]"), digest("[2, 1]"));
+        assert_ne!(digest("'1'"), digest("1"));
+    }
+}

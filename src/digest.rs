@@ -1,0 +1,129 @@
+//! Content digests typed by what they hash, so that an artifact's hash and a stage's
+//! key cannot be mixed up. Displayed as `blake3:<hex>`; parse(display(x)) == x.
+
+use std::fmt;
+use std::marker::PhantomData;
+use std::str::FromStr;
+
+pub trait DigestKind {
+    const NAME: &'static str;
+}
+
+macro_rules! kind {
+    ($t:ident, $n:literal) => {
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        pub enum $t {}
+        impl DigestKind for $t {
+            const NAME: &'static str = $n;
+        }
+    };
+}
+kind!(Content, "content");
+kind!(StageKey, "stage key");
+kind!(Code, "code");
+kind!(Params, "params");
+
+pub struct Digest<K> {
+    bytes: [u8; 32],
+    kind: PhantomData<K>,
+}
+
+impl<K> Clone for Digest<K> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<K> Copy for Digest<K> {}
+impl<K> PartialEq for Digest<K> {
+    fn eq(&self, o: &Self) -> bool {
+        self.bytes == o.bytes
+    }
+}
+impl<K> Eq for Digest<K> {}
+impl<K> PartialOrd for Digest<K> {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl<K> Ord for Digest<K> {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.bytes.cmp(&o.bytes)
+    }
+}
+impl<K> std::hash::Hash for Digest<K> {
+    fn hash<H: std::hash::Hasher>(&self, h: &mut H) {
+        self.bytes.hash(h)
+    }
+}
+
+impl<K> Digest<K> {
+    pub fn from_hasher(h: &blake3::Hasher) -> Self {
+        Digest { bytes: *h.finalize().as_bytes(), kind: PhantomData }
+    }
+    pub fn of_bytes(bytes: &[u8]) -> Self {
+        Digest { bytes: *blake3::hash(bytes).as_bytes(), kind: PhantomData }
+    }
+    pub fn hex(&self) -> String {
+        blake3::Hash::from_bytes(self.bytes).to_hex().to_string()
+    }
+    /// The first 8 hex digits, for log lines.
+    pub fn short(&self) -> String {
+        self.hex()[..8].to_owned()
+    }
+    pub fn as_bytes(&self) -> &[u8; 32] {
+        &self.bytes
+    }
+}
+
+impl<K> fmt::Display for Digest<K> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "blake3:{}", self.hex())
+    }
+}
+
+impl<K> fmt::Debug for Digest<K> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "blake3:{}", self.short())
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("`{0}` is not a digest of the form blake3:<64 hex digits>")]
+pub struct ParseDigestError(String);
+
+impl<K> FromStr for Digest<K> {
+    type Err = ParseDigestError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let hex = s.strip_prefix("blake3:").ok_or_else(|| ParseDigestError(s.to_owned()))?;
+        let hash = blake3::Hash::from_hex(hex).map_err(|_| ParseDigestError(s.to_owned()))?;
+        Ok(Digest { bytes: *hash.as_bytes(), kind: PhantomData })
+    }
+}
+
+impl<K> serde::Serialize for Digest<K> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de, K> serde::Deserialize<'de> for Digest<K> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn display_parse_round_trip() {
+        let d: Digest<Content> = Digest::of_bytes(b"wheelrail");
+        let back: Digest<Content> = d.to_string().parse().unwrap();
+        assert_eq!(d, back);
+        assert!(d.to_string().starts_with("blake3:"));
+        assert!("sha256:00".parse::<Digest<Content>>().is_err());
+        assert!("blake3:zz".parse::<Digest<Content>>().is_err());
+    }
+}

@@ -1,0 +1,50 @@
+//! A stage's key: blake3 over a canonical encoding of its kind, code fingerprint,
+//! params digest and the content hash of every input in binding order. Each part is
+//! kept in the lock so that `status` and `explain` can say which one changed.
+
+use crate::canon;
+use crate::digest::{Code, Content, Digest, Params, StageKey};
+
+pub struct KeyParts<'a> {
+    pub kind: &'a str,
+    pub code: Digest<Code>,
+    pub params: Digest<Params>,
+    /// (slot, index, content hash) in binding order.
+    pub inputs: Vec<(&'a str, usize, Digest<Content>)>,
+}
+
+impl KeyParts<'_> {
+    pub fn key(&self) -> Digest<StageKey> {
+        let mut h = blake3::Hasher::new();
+        h.update(b"wheelrail-stage-key-v1\0");
+        canon::str(&mut h, self.kind);
+        h.update(self.code.as_bytes());
+        h.update(self.params.as_bytes());
+        h.update(&(self.inputs.len() as u64).to_le_bytes());
+        for (slot, index, hash) in &self.inputs {
+            canon::str(&mut h, slot);
+            h.update(&(*index as u64).to_le_bytes());
+            h.update(hash.as_bytes());
+        }
+        Digest::from_hasher(&h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_part_moves_the_key() {
+        let a = Digest::<Content>::of_bytes(b"a");
+        let b = Digest::<Content>::of_bytes(b"b");
+        let base = KeyParts { kind: "k", code: Digest::of_bytes(b"c"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        let k = base.key();
+        let swapped = KeyParts { inputs: vec![("x", 0, b), ("x", 1, a)], ..base };
+        assert_ne!(k, swapped.key());
+        let other_code = KeyParts { kind: "k", code: Digest::of_bytes(b"c2"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        assert_ne!(k, other_code.key());
+        let other_kind = KeyParts { kind: "k2", code: Digest::of_bytes(b"c"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        assert_ne!(k, other_kind.key());
+    }
+}

@@ -1,0 +1,85 @@
+//! `pipeline.lock`: per stage instance, the key and its parts, the inputs with their
+//! hashes, the outputs with hash, rows and bytes, and the wall time. YAML, committed,
+//! so a change of results shows in review. Written whole through a temp file, fsync
+//! and rename: a crash leaves the old lock or the new one.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::digest::{Code, Content, Digest, Params, StageKey};
+use crate::store::atomic_write;
+
+pub const VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LockFile {
+    pub version: u32,
+    #[serde(default)]
+    pub stages: BTreeMap<String, LockedStage>,
+}
+
+impl Default for LockFile {
+    fn default() -> Self {
+        LockFile { version: VERSION, stages: BTreeMap::new() }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LockedStage {
+    pub kind: String,
+    pub key: Digest<StageKey>,
+    pub code: Digest<Code>,
+    pub params: Digest<Params>,
+    pub params_value: serde_yaml_ng::Value,
+    pub inputs: Vec<LockedInput>,
+    pub outputs: BTreeMap<String, LockedOutput>,
+    pub wall_time_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LockedInput {
+    pub slot: String,
+    pub source: String,
+    pub hash: Digest<Content>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LockedOutput {
+    pub hash: Digest<Content>,
+    pub rows: u64,
+    pub bytes: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LockError {
+    #[error("{0}: {1}")]
+    Io(String, std::io::Error),
+    #[error("{0}: not a wheelrail lock: {1}")]
+    Parse(String, String),
+}
+
+pub fn read(path: &Path) -> Result<LockFile, LockError> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => {
+            let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;
+            if lock.version != VERSION {
+                return Err(LockError::Parse(path.display().to_string(), format!("version {} (this wheelrail reads {VERSION})", lock.version)));
+            }
+            Ok(lock)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(LockFile::default()),
+        Err(e) => Err(LockError::Io(path.display().to_string(), e)),
+    }
+}
+
+pub fn write(path: &Path, lock: &LockFile) -> Result<(), LockError> {
+    let mut text = String::from("# wheelrail pipeline.lock: written by `wheelrail run`; do not edit\n");
+    text.push_str(&serde_yaml_ng::to_string(lock).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?);
+    atomic_write(path, text.as_bytes()).map_err(|e| LockError::Io(path.display().to_string(), e))
+}

@@ -1,0 +1,217 @@
+//! Second stage of loading: the raw spec resolved against the registry into stage
+//! instances with typed params, input bindings and a DAG in topological order. Also
+//! where the project's paths are decided (data root, store, lock).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use petgraph::graphmap::DiGraphMap;
+
+use crate::canon;
+use crate::digest::{Code, Digest, Params};
+use crate::registry::{self, StageKind};
+use crate::spec::{self, Reference, SpecError};
+
+/// Where things live.
+#[derive(Debug, Clone)]
+pub struct Project {
+    pub root: PathBuf,
+    pub spec_path: PathBuf,
+    pub data_root: PathBuf,
+    /// Directory holding `artifacts/` and `pipeline.lock`.
+    pub store_root: PathBuf,
+}
+
+impl Project {
+    pub fn artifacts(&self) -> PathBuf {
+        self.store_root.join("artifacts")
+    }
+    pub fn lock_path(&self) -> PathBuf {
+        self.store_root.join("pipeline.lock")
+    }
+    /// A path for messages: relative to the project root when inside it.
+    pub fn display(&self, p: &Path) -> String {
+        p.strip_prefix(&self.root).unwrap_or(p).display().to_string()
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Binding {
+    pub slot: String,
+    pub index: usize,
+    pub reference: Reference,
+}
+
+#[derive(Clone)]
+pub struct Instance {
+    pub name: String,
+    pub kind: StageKind,
+    pub params: serde_yaml_ng::Value,
+    pub params_digest: Digest<Params>,
+    pub code: Digest<Code>,
+    pub inputs: Vec<Binding>,
+    /// Stages whose outputs this one reads, sorted.
+    pub upstream: Vec<String>,
+}
+
+pub struct Pipeline {
+    pub project: Project,
+    /// Stage instances in a topological order (ties broken by file order).
+    pub stages: Vec<Instance>,
+}
+
+/// How the CLI asked to locate the project.
+#[derive(Debug, Clone, Default)]
+pub struct Locations {
+    pub root: PathBuf,
+    pub data: Option<PathBuf>,
+    pub store: Option<PathBuf>,
+}
+
+fn absolute(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() { p.to_path_buf() } else { base.join(p) }
+}
+
+pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
+    let root = loc.root.clone();
+    let spec_path = root.join("pipeline.yaml");
+    let file = "pipeline.yaml".to_owned();
+    let text = std::fs::read_to_string(&spec_path).map_err(|e| SpecError::Pipeline {
+        file: spec_path.display().to_string(),
+        message: format!("cannot read the pipeline: {e}"),
+    })?;
+    let raw = spec::parse(&file, &text)?;
+    let cwd = std::env::current_dir().unwrap_or_else(|_| root.clone());
+    let (data_root, default_store) = match &loc.data {
+        Some(d) => {
+            let d = absolute(&cwd, d);
+            (d.clone(), d.join(".wheelrail"))
+        }
+        None => (absolute(&root, Path::new(&raw.data)), root.clone()),
+    };
+    let store_root = loc.store.as_ref().map(|s| absolute(&cwd, s)).unwrap_or(default_store);
+    let project = Project { root, spec_path, data_root, store_root };
+    let stage_err = |stage: &str, key: &str, message: String| SpecError::Stage {
+        file: file.clone(),
+        line: spec::line_of(&text, stage, Some(key)),
+        stage: stage.to_owned(),
+        key: key.to_owned(),
+        message,
+    };
+
+    let declared: BTreeMap<&str, &spec::RawStage> = raw.stages.0.iter().map(|(n, s)| (n.as_str(), s)).collect();
+    let mut instances: Vec<Instance> = Vec::new();
+    for (name, stage) in &raw.stages.0 {
+        if !spec::is_name(name) {
+            return Err(stage_err(name, name, "stage names use letters, digits, `_` and `-`".into()));
+        }
+        let kind = registry::find(&stage.uses).ok_or_else(|| {
+            let known: Vec<&str> = registry::kinds().iter().map(|k| k.name).collect();
+            stage_err(name, "uses", format!("unknown stage kind `{}`; known kinds: {}", stage.uses, known.join(", ")))
+        })?;
+        if let Some(f) = &stage.foreach {
+            return Err(stage_err(name, "foreach", format!("fan-out over `{f}` is not supported yet")));
+        }
+        let params = (kind.canonical_params)(&stage.params).map_err(|m| stage_err(name, "params", m))?;
+        let mut h = blake3::Hasher::new();
+        canon::value(&mut h, &params);
+        let params_digest = Digest::from_hasher(&h);
+        let mut inputs = Vec::new();
+        for (slot, refs) in &stage.inputs {
+            let decl = kind.inputs.iter().find(|d| d.slot == slot).ok_or_else(|| {
+                let slots: Vec<&str> = kind.inputs.iter().map(|d| d.slot).collect();
+                stage_err(name, slot, format!("`{}` has no input `{slot}`; its inputs: {}", kind.name, slots.join(", ")))
+            })?;
+            if !decl.many && matches!(refs, spec::OneOrMany::Many(_)) {
+                return Err(stage_err(name, slot, format!("input `{slot}` takes one reference, not a list")));
+            }
+            for (index, text_ref) in refs.refs().into_iter().enumerate() {
+                let reference = spec::parse_reference(text_ref).map_err(|m| stage_err(name, slot, m))?;
+                if let Reference::Output { stage: up, output } = &reference {
+                    let upstream = declared
+                        .get(up.as_str())
+                        .ok_or_else(|| stage_err(name, slot, format!("`{text_ref}` names no stage of this pipeline")))?;
+                    let up_kind = registry::find(&upstream.uses);
+                    if let Some(k) = up_kind {
+                        if !k.outputs.iter().any(|o| o.name == output) {
+                            let outs: Vec<&str> = k.outputs.iter().map(|o| o.name).collect();
+                            return Err(stage_err(name, slot, format!("stage `{up}` has no output `{output}`; its outputs: {}", outs.join(", "))));
+                        }
+                    }
+                }
+                inputs.push(Binding { slot: slot.clone(), index, reference });
+            }
+        }
+        for decl in kind.inputs {
+            if !stage.inputs.contains_key(decl.slot) {
+                return Err(stage_err(name, "inputs", format!("input `{}` is missing ({})", decl.slot, decl.doc)));
+            }
+        }
+        let mut upstream: Vec<String> = inputs
+            .iter()
+            .filter_map(|b| match &b.reference {
+                Reference::Output { stage, .. } => Some(stage.clone()),
+                Reference::File(_) => None,
+            })
+            .collect();
+        upstream.sort();
+        upstream.dedup();
+        let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
+            .parse()
+            .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
+        instances.push(Instance { name: name.clone(), kind, params, params_digest, code, inputs, upstream });
+    }
+
+    // DAG and topological order (file order among ready stages)
+    let mut graph: DiGraphMap<usize, ()> = DiGraphMap::new();
+    let index: BTreeMap<&str, usize> = instances.iter().enumerate().map(|(i, s)| (s.name.as_str(), i)).collect();
+    for i in 0..instances.len() {
+        graph.add_node(i);
+        for up in &instances[i].upstream {
+            graph.add_edge(index[up.as_str()], i, ());
+        }
+    }
+    if let Err(cycle) = petgraph::algo::toposort(&graph, None) {
+        let name = &instances[cycle.node_id()].name;
+        return Err(stage_err(name, "inputs", format!("stage `{name}` is part of a cycle of inputs")));
+    }
+    let mut order = Vec::with_capacity(instances.len());
+    let mut placed = vec![false; instances.len()];
+    while order.len() < instances.len() {
+        let next = (0..instances.len())
+            .find(|&i| !placed[i] && instances[i].upstream.iter().all(|u| placed[index[u.as_str()]]))
+            .expect("acyclic graph has a ready stage");
+        placed[next] = true;
+        order.push(next);
+    }
+    let stages = order.into_iter().map(|i| instances[i].clone()).collect();
+    Ok(Pipeline { project, stages })
+}
+
+impl Pipeline {
+    pub fn get(&self, name: &str) -> Option<&Instance> {
+        self.stages.iter().find(|s| s.name == name)
+    }
+
+    /// The named stages and everything upstream of them, in pipeline order.
+    pub fn closure(&self, targets: &[String]) -> Result<Vec<String>, String> {
+        let mut want: Vec<String> = Vec::new();
+        let mut stack: Vec<String> = targets.to_vec();
+        while let Some(name) = stack.pop() {
+            let stage = self.get(&name).ok_or_else(|| {
+                let names: Vec<&str> = self.stages.iter().map(|s| s.name.as_str()).collect();
+                format!("no stage `{name}` in the pipeline; stages: {}", names.join(", "))
+            })?;
+            if !want.contains(&name) {
+                want.push(name.clone());
+                stack.extend(stage.upstream.iter().cloned());
+            }
+        }
+        Ok(self.stages.iter().filter(|s| want.contains(&s.name)).map(|s| s.name.clone()).collect())
+    }
+
+    /// Path of a data file reference.
+    pub fn data_path(&self, relative: &str) -> PathBuf {
+        self.project.data_root.join(relative)
+    }
+}

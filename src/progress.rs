@@ -1,0 +1,119 @@
+//! What a run tells people: on a terminal an overall bar and a spinner line per
+//! running stage (indicatif); otherwise plain lines, one per event, for logs and CI.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::sync::Mutex;
+use std::time::Duration;
+
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+
+use crate::digest::{Digest, StageKey};
+use crate::lock::LockedOutput;
+use crate::run::{Outcome, RunError};
+use crate::state::Reason;
+
+pub struct Progress {
+    bars: Option<Bars>,
+    quiet: bool,
+}
+
+struct Bars {
+    multi: MultiProgress,
+    overall: ProgressBar,
+    running: Mutex<BTreeMap<String, ProgressBar>>,
+}
+
+impl Progress {
+    pub fn new(quiet: bool) -> Progress {
+        let bars = (!quiet && std::io::stdout().is_terminal()).then(|| {
+            let multi = MultiProgress::new();
+            let overall = multi.add(ProgressBar::new(0));
+            overall.set_style(
+                ProgressStyle::with_template("{bar:30.cyan/blue} {pos}/{len} stages {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            Bars { multi, overall, running: Mutex::new(BTreeMap::new()) }
+        });
+        Progress { bars, quiet }
+    }
+
+    fn line(&self, text: String) {
+        if self.quiet {
+            return;
+        }
+        match &self.bars {
+            Some(b) => b.multi.println(text).unwrap_or(()),
+            None => println!("{text}"),
+        }
+    }
+
+    pub fn begin(&self, total: usize) {
+        if let Some(b) = &self.bars {
+            b.overall.set_length(total as u64);
+        }
+    }
+
+    pub fn fresh(&self, stage: &str) {
+        self.line(format!("fresh    {stage}"));
+        if let Some(b) = &self.bars {
+            b.overall.inc(1);
+        }
+    }
+
+    pub fn start(&self, stage: &str, key: &Digest<StageKey>, reasons: &[Reason]) {
+        let why: Vec<String> = reasons.iter().map(|r| r.to_string()).collect();
+        match &self.bars {
+            Some(b) => {
+                let bar = b.multi.insert_before(&b.overall, ProgressBar::new_spinner());
+                bar.set_style(ProgressStyle::with_template("{spinner} {msg} {elapsed}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+                bar.set_message(format!("{stage}@{}", key.short()));
+                bar.enable_steady_tick(Duration::from_millis(120));
+                if let Ok(mut r) = b.running.lock() {
+                    r.insert(stage.to_owned(), bar);
+                }
+                self.line(format!("run      {stage}@{} ({})", key.short(), why.join("; ")));
+            }
+            None => self.line(format!("run      {stage}@{} ({})", key.short(), why.join("; "))),
+        }
+    }
+
+    fn clear(&self, stage: &str) {
+        if let Some(b) = &self.bars {
+            if let Some(bar) = b.running.lock().ok().and_then(|mut r| r.remove(stage)) {
+                bar.finish_and_clear();
+            }
+            b.overall.inc(1);
+        }
+    }
+
+    pub fn finish(&self, stage: &str, wall_s: f64, outputs: &BTreeMap<String, LockedOutput>, summary: &[String]) {
+        self.clear(stage);
+        let outs: Vec<String> = outputs.iter().map(|(n, o)| format!("{n} {} rows", o.rows)).collect();
+        self.line(format!("done     {stage} in {wall_s:.2} s: {}", outs.join(", ")));
+        for l in summary {
+            self.line(format!("         {l}"));
+        }
+    }
+
+    pub fn failed(&self, stage: &str, e: &RunError) {
+        self.clear(stage);
+        self.line(format!("FAILED   {stage}: {e}"));
+    }
+
+    pub fn skipped(&self, stage: &str) {
+        self.clear(stage);
+        self.line(format!("skipped  {stage} (an upstream stage failed)"));
+    }
+
+    pub fn end(&self, o: &Outcome) {
+        if let Some(b) = &self.bars {
+            b.overall.finish_and_clear();
+        }
+        self.line(format!(
+            "{} run, {} fresh, {} failed",
+            o.executed.len(),
+            o.fresh.len(),
+            o.failures.len()
+        ));
+    }
+}

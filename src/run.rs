@@ -1,0 +1,225 @@
+//! `wheelrail run`: executes what is stale, independent stages in parallel, and
+//! records each finished stage in the store and the lock at once, so a run killed at
+//! any moment keeps what it finished. A failed stage never reaches the lock; its
+//! dependants are skipped. A stage that reruns and gives the same bytes leaves its
+//! dependants fresh (their keys hash input contents).
+
+use std::collections::BTreeMap;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use crate::digest::{Content, Digest};
+use crate::lock::{self, LockFile, LockedOutput, LockedStage};
+use crate::pipeline::{Instance, Pipeline};
+use crate::progress::Progress;
+use crate::spec::Reference;
+use crate::state::{self, Current, InputError, Produced};
+use crate::store::{StatCache, Store, StoreError};
+use crate::tabular::{self, TabularError};
+use stages::api::{Inputs, StageError, Table};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error("stage `{stage}` failed: {error}")]
+    Read { stage: String, error: TabularError },
+    #[error("stage `{stage}` failed: {error}")]
+    Stage { stage: String, error: StageError },
+    #[error("stage `{stage}`: could not encode output `{output}`: {message}")]
+    Encode { stage: String, output: String, message: String },
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Lock(#[from] lock::LockError),
+    #[error("{0}")]
+    Usage(String),
+}
+
+pub struct Options {
+    pub targets: Vec<String>,
+    pub jobs: usize,
+    pub wait: bool,
+    /// Rerun every stage even when fresh (used by `audit --reproduce`).
+    pub force: bool,
+}
+
+pub struct Outcome {
+    pub executed: Vec<String>,
+    pub fresh: Vec<String>,
+    pub failures: Vec<RunError>,
+}
+
+struct Executed {
+    outputs: BTreeMap<String, LockedOutput>,
+    summary: Vec<String>,
+    wall_time_s: f64,
+}
+
+pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
+    let store = Store::new(p.project.artifacts());
+    let _guard = store.lock(opts.wait)?;
+    store.clean_tmp();
+    let mut lock_file = lock::read(&p.project.lock_path())?;
+    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let wanted = if opts.targets.is_empty() {
+        p.stages.iter().map(|s| s.name.clone()).collect()
+    } else {
+        p.closure(&opts.targets).map_err(RunError::Usage)?
+    };
+    let order: Vec<&Instance> = p.stages.iter().filter(|s| wanted.contains(&s.name)).collect();
+    // hash every data file first: a missing input fails the run before anything runs
+    for s in &order {
+        state::current(p, s, &Produced::new(), &mut stats)?;
+    }
+
+    let mut produced = Produced::new();
+    let mut outcome = Outcome { executed: Vec::new(), fresh: Vec::new(), failures: Vec::new() };
+    let mut pending: Vec<&Instance> = order.clone();
+    let mut failed: Vec<String> = Vec::new();
+    let mut running = 0usize;
+    progress.begin(order.len());
+    let jobs = opts.jobs.max(1);
+
+    std::thread::scope(|scope| -> Result<(), RunError> {
+        let (job_tx, job_rx) = mpsc::channel::<(Instance, Current)>();
+        let job_rx = std::sync::Arc::new(std::sync::Mutex::new(job_rx));
+        let (done_tx, done_rx) = mpsc::channel::<(Instance, Current, Result<Executed, RunError>)>();
+        for _ in 0..jobs {
+            let rx = job_rx.clone();
+            let tx = done_tx.clone();
+            let store = &store;
+            scope.spawn(move || loop {
+                let job = rx.lock().map(|r| r.recv());
+                let Ok(Ok((inst, cur))) = job else { break };
+                let result = execute(p, &inst, &cur, store);
+                if tx.send((inst, cur, result)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(done_tx);
+        loop {
+            // dispatch everything whose upstream is known
+            let mut k = 0;
+            while k < pending.len() {
+                let s = pending[k];
+                if s.upstream.iter().any(|u| failed.contains(u)) {
+                    failed.push(s.name.clone());
+                    progress.skipped(&s.name);
+                    pending.remove(k);
+                    continue;
+                }
+                if !s.upstream.iter().all(|u| produced.contains_key(u) || !wanted.contains(u)) {
+                    k += 1;
+                    continue;
+                }
+                // an unwanted upstream takes its outputs from the lock
+                for u in s.upstream.iter().filter(|u| !wanted.contains(*u)) {
+                    if let Some(l) = lock_file.stages.get(u) {
+                        produced.insert(u.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    }
+                }
+                let Some(cur) = state::current(p, s, &produced, &mut stats)? else {
+                    return Err(RunError::Usage(format!("stage `{}` needs an upstream that has never run", s.name)));
+                };
+                let reasons = state::reasons(s, Some(&cur), lock_file.stages.get(&s.name), &store, &mut stats);
+                pending.remove(k);
+                if reasons.is_empty() && !opts.force {
+                    let l = &lock_file.stages[&s.name];
+                    for (name, o) in &l.outputs {
+                        store.set_view(&s.name, name, &o.hash)?;
+                    }
+                    produced.insert(s.name.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    outcome.fresh.push(s.name.clone());
+                    progress.fresh(&s.name);
+                    continue;
+                }
+                progress.start(&s.name, &cur.key, &reasons);
+                running += 1;
+                job_tx.send(((*s).clone(), cur)).expect("workers alive");
+            }
+            if running == 0 {
+                break;
+            }
+            let (inst, cur, result) = done_rx.recv().expect("a worker reports");
+            running -= 1;
+            match result {
+                Ok(done) => {
+                    for (name, o) in &done.outputs {
+                        store.set_view(&inst.name, name, &o.hash)?;
+                    }
+                    produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
+                    lock_file.stages.insert(
+                        inst.name.clone(),
+                        LockedStage {
+                            kind: inst.kind.name.to_owned(),
+                            key: cur.key,
+                            code: inst.code,
+                            params: inst.params_digest,
+                            params_value: inst.params.clone(),
+                            inputs: cur.inputs,
+                            outputs: done.outputs,
+                            wall_time_s: (done.wall_time_s * 1000.0).round() / 1000.0,
+                        },
+                    );
+                    lock::write(&p.project.lock_path(), &lock_file)?;
+                    outcome.executed.push(inst.name.clone());
+                }
+                Err(e) => {
+                    progress.failed(&inst.name, &e);
+                    failed.push(inst.name.clone());
+                    outcome.failures.push(e);
+                }
+            }
+        }
+        drop(job_tx);
+        Ok(())
+    })?;
+    // stages no longer in the pipeline leave the lock
+    let names: Vec<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
+    let before = lock_file.stages.len();
+    lock_file.stages.retain(|n, _| names.contains(&n.as_str()));
+    if lock_file.stages.len() != before {
+        lock::write(&p.project.lock_path(), &lock_file)?;
+    }
+    stats.save();
+    progress.end(&outcome);
+    Ok(outcome)
+}
+
+fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<Executed, RunError> {
+    let started = Instant::now();
+    let mut inputs = Inputs::default();
+    for (b, locked) in s.inputs.iter().zip(&cur.inputs) {
+        let label = b.reference.to_string();
+        let frame = match &b.reference {
+            Reference::File(rel) => tabular::read(&p.data_path(rel), &label),
+            Reference::Output { .. } => read_object(store, &locked.hash, &label),
+        }
+        .map_err(|error| RunError::Read { stage: s.name.clone(), error })?;
+        inputs.slots.entry(b.slot.clone()).or_default().push(Table { source: label, frame });
+    }
+    let out = (s.kind.run)(&s.params, &inputs).map_err(|error| RunError::Stage { stage: s.name.clone(), error })?;
+    let mut outputs = BTreeMap::new();
+    for decl in s.kind.outputs {
+        let frame = &out.tables[decl.name];
+        let encode_err = |message: String| RunError::Encode { stage: s.name.clone(), output: decl.name.to_owned(), message };
+        let bytes = stages::table::parquet_bytes(frame).map_err(|e| encode_err(e.to_string()))?;
+        let hash = store.put(&bytes)?;
+        outputs.insert(decl.name.to_owned(), LockedOutput { hash, rows: frame.height() as u64, bytes: bytes.len() as u64 });
+    }
+    Ok(Executed { outputs, summary: out.summary, wall_time_s: started.elapsed().as_secs_f64() })
+}
+
+pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars::prelude::DataFrame, TabularError> {
+    let path = store.object_path(hash);
+    let bytes = std::fs::read(&path).map_err(|e| TabularError::Read { file: format!("{label} ({})", path.display()), message: e.to_string() })?;
+    stages::table::read_parquet(bytes).map_err(|e| TabularError::Parquet { file: label.to_owned(), message: e.to_string() })
+}
+
+/// Convenience for commands that need the lock without running.
+pub fn read_lock(p: &Pipeline) -> Result<LockFile, lock::LockError> {
+    lock::read(&p.project.lock_path())
+}

@@ -1,0 +1,205 @@
+//! `pipeline.yaml`, first stage of loading: serde plus validation that needs no I/O.
+//! Unknown keys, duplicate stage names and malformed references are errors that name
+//! the file, the line and the key.
+//!
+//! ```yaml
+//! data: data                 # data root; `data/...` references are relative to it
+//! experiments: []            # per-experiment entries, for `foreach:` fan-out (later)
+//! stages:
+//!   survey_ingest:           # stage name
+//!     uses: survey_ingest    # stage kind in the registry
+//!     inputs:
+//!       streams: [data/survey/station1.csv, data/survey/station2.csv]
+//!     params: {min_samples: 20}
+//!   station_sync:
+//!     uses: station_sync
+//!     inputs:
+//!       points: survey_ingest.points      # another stage's named output
+//! ```
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use serde::de::{self, MapAccess, Visitor};
+use serde::Deserialize;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    #[error("{file}: {message}")]
+    Yaml { file: String, message: String },
+    #[error("{file}:{line}: stage `{stage}`, key `{key}`: {message}")]
+    Stage { file: String, line: usize, stage: String, key: String, message: String },
+    #[error("{file}: {message}")]
+    Pipeline { file: String, message: String },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSpec {
+    #[serde(default = "default_data")]
+    pub data: String,
+    /// Reserved for per-experiment fan-out; each entry is a mapping with an `id`.
+    #[serde(default)]
+    pub experiments: Vec<serde_yaml_ng::Mapping>,
+    pub stages: StageList,
+}
+
+fn default_data() -> String {
+    "data".into()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStage {
+    pub uses: String,
+    #[serde(default)]
+    pub inputs: BTreeMap<String, OneOrMany>,
+    #[serde(default)]
+    pub params: serde_yaml_ng::Value,
+    /// `experiments` fans the stage out, one instance per entry (not yet supported).
+    #[serde(default)]
+    pub foreach: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum OneOrMany {
+    One(String),
+    Many(Vec<String>),
+}
+
+impl OneOrMany {
+    pub fn refs(&self) -> Vec<&str> {
+        match self {
+            OneOrMany::One(s) => vec![s.as_str()],
+            OneOrMany::Many(v) => v.iter().map(String::as_str).collect(),
+        }
+    }
+}
+
+/// Stages in file order; a name given twice is an error (YAML would keep the last).
+#[derive(Debug)]
+pub struct StageList(pub Vec<(String, RawStage)>);
+
+impl<'de> Deserialize<'de> for StageList {
+    fn deserialize<D: de::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = StageList;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a mapping from stage names to stage definitions")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<StageList, A::Error> {
+                let mut out: Vec<(String, RawStage)> = Vec::new();
+                while let Some(name) = map.next_key::<String>()? {
+                    if out.iter().any(|(n, _)| *n == name) {
+                        return Err(de::Error::custom(format!("duplicate stage name `{name}`")));
+                    }
+                    let stage: RawStage = map.next_value()?;
+                    out.push((name, stage));
+                }
+                Ok(StageList(out))
+            }
+        }
+        d.deserialize_map(V)
+    }
+}
+
+/// A parsed input reference.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Reference {
+    /// `data/<path>`: a file under the data root.
+    File(String),
+    /// `<stage>.<output>`
+    Output { stage: String, output: String },
+}
+
+impl fmt::Display for Reference {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Reference::File(p) => write!(f, "data/{p}"),
+            Reference::Output { stage, output } => write!(f, "{stage}.{output}"),
+        }
+    }
+}
+
+pub fn parse_reference(text: &str) -> Result<Reference, String> {
+    if let Some(path) = text.strip_prefix("data/") {
+        if path.is_empty() || path.split('/').any(|c| c == ".." || c.is_empty()) {
+            return Err(format!("`{text}`: a data path must stay inside the data root"));
+        }
+        return Ok(Reference::File(path.to_owned()));
+    }
+    match text.split_once('.') {
+        Some((stage, output)) if is_name(stage) && is_name(output) => {
+            Ok(Reference::Output { stage: stage.to_owned(), output: output.to_owned() })
+        }
+        _ => Err(format!(
+            "`{text}` is neither a data file (`data/<path>`) nor a stage output (`<stage>.<output>`)"
+        )),
+    }
+}
+
+pub fn is_name(s: &str) -> bool {
+    !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '@')
+}
+
+pub fn parse(file: &str, text: &str) -> Result<RawSpec, SpecError> {
+    if text.trim().is_empty() {
+        return Err(SpecError::Yaml { file: file.into(), message: "empty file: a pipeline needs `stages:`".into() });
+    }
+    serde_yaml_ng::from_str(text).map_err(|e| SpecError::Yaml { file: file.into(), message: e.to_string() })
+}
+
+/// 1-based line of `key:` inside the block of stage `stage` (or of the stage itself),
+/// for error messages about a parsed spec.
+pub fn line_of(text: &str, stage: &str, key: Option<&str>) -> usize {
+    let lines: Vec<&str> = text.lines().collect();
+    let indent = |l: &str| l.len() - l.trim_start().len();
+    let is_key = |l: &str, k: &str| {
+        let t = l.trim_start();
+        t.strip_prefix(k).is_some_and(|r| r.trim_start().starts_with(':'))
+    };
+    let Some(start) = lines.iter().position(|l| is_key(l, stage) && indent(l) > 0) else { return 1 };
+    let Some(key) = key else { return start + 1 };
+    let base = indent(lines[start]);
+    for (i, l) in lines.iter().enumerate().skip(start + 1) {
+        if l.trim().is_empty() || l.trim_start().starts_with('#') {
+            continue;
+        }
+        if indent(l) <= base {
+            break;
+        }
+        if is_key(l, key) || l.contains(key) {
+            return i + 1;
+        }
+    }
+    start + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn references_parse_and_refuse_escapes() {
+        assert_eq!(parse_reference("data/survey/a.csv"), Ok(Reference::File("survey/a.csv".into())));
+        assert_eq!(
+            parse_reference("survey_ingest.points"),
+            Ok(Reference::Output { stage: "survey_ingest".into(), output: "points".into() })
+        );
+        assert!(parse_reference("data/../etc/passwd").is_err());
+        assert!(parse_reference("survey.csv/x").is_err());
+    }
+
+    #[test]
+    fn duplicate_and_unknown_keys_are_errors_with_a_line() {
+        let dup = "stages:\n  a:\n    uses: x\n  a:\n    uses: y\n";
+        let e = parse("p.yaml", dup).unwrap_err().to_string();
+        assert!(e.contains("duplicate stage name `a`") && e.contains("line"), "{e}");
+        let unknown = "stages:\n  a:\n    uses: x\n    param: {}\n";
+        let e = parse("p.yaml", unknown).unwrap_err().to_string();
+        assert!(e.contains("unknown field `param`") && e.contains("line 4"), "{e}");
+        assert_eq!(line_of(unknown, "a", Some("uses")), 3);
+    }
+}

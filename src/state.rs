@@ -1,0 +1,198 @@
+//! Whether each stage is fresh, and if not, which part of its key changed. Shared by
+//! `run` (what to execute), `status` and `explain`.
+
+use std::collections::BTreeMap;
+
+use crate::digest::{Content, Digest, StageKey};
+use crate::key::KeyParts;
+use crate::lock::{LockFile, LockedInput, LockedOutput, LockedStage};
+use crate::pipeline::{Instance, Pipeline};
+use crate::spec::Reference;
+use crate::store::{StatCache, Store};
+use crate::tabular::TabularError;
+
+/// Why a stage must run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reason {
+    NeverRun,
+    Kind { old: String },
+    Code,
+    Params { changed: Vec<String> },
+    Input { slot: String, source: String, change: InputChange },
+    InputsRewired,
+    OutputMissing(String),
+    OutputCorrupt(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum InputChange {
+    Bytes,
+    New,
+}
+
+impl std::fmt::Display for Reason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Reason::NeverRun => write!(f, "never run"),
+            Reason::Kind { old } => write!(f, "stage kind changed (was {old})"),
+            Reason::Code => write!(f, "code changed"),
+            Reason::Params { changed } => write!(f, "params changed: {}", changed.join(", ")),
+            Reason::Input { slot, source, change: InputChange::Bytes } => write!(f, "input `{slot}` changed: {source}"),
+            Reason::Input { slot, source, change: InputChange::New } => write!(f, "input `{slot}` is new: {source}"),
+            Reason::InputsRewired => write!(f, "inputs rewired"),
+            Reason::OutputMissing(o) => write!(f, "output `{o}` missing from the store"),
+            Reason::OutputCorrupt(o) => write!(f, "output `{o}` corrupt in the store (bytes do not match the lock)"),
+        }
+    }
+}
+
+/// The key parts of a stage as they are now.
+pub struct Current {
+    pub key: Digest<StageKey>,
+    pub inputs: Vec<LockedInput>,
+}
+
+/// Hashes of outputs already known: from the lock for fresh stages, from the run
+/// for executed ones.
+pub type Produced = BTreeMap<String, BTreeMap<String, Digest<Content>>>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    #[error("stage `{stage}`, input `{slot}`: {error}")]
+    File { stage: String, slot: String, error: TabularError },
+}
+
+pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut StatCache) -> Result<Option<Current>, InputError> {
+    let mut inputs = Vec::with_capacity(s.inputs.len());
+    for b in &s.inputs {
+        let hash = match &b.reference {
+            Reference::File(rel) => {
+                let path = p.data_path(rel);
+                let label = b.reference.to_string();
+                match stats.hash_file(&path) {
+                    Ok((h, _)) => h,
+                    Err(e) => {
+                        let error = if e.kind() == std::io::ErrorKind::NotFound {
+                            TabularError::Missing { file: format!("{label} ({})", path.display()) }
+                        } else {
+                            TabularError::Read { file: label, message: e.to_string() }
+                        };
+                        return Err(InputError::File { stage: s.name.clone(), slot: b.slot.clone(), error });
+                    }
+                }
+            }
+            Reference::Output { stage, output } => match produced.get(stage).and_then(|o| o.get(output)) {
+                Some(h) => *h,
+                None => return Ok(None),
+            },
+        };
+        inputs.push(LockedInput { slot: b.slot.clone(), source: b.reference.to_string(), hash });
+    }
+    let parts = KeyParts {
+        kind: s.kind.name,
+        code: s.code,
+        params: s.params_digest,
+        inputs: inputs.iter().zip(&s.inputs).map(|(i, b)| (b.slot.as_str(), b.index, i.hash)).collect(),
+    };
+    Ok(Some(Current { key: parts.key(), inputs }))
+}
+
+/// Reasons a stage with current parts `now` differs from its lock entry (empty when
+/// fresh). Outputs are checked against the store through the stat cache.
+pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>, store: &Store, stats: &mut StatCache) -> Vec<Reason> {
+    let Some(l) = locked else { return vec![Reason::NeverRun] };
+    let mut out = Vec::new();
+    if l.kind != s.kind.name {
+        out.push(Reason::Kind { old: l.kind.clone() });
+    }
+    if l.code != s.code {
+        out.push(Reason::Code);
+    }
+    if l.params != s.params_digest {
+        out.push(Reason::Params { changed: changed_params(&l.params_value, &s.params) });
+    }
+    if let Some(now) = now {
+        if now.inputs.len() != l.inputs.len()
+            || now.inputs.iter().zip(&l.inputs).any(|(a, b)| a.slot != b.slot || a.source != b.source)
+        {
+            out.push(Reason::InputsRewired);
+        } else {
+            for (a, b) in now.inputs.iter().zip(&l.inputs) {
+                if a.hash != b.hash {
+                    out.push(Reason::Input { slot: a.slot.clone(), source: a.source.clone(), change: InputChange::Bytes });
+                }
+            }
+        }
+        if out.is_empty() && now.key != l.key {
+            out.push(Reason::InputsRewired);
+        }
+    }
+    for decl in s.kind.outputs {
+        match l.outputs.get(decl.name) {
+            None => out.push(Reason::OutputMissing(decl.name.to_owned())),
+            Some(o) => match output_state(store, stats, o) {
+                OutputState::Intact => {}
+                OutputState::Missing => out.push(Reason::OutputMissing(decl.name.to_owned())),
+                OutputState::Corrupt => out.push(Reason::OutputCorrupt(decl.name.to_owned())),
+            },
+        }
+    }
+    out
+}
+
+pub enum OutputState {
+    Intact,
+    Missing,
+    Corrupt,
+}
+
+pub fn output_state(store: &Store, stats: &mut StatCache, o: &LockedOutput) -> OutputState {
+    match stats.hash_file(&store.object_path(&o.hash)) {
+        Ok((h, _)) if h == o.hash => OutputState::Intact,
+        Ok(_) => OutputState::Corrupt,
+        Err(_) => OutputState::Missing,
+    }
+}
+
+fn changed_params(old: &serde_yaml_ng::Value, new: &serde_yaml_ng::Value) -> Vec<String> {
+    let (Some(o), Some(n)) = (old.as_mapping(), new.as_mapping()) else { return vec!["(all)".into()] };
+    let key = |k: &serde_yaml_ng::Value| k.as_str().unwrap_or("?").to_owned();
+    let mut changed: Vec<String> = n
+        .iter()
+        .filter(|(k, v)| o.get(*k) != Some(*v))
+        .map(|(k, v)| {
+            let was = o.get(k).map(|x| serde_yaml_ng::to_string(x).unwrap_or_default().trim().to_owned()).unwrap_or_else(|| "unset".into());
+            let now = serde_yaml_ng::to_string(v).unwrap_or_default().trim().to_owned();
+            format!("{} {was} -> {now}", key(k))
+        })
+        .collect();
+    changed.extend(o.iter().filter(|(k, _)| !n.contains_key(*k)).map(|(k, _)| format!("{} removed", key(k))));
+    changed
+}
+
+/// Freshness of every stage of the pipeline, in pipeline order, for `status`.
+pub struct Report {
+    pub name: String,
+    pub reasons: Vec<Reason>,
+    /// Upstream stages that are not fresh (their outputs may change).
+    pub stale_upstream: Vec<String>,
+}
+
+pub fn evaluate(p: &Pipeline, lock: &LockFile, store: &Store, stats: &mut StatCache) -> Result<Vec<Report>, InputError> {
+    let mut produced = Produced::new();
+    let mut fresh: BTreeMap<String, bool> = BTreeMap::new();
+    let mut out = Vec::new();
+    for s in &p.stages {
+        let locked = lock.stages.get(&s.name);
+        let stale_upstream: Vec<String> = s.upstream.iter().filter(|u| !fresh.get(*u).copied().unwrap_or(false)).cloned().collect();
+        let now = current(p, s, &produced, stats)?;
+        let reasons = reasons(s, now.as_ref(), locked, store, stats);
+        let is_fresh = reasons.is_empty() && stale_upstream.is_empty();
+        if let (true, Some(l)) = (is_fresh, locked) {
+            produced.insert(s.name.clone(), l.outputs.iter().map(|(k, o)| (k.clone(), o.hash)).collect());
+        }
+        fresh.insert(s.name.clone(), is_fresh);
+        out.push(Report { name: s.name.clone(), reasons, stale_upstream });
+    }
+    Ok(out)
+}

@@ -1,0 +1,198 @@
+//! The artifact store: content-addressed objects (`objects/<hex>.parquet`), readable
+//! views (`<stage>/<output>.parquet`, symlinks to the current object), a temp area,
+//! the store lock that admits one run at a time, and a stat cache that lets an
+//! up-to-date run trust a recorded hash while a file's size and mtime are unchanged.
+//!
+//! Every write goes through a temp file, fsync and rename, then an fsync of the
+//! directory: a crash at any point leaves the old state or the new, never a torn file.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use crate::digest::{Content, Digest};
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("another wheelrail run holds the store lock {0}; wait for it to finish, or pass --wait")]
+    Busy(String),
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io { path: path.display().to_string(), source }
+}
+
+/// Writes `bytes` to `path` atomically (temp in the same directory, fsync, rename,
+/// fsync of the directory).
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    fs::create_dir_all(dir)?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    fs::rename(&tmp, path)?;
+    sync_dir(dir)
+}
+
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    File::open(dir)?.sync_all()
+}
+
+pub struct Store {
+    root: PathBuf,
+}
+
+/// Held for the length of a run; released on drop (and by the OS if the process dies).
+pub struct StoreLock {
+    _file: File,
+}
+
+impl Store {
+    pub fn new(root: PathBuf) -> Store {
+        Store { root }
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn lock(&self, wait: bool) -> Result<StoreLock, StoreError> {
+        fs::create_dir_all(&self.root).map_err(io(&self.root))?;
+        let path = self.root.join(".lock");
+        let file = File::options().create(true).truncate(false).write(true).open(&path).map_err(io(&path))?;
+        if wait {
+            file.lock().map_err(io(&path))?;
+        } else {
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(fs::TryLockError::WouldBlock) => return Err(StoreError::Busy(path.display().to_string())),
+                Err(fs::TryLockError::Error(e)) => return Err(io(&path)(e)),
+            }
+        }
+        Ok(StoreLock { _file: file })
+    }
+
+    /// Removes temp files a killed run left behind. Call with the lock held.
+    pub fn clean_tmp(&self) {
+        for dir in [self.root.join("objects"), self.root.clone()] {
+            if let Ok(entries) = fs::read_dir(&dir) {
+                for e in entries.flatten() {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    if n.starts_with('.') && n.ends_with(".tmp") {
+                        let _ = fs::remove_file(e.path());
+                    }
+                }
+            }
+        }
+    }
+
+    pub fn object_path(&self, hash: &Digest<Content>) -> PathBuf {
+        self.root.join("objects").join(format!("{}.parquet", hash.hex()))
+    }
+
+    pub fn view_path(&self, stage: &str, output: &str) -> PathBuf {
+        self.root.join(stage).join(format!("{output}.parquet"))
+    }
+
+    /// Stores bytes under their hash; an intact existing object is kept as it is.
+    pub fn put(&self, bytes: &[u8]) -> Result<Digest<Content>, StoreError> {
+        let hash = Digest::of_bytes(bytes);
+        let path = self.object_path(&hash);
+        let intact = fs::read(&path).is_ok_and(|b| Digest::<Content>::of_bytes(&b) == hash);
+        if !intact {
+            atomic_write(&path, bytes).map_err(io(&path))?;
+        }
+        Ok(hash)
+    }
+
+    /// Points the view of (stage, output) at an object, atomically.
+    pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>) -> Result<(), StoreError> {
+        let view = self.view_path(stage, output);
+        let target = PathBuf::from("..").join("objects").join(format!("{}.parquet", hash.hex()));
+        if fs::read_link(&view).is_ok_and(|t| t == target) {
+            return Ok(());
+        }
+        let dir = view.parent().expect("view has a parent");
+        fs::create_dir_all(dir).map_err(io(dir))?;
+        let tmp = dir.join(format!(".{output}.{}.tmp", std::process::id()));
+        let _ = fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(&target, &tmp).map_err(io(&tmp))?;
+        fs::rename(&tmp, &view).map_err(io(&view))?;
+        sync_dir(dir).map_err(io(dir))
+    }
+
+    /// The object a view points at, if it is a view.
+    pub fn view_target(&self, stage: &str, output: &str) -> Option<String> {
+        let t = fs::read_link(self.view_path(stage, output)).ok()?;
+        t.file_stem().map(|s| s.to_string_lossy().into_owned())
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+struct StatEntry {
+    size: u64,
+    mtime_ns: u128,
+    hash: Digest<Content>,
+}
+
+/// Remembers the hash of a file with its size and mtime. An entry is only made for
+/// files whose mtime is a few seconds old, so that a write in the same clock tick as
+/// the hashing cannot hide behind an unchanged mtime.
+#[derive(Debug, Default)]
+pub struct StatCache {
+    path: PathBuf,
+    entries: BTreeMap<String, StatEntry>,
+    dirty: bool,
+}
+
+const RACY_WINDOW: Duration = Duration::from_secs(3);
+
+impl StatCache {
+    pub fn load(path: PathBuf) -> StatCache {
+        let entries = fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+        StatCache { path, entries, dirty: false }
+    }
+
+    pub fn save(&mut self) {
+        if self.dirty {
+            if let Ok(bytes) = serde_json::to_vec(&self.entries) {
+                // a lost cache only costs a rehash
+                let _ = atomic_write(&self.path, &bytes);
+            }
+            self.dirty = false;
+        }
+    }
+
+    /// Hash of a file, from the cache when size and mtime match.
+    pub fn hash_file(&mut self, path: &Path) -> std::io::Result<(Digest<Content>, u64)> {
+        let meta = fs::metadata(path)?;
+        let mtime = meta.modified()?;
+        let mtime_ns = mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let key = path.display().to_string();
+        if let Some(e) = self.entries.get(&key) {
+            if e.size == meta.len() && e.mtime_ns == mtime_ns {
+                return Ok((e.hash, e.size));
+            }
+        }
+        let bytes = fs::read(path)?;
+        let hash = Digest::of_bytes(&bytes);
+        let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
+        if old_enough {
+            self.entries.insert(key, StatEntry { size: bytes.len() as u64, mtime_ns, hash });
+            self.dirty = true;
+        } else if self.entries.remove(&key).is_some() {
+            self.dirty = true;
+        }
+        Ok((hash, bytes.len() as u64))
+    }
+}

@@ -1,0 +1,218 @@
+//! Compares the pipeline's artifacts with the twin's truth wherever truth exists:
+//! per quantity the error, the tolerance, pass or fail. Artifacts are looked up by
+//! stage kind and output name, so the check does not depend on how a
+//! `pipeline.yaml` names its stages.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use polars::prelude::DataFrame;
+use serde::Serialize;
+
+use stages::api::{StageError, Table};
+use stages::table::{bool_column, f64_column, i64_column, str_column};
+
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Bound {
+    AtMost,
+    AtLeast,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Check {
+    pub quantity: String,
+    pub value: f64,
+    pub bound: Bound,
+    pub tolerance: f64,
+    pub unit: &'static str,
+    pub pass: bool,
+}
+
+impl Check {
+    fn new(quantity: impl Into<String>, value: f64, bound: Bound, tolerance: f64, unit: &'static str) -> Check {
+        let pass = match bound {
+            Bound::AtMost => value <= tolerance,
+            Bound::AtLeast => value >= tolerance,
+        };
+        Check { quantity: quantity.into(), value, bound, tolerance, unit, pass }
+    }
+}
+
+/// Finds an artifact by (stage kind, output name); None when the stage has not run.
+pub type Lookup<'a> = dyn Fn(&str, &str) -> Option<Table> + 'a;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ValidateError {
+    #[error("truth file {0}: {1}")]
+    Truth(String, String),
+    #[error(transparent)]
+    Table(#[from] StageError),
+}
+
+fn truth_table(dir: &Path, name: &str) -> Result<Option<Table>, ValidateError> {
+    let path = dir.join(name);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+    let frame: DataFrame = stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+    Ok(Some(Table { source: path.display().to_string(), frame }))
+}
+
+/// Every check for which both the artifact and the truth exist.
+pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, ValidateError> {
+    let mut checks = Vec::new();
+    if let (Some(art), Some(truth)) = (lookup("station_sync", "transforms"), truth_table(truth_dir, "station_transforms.parquet")?) {
+        transforms(&art, &truth, &mut checks)?;
+    }
+    let stops = truth_table(truth_dir, "survey_stops.parquet")?;
+    if let (Some(points), Some(stops)) = (lookup("survey_ingest", "points"), stops.as_ref()) {
+        let matched = match_points(&points, stops)?;
+        recovery(&matched, stops, &mut checks)?;
+        if let (Some(samples), Some(labels)) = (lookup("survey_ingest", "samples"), truth_table(truth_dir, "survey_samples.parquet")?) {
+            fault_samples(&samples, &labels, &mut checks)?;
+        }
+        if let Some(centre) = lookup("station_sync", "centre_line") {
+            centre_line(&centre, &matched, stops, &mut checks)?;
+        }
+    }
+    Ok(checks)
+}
+
+fn transforms(art: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    type Key = (i64, i64, String);
+    let read = |t: &Table| -> Result<BTreeMap<Key, [f64; 7]>, StageError> {
+        let from = i64_column(t, "from_station")?;
+        let to = i64_column(t, "to_station")?;
+        let kind = str_column(t, "kind")?;
+        let cols: Vec<Vec<f64>> = ["tx_m", "ty_m", "tz_m", "yaw_deg", "roll_deg", "pitch_deg"]
+            .iter()
+            .map(|c| f64_column(t, c))
+            .collect::<Result<_, _>>()?;
+        let rms = f64_column(t, "residual_rms_mm").unwrap_or_else(|_| vec![f64::NAN; from.len()]);
+        Ok((0..from.len())
+            .map(|i| ((from[i], to[i], kind[i].clone()), [cols[0][i], cols[1][i], cols[2][i], cols[3][i], cols[4][i], cols[5][i], rms[i]]))
+            .collect())
+    };
+    let a = read(art)?;
+    let t = read(truth)?;
+    for ((from, to, kind), tv) in &t {
+        if from == to || kind == "global" {
+            continue;
+        }
+        let Some(av) = a.get(&(*from, *to, kind.clone())) else {
+            checks.push(Check::new(format!("transform F{from}->F{to} ({kind}) present"), 0.0, Bound::AtLeast, 1.0, "count"));
+            continue;
+        };
+        let dt = ((av[0] - tv[0]).powi(2) + (av[1] - tv[1]).powi(2) + (av[2] - tv[2]).powi(2)).sqrt() * 1e3;
+        checks.push(Check::new(format!("F{from}->F{to} ({kind}) translation error"), dt, Bound::AtMost, 1.0, "mm"));
+        let wrap = |d: f64| (d + 180.0).rem_euclid(360.0) - 180.0;
+        let da = (3..6).map(|k| wrap(av[k] - tv[k]).abs()).fold(0.0, f64::max);
+        checks.push(Check::new(format!("F{from}->F{to} ({kind}) largest Euler angle error"), da, Bound::AtMost, 0.01, "deg"));
+        if kind == "pair" {
+            checks.push(Check::new(format!("F{from}->F{to} sync residual RMS"), av[6], Bound::AtMost, 0.6, "mm"));
+        }
+    }
+    Ok(())
+}
+
+/// For every plateau in `points`: the true stop whose still period contains it.
+struct Matched {
+    /// (station, step_index) -> (truth row, kept)
+    by_step: BTreeMap<(i64, i64), (Option<usize>, bool)>,
+}
+
+fn match_points(points: &Table, stops: &Table) -> Result<Matched, ValidateError> {
+    let st = i64_column(points, "station_id")?;
+    let step = i64_column(points, "step_index")?;
+    let t0 = f64_column(points, "t_start_s")?;
+    let t1 = f64_column(points, "t_end_s")?;
+    let kept = bool_column(points, "kept")?;
+    let ts = i64_column(stops, "station_id")?;
+    let ta = f64_column(stops, "t_arrive_s")?;
+    let tl = f64_column(stops, "t_leave_s")?;
+    let mut by_station: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+    for (row, s) in ts.iter().enumerate() {
+        by_station.entry(*s).or_default().push(row);
+    }
+    let mut by_step = BTreeMap::new();
+    for i in 0..st.len() {
+        let truth = by_station.get(&st[i]).and_then(|rows| {
+            rows.iter().copied().find(|&r| ta[r] <= t0[i] + 1e-9 && t1[i] <= tl[r] + 1e-9)
+        });
+        by_step.insert((st[i], step[i]), (truth, kept[i]));
+    }
+    Ok(Matched { by_step })
+}
+
+fn recovery(m: &Matched, stops: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    let valid = bool_column(stops, "valid")?;
+    let n_valid = valid.iter().filter(|v| **v).count();
+    let mut recovered = vec![false; valid.len()];
+    let mut invalid_kept = 0usize;
+    let mut unmatched_kept = 0usize;
+    for (truth, kept) in m.by_step.values() {
+        match (truth, kept) {
+            (Some(r), true) if valid[*r] => recovered[*r] = true,
+            (Some(_), true) => invalid_kept += 1,
+            (None, true) => unmatched_kept += 1,
+            (_, false) => {}
+        }
+    }
+    let n_rec = recovered.iter().filter(|v| **v).count();
+    checks.push(Check::new("true stops recovered", 100.0 * n_rec as f64 / n_valid.max(1) as f64, Bound::AtLeast, 99.0, "%"));
+    checks.push(Check::new("kept points of stops left before the reading settled", invalid_kept as f64, Bound::AtMost, 0.0, "count"));
+    checks.push(Check::new("kept points spanning more than one true stop", unmatched_kept as f64, Bound::AtMost, 0.0, "count"));
+    Ok(())
+}
+
+fn fault_samples(samples: &Table, labels: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    let st = i64_column(samples, "station_id")?;
+    let row = i64_column(samples, "sample")?;
+    let role = str_column(samples, "role")?;
+    let lst = i64_column(labels, "station_id")?;
+    let lrow = i64_column(labels, "sample")?;
+    let label = str_column(labels, "label")?;
+    let truth: BTreeMap<(i64, i64), &str> = (0..lst.len()).map(|i| ((lst[i], lrow[i]), label[i].as_str())).collect();
+    let faults = (0..st.len())
+        .filter(|&i| role[i] == "used" && truth.get(&(st[i], row[i])).is_none_or(|l| *l != "still"))
+        .count();
+    checks.push(Check::new("fault samples inside kept points", faults as f64, Bound::AtMost, 0.0, "count"));
+    Ok(())
+}
+
+fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    let st = i64_column(centre, "station_id")?;
+    let step = i64_column(centre, "step_index")?;
+    let x = f64_column(centre, "x_m")?;
+    let y = f64_column(centre, "y_m")?;
+    let z = f64_column(centre, "z_m")?;
+    let s_true = f64_column(stops, "s_m")?;
+    let tx = f64_column(stops, "x_f1_m")?;
+    let ty = f64_column(stops, "y_f1_m")?;
+    let tz = f64_column(stops, "z_f1_m")?;
+    let mut sum_sq = 0.0;
+    let mut n = 0usize;
+    let mut max_mm: f64 = 0.0;
+    let mut previous_s: Option<f64> = None;
+    let mut out_of_order = 0usize;
+    for i in 0..st.len() {
+        let Some((Some(r), _)) = m.by_step.get(&(st[i], step[i])) else { continue };
+        let e = ((x[i] - tx[*r]).powi(2) + (y[i] - ty[*r]).powi(2) + (z[i] - tz[*r]).powi(2)).sqrt() * 1e3;
+        sum_sq += e * e;
+        max_mm = max_mm.max(e);
+        n += 1;
+        // a stop measured from two set-ups and kept twice shows as a step back or a
+        // step much shorter than the 50 mm pitch
+        if previous_s.is_some_and(|p| s_true[*r] - p < 0.025) {
+            out_of_order += 1;
+        }
+        previous_s = Some(s_true[*r]);
+    }
+    checks.push(Check::new("centre-line points matched to a true stop", 100.0 * n as f64 / st.len().max(1) as f64, Bound::AtLeast, 100.0, "%"));
+    checks.push(Check::new("centre-line point error RMS (F1)", (sum_sq / n.max(1) as f64).sqrt(), Bound::AtMost, 0.5, "mm"));
+    checks.push(Check::new("centre-line point error max (F1)", max_mm, Bound::AtMost, 2.0, "mm"));
+    checks.push(Check::new("centre-line points doubled or out of order", out_of_order as f64, Bound::AtMost, 0.0, "count"));
+    Ok(())
+}
