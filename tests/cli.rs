@@ -1,0 +1,467 @@
+//! End-to-end tests of the `wheelrail` binary, each in a fresh scratch copy of the
+//! project (pipeline.yaml and the bundled campaign). Named after what they guard.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, SystemTime};
+
+use serde_yaml_ng::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_wheelrail");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+struct Scratch {
+    dir: PathBuf,
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let name = e.file_name();
+        if name.to_string_lossy().starts_with('.') {
+            continue;
+        }
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(&name));
+        } else {
+            std::fs::copy(&p, to.join(&name)).unwrap();
+        }
+    }
+}
+
+impl Scratch {
+    fn new(name: &str) -> Scratch {
+        let dir = std::env::temp_dir().join(format!("wheelrail-test-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::copy(Path::new(ROOT).join("pipeline.yaml"), dir.join("pipeline.yaml")).unwrap();
+        copy_dir(&Path::new(ROOT).join("data"), &dir.join("data"));
+        Scratch { dir }
+    }
+
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(BIN);
+        c.arg("-C").arg(&self.dir).args(args).env_remove("WHEELRAIL_DATA").env_remove("WHEELRAIL_STORE");
+        c
+    }
+
+    fn run(&self, args: &[&str]) -> Output {
+        self.cmd(args).output().unwrap()
+    }
+
+    fn ok(&self, args: &[&str]) -> String {
+        let out = self.run(args);
+        assert!(out.status.success(), "wheelrail {args:?} failed:\n{}\n{}", text(&out.stdout), text(&out.stderr));
+        text(&out.stdout)
+    }
+
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.join(rel)
+    }
+
+    fn read(&self, rel: &str) -> String {
+        std::fs::read_to_string(self.path(rel)).unwrap()
+    }
+
+    fn write(&self, rel: &str, text: &str) {
+        std::fs::write(self.path(rel), text).unwrap();
+    }
+
+    fn lock(&self) -> Value {
+        serde_yaml_ng::from_str(&self.read("pipeline.lock")).unwrap()
+    }
+
+    /// Output hashes recorded in the lock, as "stage.output hash" lines.
+    fn output_hashes(&self) -> Vec<String> {
+        let lock = self.lock();
+        let mut out = Vec::new();
+        for (stage, entry) in lock["stages"].as_mapping().unwrap() {
+            for (name, o) in entry["outputs"].as_mapping().unwrap() {
+                out.push(format!("{}.{} {}", stage.as_str().unwrap(), name.as_str().unwrap(), o["hash"].as_str().unwrap()));
+            }
+        }
+        out.sort();
+        out
+    }
+
+    fn key_of(&self, stage: &str) -> String {
+        self.lock()["stages"][stage]["key"].as_str().unwrap().to_owned()
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn ran(stdout: &str) -> Vec<String> {
+    stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("done     "))
+        .map(|l| l.split_whitespace().next().unwrap().to_owned())
+        .collect()
+}
+
+#[test]
+fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
+    let p = Scratch::new("cold");
+    let out = p.ok(&["run"]);
+    assert_eq!(ran(&out), ["survey_ingest", "station_sync"]);
+    for view in ["survey_ingest/points", "survey_ingest/samples", "station_sync/transforms", "station_sync/residuals", "station_sync/centre_line"] {
+        let path = p.path(&format!("artifacts/{view}.parquet"));
+        assert!(std::fs::metadata(&path).unwrap().len() > 0, "{view}");
+    }
+    assert_eq!(p.output_hashes().len(), 5);
+    let out = p.ok(&["run"]);
+    assert!(ran(&out).is_empty(), "{out}");
+    assert!(out.contains("0 run, 2 fresh"), "{out}");
+    assert!(p.run(&["status"]).status.success());
+}
+
+#[test]
+fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_it() {
+    let p = Scratch::new("param");
+    p.ok(&["run"]);
+    let ingest_key = p.key_of("survey_ingest");
+    p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("duplicate_distance_mm: 20.0", "duplicate_distance_mm: 15.0"));
+    let status = p.run(&["status"]);
+    assert_eq!(status.status.code(), Some(1));
+    let s = text(&status.stdout);
+    assert!(s.contains("fresh    survey_ingest"), "{s}");
+    assert!(s.contains("stale    station_sync: params changed: duplicate_distance_mm 20.0 -> 15.0"), "{s}");
+    let e = p.ok(&["explain", "station_sync"]);
+    assert!(e.contains("* params") && e.contains("duplicate_distance_mm 20.0 -> 15.0"), "{e}");
+    let out = p.ok(&["run"]);
+    assert_eq!(ran(&out), ["station_sync"]);
+    assert_eq!(p.key_of("survey_ingest"), ingest_key);
+}
+
+#[test]
+fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependants() {
+    let p = Scratch::new("touch");
+    p.ok(&["run"]);
+    let file = std::fs::File::options().write(true).open(p.path("data/survey/sync_P.csv")).unwrap();
+    file.set_modified(SystemTime::now() - Duration::from_secs(3600)).unwrap();
+    drop(file);
+    assert!(ran(&p.ok(&["run"])).is_empty());
+
+    let csv = p.read("data/survey/sync_P.csv");
+    // move one sync reading by 0.1 mm: same shape, other bytes
+    let changed = csv.replacen("P1,Pbar1,1,", "P1,Pbar1,1,0.0001+", 0);
+    let mut lines: Vec<String> = changed.lines().map(str::to_owned).collect();
+    let fields: Vec<&str> = lines[1].split(',').collect();
+    let x: f64 = fields[3].parse::<f64>().unwrap() + 0.0001;
+    lines[1] = format!("{},{},{},{x:.5},{},{}", fields[0], fields[1], fields[2], fields[4], fields[5]);
+    p.write("data/survey/sync_P.csv", &(lines.join("\n") + "\n"));
+    let s = text(&p.run(&["status"]).stdout);
+    assert!(s.contains("stale    station_sync: input `sync` changed: data/survey/sync_P.csv"), "{s}");
+    let e = p.ok(&["explain", "station_sync"]);
+    assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
+    assert_eq!(ran(&p.ok(&["run"])), ["station_sync"]);
+
+    // a stream change reruns both, in order
+    let station = p.read("data/survey/station2.csv");
+    let mut lines: Vec<&str> = station.lines().collect();
+    lines.pop();
+    p.write("data/survey/station2.csv", &(lines.join("\n") + "\n"));
+    assert_eq!(ran(&p.ok(&["run"])), ["survey_ingest", "station_sync"]);
+}
+
+#[test]
+fn a_flipped_byte_fails_audit_naming_the_artifact_and_the_next_run_restores_it() {
+    let p = Scratch::new("flip");
+    p.ok(&["run"]);
+    assert!(p.ok(&["audit"]).contains("audit passed"));
+    let view = p.path("artifacts/station_sync/centre_line.parquet");
+    let mut bytes = std::fs::read(&view).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    std::fs::write(&view, &bytes).unwrap();
+    let audit = p.run(&["audit"]);
+    assert_eq!(audit.status.code(), Some(1));
+    let a = text(&audit.stdout);
+    assert!(a.contains("FAIL  station_sync.centre_line") && a.contains("corrupt"), "{a}");
+    let out = p.ok(&["run"]);
+    assert_eq!(ran(&out), ["station_sync"], "{out}");
+    assert!(p.ok(&["audit"]).contains("audit passed"));
+}
+
+#[test]
+fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
+    let p = Scratch::new("kill");
+    // deterministic pseudo-random kill times over the length of a cold run
+    let mut x: u64 = 0x2545F4914F6CDD1D;
+    for trial in 0..24 {
+        if trial % 3 == 0 {
+            let _ = std::fs::remove_dir_all(p.path("artifacts"));
+            let _ = std::fs::remove_file(p.path("pipeline.lock"));
+        }
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let delay = Duration::from_millis(x % 260);
+        let mut child = p.cmd(&["run", "-q"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        std::thread::sleep(delay);
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        if p.path("pipeline.lock").exists() {
+            // whatever the lock holds must parse: it is written whole or not at all
+            p.lock();
+        }
+        p.ok(&["run", "-q"]);
+        let audit = p.ok(&["audit"]);
+        assert!(audit.contains("audit passed"), "trial {trial} ({delay:?}):\n{audit}");
+        let leftovers: Vec<_> = walk(&p.path("artifacts")).into_iter().filter(|f| f.to_string_lossy().ends_with(".tmp")).collect();
+        assert!(leftovers.is_empty(), "trial {trial}: {leftovers:?}");
+    }
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let path = e.path();
+            if path.is_dir() {
+                out.extend(walk(&path));
+            } else {
+                out.push(path);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_second_concurrent_run_exits_at_once_with_a_clear_message_or_waits_if_asked() {
+    let p = Scratch::new("concurrent");
+    std::fs::create_dir_all(p.path("artifacts")).unwrap();
+    let held = std::fs::File::options().create(true).truncate(false).write(true).open(p.path("artifacts/.lock")).unwrap();
+    held.lock().unwrap();
+    let started = std::time::Instant::now();
+    let out = p.run(&["run"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("another wheelrail run holds the store lock"), "{}", text(&out.stderr));
+    assert!(started.elapsed() < Duration::from_secs(5));
+    assert!(!p.path("pipeline.lock").exists());
+
+    let waiting = p.cmd(&["run", "--wait", "-q"]).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    drop(held);
+    let out = waiting.wait_with_output().unwrap();
+    assert!(out.status.success());
+    assert_eq!(p.output_hashes().len(), 5);
+}
+
+#[test]
+fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes() {
+    let a = Scratch::new("det-a");
+    let b = Scratch::new("det-b");
+    let out = a.cmd(&["run", "--jobs", "1"]).env("POLARS_MAX_THREADS", "1").output().unwrap();
+    assert!(out.status.success());
+    let out = b.cmd(&["run", "--jobs", "2"]).env("POLARS_MAX_THREADS", "2").output().unwrap();
+    assert!(out.status.success());
+    assert_eq!(a.output_hashes(), b.output_hashes());
+    // and the same as the committed lock of the bundled campaign
+    let committed: Value = serde_yaml_ng::from_str(&std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap()).unwrap();
+    for (stage, entry) in committed["stages"].as_mapping().unwrap() {
+        for (name, o) in entry["outputs"].as_mapping().unwrap() {
+            let line = format!("{}.{} {}", stage.as_str().unwrap(), name.as_str().unwrap(), o["hash"].as_str().unwrap());
+            assert!(a.output_hashes().contains(&line), "committed lock differs: {line}");
+        }
+    }
+}
+
+#[test]
+fn audit_reproduce_rederives_every_artifact_bit_for_bit() {
+    let p = Scratch::new("reproduce");
+    p.ok(&["run"]);
+    let out = p.ok(&["audit", "--reproduce"]);
+    assert!(out.contains("reproduce passed"), "{out}");
+    assert!(out.contains("same  station_sync.centre_line"), "{out}");
+}
+
+/// Applies a bad edit, runs, and checks: exit 2, the message names what it must, and
+/// the earlier lock and artifacts are intact.
+fn bad_input(name: &str, edit: impl FnOnce(&Scratch), expect: &[&str]) {
+    let p = Scratch::new(&format!("bad-{name}"));
+    p.ok(&["run", "-q"]);
+    let lock_before = p.read("pipeline.lock");
+    let hashes = p.output_hashes();
+    edit(&p);
+    let out = p.run(&["run"]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{name}: exit code; stderr:\n{err}\nstdout:\n{}", text(&out.stdout));
+    for e in expect {
+        assert!(err.contains(e), "{name}: message lacks {e:?}:\n{err}");
+    }
+    assert_eq!(p.read("pipeline.lock"), lock_before, "{name}: lock changed");
+    for h in hashes {
+        let (view, _) = h.split_once(' ').unwrap();
+        let (stage, output) = view.split_once('.').unwrap();
+        assert!(p.path(&format!("artifacts/{stage}/{output}.parquet")).exists(), "{name}: {view} gone");
+    }
+}
+
+fn edit_csv(p: &Scratch, rel: &str, f: impl FnOnce(&mut Vec<String>)) {
+    let mut lines: Vec<String> = p.read(rel).lines().map(str::to_owned).collect();
+    f(&mut lines);
+    p.write(rel, &(lines.join("\n") + "\n"));
+}
+
+fn set_field(line: &str, index: usize, value: &str) -> String {
+    let mut f: Vec<&str> = line.split(',').collect();
+    f[index] = value;
+    f.join(",")
+}
+
+#[test]
+fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact() {
+    bad_input("missing-file", |p| std::fs::remove_file(p.path("data/survey/sync_Q.csv")).unwrap(), &["data/survey/sync_Q.csv", "no such file", "station_sync", "sync"]);
+    bad_input(
+        "missing-column",
+        |p| edit_csv(p, "data/survey/station2.csv", |l| l[0] = "t_s,x_m,y_m,height_m".into()),
+        &["data/survey/station2.csv", "missing column `z_m`"],
+    );
+    bad_input(
+        "wrong-type",
+        |p| edit_csv(p, "data/survey/station1.csv", |l| l[41] = set_field(&l[41], 1, "abc")),
+        &["data/survey/station1.csv", "column `x_m`", "expected a number", "row 40"],
+    );
+    bad_input(
+        "nan",
+        |p| edit_csv(p, "data/survey/station3.csv", |l| l[101] = set_field(&l[101], 2, "NaN")),
+        &["data/survey/station3.csv", "column `y_m`", "row 100", "not finite"],
+    );
+    bad_input("empty-file", |p| p.write("data/survey/station3.csv", ""), &["data/survey/station3.csv", "empty file"]);
+    bad_input(
+        "non-monotone-time",
+        |p| edit_csv(p, "data/survey/station1.csv", |l| l.swap(51, 52)),
+        &["data/survey/station1.csv", "column `t_s`", "row 51", "not increasing"],
+    );
+    bad_input(
+        "millimetres",
+        |p| {
+            edit_csv(p, "data/survey/station2.csv", |l| {
+                for line in l.iter_mut().skip(1) {
+                    let f: Vec<&str> = line.split(',').collect();
+                    let x: f64 = f[1].parse().unwrap();
+                    *line = format!("{},{:.2},{},{}", f[0], x * 1000.0, f[2], f[3]);
+                }
+            })
+        },
+        &["data/survey/station2.csv", "column `x_m`", "row 0", "millimetres"],
+    );
+    bad_input(
+        "truncated-parquet",
+        |p| {
+            let frame = polars::prelude::DataFrame::new_infer_height(vec![polars::prelude::Column::new("t_s".into(), vec![0.0f64, 0.05, 0.1])]).unwrap();
+            let bytes = stages::table::parquet_bytes(&frame).unwrap();
+            std::fs::write(p.path("data/survey/station1.parquet"), &bytes[..bytes.len() / 2]).unwrap();
+            p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("station1.csv", "station1.parquet"));
+        },
+        &["data/survey/station1.parquet", "not a readable Parquet file"],
+    );
+    let spec = std::fs::read_to_string(Path::new(ROOT).join("pipeline.yaml")).unwrap();
+    let params_line = spec.lines().position(|l| l.trim_start().starts_with("max_residual_mm")).unwrap();
+    let at_line = format!("line {params_line}");
+    bad_input(
+        "unknown-key",
+        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("    params:\n      max_residual", "    parms:\n      max_residual")),
+        &["pipeline.yaml", "unknown field `parms`", &at_line],
+    );
+    let uses_line = format!("pipeline.yaml:{}", spec.lines().position(|l| l.trim() == "uses: station_sync").unwrap() + 1);
+    bad_input(
+        "unknown-kind",
+        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("uses: station_sync", "uses: station_synch")),
+        &[&uses_line, "stage `station_sync`", "key `uses`", "unknown stage kind `station_synch`"],
+    );
+    bad_input(
+        "cycle",
+        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("        - data/survey/station3.csv", "        - data/survey/station3.csv\n        - station_sync.centre_line")),
+        &["pipeline.yaml", "cycle"],
+    );
+    bad_input(
+        "duplicate-stage",
+        |p| p.write("pipeline.yaml", &(p.read("pipeline.yaml") + "  survey_ingest:\n    uses: survey_ingest\n")),
+        &["pipeline.yaml", "duplicate stage name `survey_ingest`", "line"],
+    );
+    bad_input(
+        "unknown-param",
+        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("min_samples: 20", "min_sample: 20")),
+        &["pipeline.yaml:", "stage `survey_ingest`", "key `params`", "unknown field `min_sample`"],
+    );
+    bad_input(
+        "unknown-output",
+        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("survey_ingest.points", "survey_ingest.point")),
+        &["pipeline.yaml:", "stage `station_sync`", "has no output `point`"],
+    );
+}
+
+#[test]
+fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart() {
+    let p = Scratch::new("campaign");
+    let campaign = p.path("seed7");
+    p.ok(&["twin", "--out", campaign.to_str().unwrap(), "--seed", "7"]);
+    let out = p.cmd(&["run", "-q"]).env("WHEELRAIL_DATA", &campaign).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(campaign.join(".wheelrail/pipeline.lock").exists());
+    assert!(campaign.join(".wheelrail/artifacts/station_sync/centre_line.parquet").exists());
+    assert!(!p.path("pipeline.lock").exists(), "the bundled campaign's lock must stay untouched");
+    let v = p.run(&["--data", campaign.to_str().unwrap(), "validate"]);
+    assert!(v.status.success(), "{}", text(&v.stdout));
+}
+
+#[test]
+fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong() {
+    let p = Scratch::new("validate");
+    p.ok(&["run", "-q"]);
+    let out = p.ok(&["validate"]);
+    assert!(out.contains("0 failed"), "{out}");
+    let json: serde_json::Value = serde_json::from_str(&p.ok(&["validate", "--json"])).unwrap();
+    assert!(json.as_array().unwrap().len() >= 15);
+    // without the settling trim the plate's rocking is averaged in
+    p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("settle_trim_s: 0.5", "settle_trim_s: 0.0"));
+    p.ok(&["run", "-q"]);
+    let out = p.run(&["validate"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stdout).lines().any(|l| l.starts_with("fault samples inside kept points") && l.ends_with("FAIL")), "{}", text(&out.stdout));
+}
+
+#[test]
+fn the_twin_regenerates_the_bundled_campaign_byte_for_byte() {
+    let out = std::env::temp_dir().join(format!("wheelrail-twin-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(BIN).args(["twin", "--out", out.to_str().unwrap(), "--seed", "2019"]).output().unwrap();
+    assert!(o.status.success());
+    let files = walk(&out);
+    assert!(files.len() >= 12);
+    for f in files {
+        let rel = f.strip_prefix(&out).unwrap();
+        let bundled = Path::new(ROOT).join("data").join(rel);
+        assert!(std::fs::read(&f).unwrap() == std::fs::read(&bundled).unwrap_or_default(), "{} differs from the bundled campaign", rel.display());
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn dag_and_show_describe_the_pipeline_and_its_artifacts() {
+    let p = Scratch::new("dag");
+    let d = p.ok(&["dag"]);
+    assert!(d.contains("station_sync (station_sync)") && d.contains("<- points     survey_ingest.points"), "{d}");
+    let dot = p.ok(&["dag", "--dot"]);
+    assert!(dot.starts_with("digraph") && dot.contains("\"survey_ingest\" -> \"station_sync\""), "{dot}");
+    p.ok(&["run", "-q"]);
+    let s = p.ok(&["show", "survey_ingest.points", "-n", "3"]);
+    assert!(s.contains("scatter_mm") && s.contains(" mm ") && s.contains("first 3 rows"), "{s}");
+    let s = p.ok(&["show", "data/survey/sync_P.csv"]);
+    assert!(s.contains("point_id") && s.contains("24 rows"), "{s}");
+}
