@@ -40,7 +40,12 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
             kind: &l.kind,
             code: l.code,
             params: l.params,
-            inputs: l.inputs.iter().zip(&s.inputs).map(|(i, b)| (i.slot.as_str(), b.index, i.hash)).collect(),
+            inputs: l
+                .inputs
+                .iter()
+                .zip(&s.inputs)
+                .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
+                .collect(),
         };
         if l.inputs.len() != s.inputs.len() || parts.key() != l.key {
             problem(&mut text, format!("{name}: the lock's key does not follow from its recorded parts"));
@@ -61,7 +66,15 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
                 Reference::Output { stage, output } => {
                     let recorded = lock.stages.get(stage).and_then(|u| u.outputs.get(output)).map(|o| o.hash);
                     if recorded != Some(inp.hash) {
-                        problem(&mut text, format!("{name}: lineage broken: input {} is {} but {stage} recorded {}", inp.source, inp.hash.short(), recorded.map(|h| h.short()).unwrap_or_else(|| "nothing".into())));
+                        problem(
+                            &mut text,
+                            format!(
+                                "{name}: lineage broken: input {} is {} but {stage} recorded {}",
+                                inp.source,
+                                inp.hash.short(),
+                                recorded.map(|h| h.short()).unwrap_or_else(|| "nothing".into())
+                            ),
+                        );
                     }
                 }
             }
@@ -72,11 +85,24 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
                 Ok(bytes) if Digest::<Content>::of_bytes(&bytes) == o.hash && bytes.len() as u64 == o.bytes => {
                     let _ = writeln!(text, "ok    {name}.{out} {}", o.hash.short());
                 }
-                Ok(_) => problem(&mut text, format!("{name}.{out}: artifact {} is corrupt (its bytes do not hash to its name)", p.project.display(&path))),
+                Ok(_) => problem(
+                    &mut text,
+                    format!(
+                        "{name}.{out}: artifact {} is corrupt (its bytes do not hash to its name)",
+                        p.project.display(&path)
+                    ),
+                ),
                 Err(_) => problem(&mut text, format!("{name}.{out}: artifact {} is missing", p.project.display(&path))),
             }
             if store.view_target(name, out).as_deref() != Some(o.hash.hex().as_str()) {
-                problem(&mut text, format!("{name}.{out}: view {} does not point at {}", p.project.display(&store.view_path(name, out)), o.hash.short()));
+                problem(
+                    &mut text,
+                    format!(
+                        "{name}.{out}: view {} does not point at {}",
+                        p.project.display(&store.view_path(name, out)),
+                        o.hash.short()
+                    ),
+                );
             }
         }
     }
@@ -92,7 +118,15 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
             }
         }
     }
-    let _ = writeln!(text, "{}", if problems == 0 { "audit passed".to_owned() } else { format!("audit FAILED: {problems} problem(s)") });
+    let _ = writeln!(
+        text,
+        "{}",
+        if problems == 0 {
+            "audit passed".to_owned()
+        } else {
+            format!("audit FAILED: {problems} problem(s)")
+        }
+    );
     AuditReport { text, problems }
 }
 
@@ -108,7 +142,12 @@ pub fn reproduce(loc: &Locations, lock: &LockFile, jobs: usize) -> Result<AuditR
         scratch_loc.data = Some(p.project.data_root.clone());
     }
     let p = crate::pipeline::load(&scratch_loc).map_err(|e| e.to_string())?;
-    let opts = crate::run::Options { targets: Vec::new(), jobs, wait: false, force: true };
+    let opts = crate::run::Options {
+        targets: Vec::new(),
+        jobs,
+        wait: false,
+        force: true,
+    };
     let outcome = crate::run::run(&p, &opts, &Progress::new(true)).map_err(|e| e.to_string())?;
     let mut text = String::new();
     let mut problems = outcome.failures.len();
@@ -124,7 +163,12 @@ pub fn reproduce(loc: &Locations, lock: &LockFile, jobs: usize) -> Result<AuditR
                 }
                 Some(r) => {
                     problems += 1;
-                    let _ = writeln!(text, "FAIL  {name}.{out}: rerun gives {} where the lock has {}", r.hash.short(), o.hash.short());
+                    let _ = writeln!(
+                        text,
+                        "FAIL  {name}.{out}: rerun gives {} where the lock has {}",
+                        r.hash.short(),
+                        o.hash.short()
+                    );
                 }
                 None => {
                     problems += 1;
@@ -134,6 +178,14 @@ pub fn reproduce(loc: &Locations, lock: &LockFile, jobs: usize) -> Result<AuditR
         }
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    let _ = writeln!(text, "{}", if problems == 0 { "reproduce passed: every artifact re-derived bit for bit".to_owned() } else { format!("reproduce FAILED: {problems} problem(s)") });
+    let _ = writeln!(
+        text,
+        "{}",
+        if problems == 0 {
+            "reproduce passed: every artifact re-derived bit for bit".to_owned()
+        } else {
+            format!("reproduce FAILED: {problems} problem(s)")
+        }
+    );
     Ok(AuditReport { text, problems })
 }

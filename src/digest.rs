@@ -5,23 +5,16 @@ use std::fmt;
 use std::marker::PhantomData;
 use std::str::FromStr;
 
-pub trait DigestKind {
-    const NAME: &'static str;
-}
-
-macro_rules! kind {
-    ($t:ident, $n:literal) => {
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-        pub enum $t {}
-        impl DigestKind for $t {
-            const NAME: &'static str = $n;
-        }
-    };
-}
-kind!(Content, "content");
-kind!(StageKey, "stage key");
-kind!(Code, "code");
-kind!(Params, "params");
+/// What a digest hashes: the bytes of a file or artifact, a stage's key, a stage's
+/// code fingerprint, a stage's canonical params.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Content {}
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum StageKey {}
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Code {}
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Params {}
 
 pub struct Digest<K> {
     bytes: [u8; 32],
@@ -58,10 +51,16 @@ impl<K> std::hash::Hash for Digest<K> {
 
 impl<K> Digest<K> {
     pub fn from_hasher(h: &blake3::Hasher) -> Self {
-        Digest { bytes: *h.finalize().as_bytes(), kind: PhantomData }
+        Digest {
+            bytes: *h.finalize().as_bytes(),
+            kind: PhantomData,
+        }
     }
     pub fn of_bytes(bytes: &[u8]) -> Self {
-        Digest { bytes: *blake3::hash(bytes).as_bytes(), kind: PhantomData }
+        Digest {
+            bytes: *blake3::hash(bytes).as_bytes(),
+            kind: PhantomData,
+        }
     }
     pub fn hex(&self) -> String {
         blake3::Hash::from_bytes(self.bytes).to_hex().to_string()
@@ -96,7 +95,10 @@ impl<K> FromStr for Digest<K> {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let hex = s.strip_prefix("blake3:").ok_or_else(|| ParseDigestError(s.to_owned()))?;
         let hash = blake3::Hash::from_hex(hex).map_err(|_| ParseDigestError(s.to_owned()))?;
-        Ok(Digest { bytes: *hash.as_bytes(), kind: PhantomData })
+        Ok(Digest {
+            bytes: *hash.as_bytes(),
+            kind: PhantomData,
+        })
     }
 }
 

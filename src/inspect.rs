@@ -63,10 +63,22 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
         }
     }
     let same_code = locked.is_some_and(|l| l.code == s.code);
-    let _ = writeln!(out, "{}code    {}{}", mark(same_code), s.code, locked.map(|l| format!("  (lock {})", l.code)).unwrap_or_default());
+    let _ = writeln!(
+        out,
+        "{}code    {}{}",
+        mark(same_code),
+        s.code,
+        locked.map(|l| format!("  (lock {})", l.code)).unwrap_or_default()
+    );
     let _ = writeln!(out, "          module {} + shared [{}]", s.kind.module, s.kind.shared.join(", "));
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);
-    let _ = writeln!(out, "{}params  {}{}", mark(same_params), s.params_digest, locked.map(|l| format!("  (lock {})", l.params)).unwrap_or_default());
+    let _ = writeln!(
+        out,
+        "{}params  {}{}",
+        mark(same_params),
+        s.params_digest,
+        locked.map(|l| format!("  (lock {})", l.params)).unwrap_or_default()
+    );
     if let Some(l) = locked {
         if !same_params {
             for r in state::reasons(s, now.as_ref(), Some(l), &store, &mut stats) {
@@ -90,7 +102,8 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
                 inp.slot,
                 inp.source,
                 inp.hash.short(),
-                old.map(|o| format!("  (lock {})", o.hash.short())).unwrap_or_else(|| "  (new)".into())
+                old.map(|o| format!("  (lock {})", o.hash.short()))
+                    .unwrap_or_else(|| "  (new)".into())
             );
         }
     }
@@ -108,7 +121,12 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
             kind: &l.kind,
             code: l.code,
             params: l.params,
-            inputs: l.inputs.iter().zip(&s.inputs).map(|(i, b)| (i.slot.as_str(), b.index, i.hash)).collect(),
+            inputs: l
+                .inputs
+                .iter()
+                .zip(&s.inputs)
+                .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
+                .collect(),
         };
         if parts.key() != l.key {
             let _ = writeln!(out, "  note: the lock's key does not follow from its parts");
@@ -166,15 +184,39 @@ pub fn unit_of(column: &str) -> &'static str {
         ("_hz", "Hz"),
         ("_pct", "%"),
     ];
-    UNITS.iter().find(|(suffix, _)| column.ends_with(suffix)).map(|(_, u)| *u).unwrap_or("")
+    UNITS
+        .iter()
+        .find(|(suffix, _)| column.ends_with(suffix))
+        .map(|(_, u)| *u)
+        .unwrap_or("")
 }
 
 fn cell(c: &Column, row: usize) -> String {
     match c.dtype() {
-        DataType::Float64 => c.f64().ok().and_then(|a| a.get(row)).map(|v| format!("{v:.6}")).unwrap_or_else(|| "null".into()),
-        DataType::Int64 => c.i64().ok().and_then(|a| a.get(row)).map(|v| v.to_string()).unwrap_or_else(|| "null".into()),
-        DataType::Boolean => c.bool().ok().and_then(|a| a.get(row)).map(|v| v.to_string()).unwrap_or_else(|| "null".into()),
-        DataType::String => c.str().ok().and_then(|a| a.get(row)).map(|v| format!("{v:?}")).unwrap_or_else(|| "null".into()),
+        DataType::Float64 => c
+            .f64()
+            .ok()
+            .and_then(|a| a.get(row))
+            .map(|v| format!("{v:.6}"))
+            .unwrap_or_else(|| "null".into()),
+        DataType::Int64 => c
+            .i64()
+            .ok()
+            .and_then(|a| a.get(row))
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "null".into()),
+        DataType::Boolean => c
+            .bool()
+            .ok()
+            .and_then(|a| a.get(row))
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "null".into()),
+        DataType::String => c
+            .str()
+            .ok()
+            .and_then(|a| a.get(row))
+            .map(|v| format!("{v:?}"))
+            .unwrap_or_else(|| "null".into()),
         other => format!("<{other}>"),
     }
 }
@@ -184,8 +226,14 @@ pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<St
     let mut out = String::new();
     let mut docs: Vec<(&str, &str)> = Vec::new();
     let frame = if let Ok(Reference::Output { stage, output }) = crate::spec::parse_reference(what) {
-        let l = lock.stages.get(&stage).ok_or_else(|| format!("stage `{stage}` has not run (not in the lock)"))?;
-        let o = l.outputs.get(&output).ok_or_else(|| format!("stage `{stage}` has no output `{output}`"))?;
+        let l = lock
+            .stages
+            .get(&stage)
+            .ok_or_else(|| format!("stage `{stage}` has not run (not in the lock)"))?;
+        let o = l
+            .outputs
+            .get(&output)
+            .ok_or_else(|| format!("stage `{stage}` has no output `{output}`"))?;
         if let Some(s) = p.get(&stage) {
             if let Some(decl) = s.kind.outputs.iter().find(|d| d.name == output) {
                 let _ = writeln!(out, "{what}: {}", decl.doc);

@@ -38,13 +38,31 @@ mod tests {
     fn every_part_moves_the_key() {
         let a = Digest::<Content>::of_bytes(b"a");
         let b = Digest::<Content>::of_bytes(b"b");
-        let base = KeyParts { kind: "k", code: Digest::of_bytes(b"c"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        let base = KeyParts {
+            kind: "k",
+            code: Digest::of_bytes(b"c"),
+            params: Digest::of_bytes(b"p"),
+            inputs: vec![("x", 0, a), ("x", 1, b)],
+        };
         let k = base.key();
-        let swapped = KeyParts { inputs: vec![("x", 0, b), ("x", 1, a)], ..base };
+        let swapped = KeyParts {
+            inputs: vec![("x", 0, b), ("x", 1, a)],
+            ..base
+        };
         assert_ne!(k, swapped.key());
-        let other_code = KeyParts { kind: "k", code: Digest::of_bytes(b"c2"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        let other_code = KeyParts {
+            kind: "k",
+            code: Digest::of_bytes(b"c2"),
+            params: Digest::of_bytes(b"p"),
+            inputs: vec![("x", 0, a), ("x", 1, b)],
+        };
         assert_ne!(k, other_code.key());
-        let other_kind = KeyParts { kind: "k2", code: Digest::of_bytes(b"c"), params: Digest::of_bytes(b"p"), inputs: vec![("x", 0, a), ("x", 1, b)] };
+        let other_kind = KeyParts {
+            kind: "k2",
+            code: Digest::of_bytes(b"c"),
+            params: Digest::of_bytes(b"p"),
+            inputs: vec![("x", 0, a), ("x", 1, b)],
+        };
         assert_ne!(k, other_kind.key());
     }
 }

@@ -23,7 +23,10 @@ pub struct LockFile {
 
 impl Default for LockFile {
     fn default() -> Self {
-        LockFile { version: VERSION, stages: BTreeMap::new() }
+        LockFile {
+            version: VERSION,
+            stages: BTreeMap::new(),
+        }
     }
 }
 
@@ -69,7 +72,10 @@ pub fn read(path: &Path) -> Result<LockFile, LockError> {
         Ok(text) => {
             let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;
             if lock.version != VERSION {
-                return Err(LockError::Parse(path.display().to_string(), format!("version {} (this wheelrail reads {VERSION})", lock.version)));
+                return Err(LockError::Parse(
+                    path.display().to_string(),
+                    format!("version {} (this wheelrail reads {VERSION})", lock.version),
+                ));
             }
             Ok(lock)
         }

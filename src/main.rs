@@ -28,7 +28,11 @@ use clap::{Parser, Subcommand};
 use pipeline::Locations;
 
 #[derive(Parser)]
-#[command(name = "wheelrail", version, about = "The thesis analysis of wheel-rail contact forces on a 1:10 scaled vehicle, as a content-addressed pipeline")]
+#[command(
+    name = "wheelrail",
+    version,
+    about = "The thesis analysis of wheel-rail contact forces on a 1:10 scaled vehicle, as a content-addressed pipeline"
+)]
 struct Cli {
     /// Project directory (holds pipeline.yaml).
     #[arg(short = 'C', long = "project", global = true, default_value = ".")]
@@ -113,7 +117,11 @@ fn jobs_or_default(jobs: Option<usize>) -> usize {
 }
 
 fn dispatch(cli: Cli) -> Result<ExitCode> {
-    let loc = Locations { root: cli.project.clone(), data: cli.data.clone(), store: cli.store.clone() };
+    let loc = Locations {
+        root: cli.project.clone(),
+        data: cli.data.clone(),
+        store: cli.store.clone(),
+    };
     match cli.command {
         Command::Twin { out, seed, config } => {
             let mut cfg = match &config {
@@ -133,7 +141,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         }
         Command::Run { stages, jobs, wait, quiet } => {
             let p = pipeline::load(&loc)?;
-            let opts = run::Options { targets: stages, jobs: jobs_or_default(jobs), wait, force: false };
+            let opts = run::Options {
+                targets: stages,
+                jobs: jobs_or_default(jobs),
+                wait,
+                force: false,
+            };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if let Some(first) = outcome.failures.first() {
                 for f in &outcome.failures[1..] {

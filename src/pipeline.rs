@@ -16,7 +16,6 @@ use crate::spec::{self, Reference, SpecError};
 #[derive(Debug, Clone)]
 pub struct Project {
     pub root: PathBuf,
-    pub spec_path: PathBuf,
     pub data_root: PathBuf,
     /// Directory holding `artifacts/` and `pipeline.lock`.
     pub store_root: PathBuf,
@@ -69,7 +68,11 @@ pub struct Locations {
 }
 
 fn absolute(base: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() { p.to_path_buf() } else { base.join(p) }
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
 }
 
 pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
@@ -90,7 +93,11 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         None => (absolute(&root, Path::new(&raw.data)), root.clone()),
     };
     let store_root = loc.store.as_ref().map(|s| absolute(&cwd, s)).unwrap_or(default_store);
-    let project = Project { root, spec_path, data_root, store_root };
+    let project = Project {
+        root,
+        data_root,
+        store_root,
+    };
     let stage_err = |stage: &str, key: &str, message: String| SpecError::Stage {
         file: file.clone(),
         line: spec::line_of(&text, stage, Some(key)),
@@ -99,6 +106,20 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         message,
     };
 
+    let mut ids: Vec<&str> = Vec::new();
+    for (i, e) in raw.experiments.iter().enumerate() {
+        let id = e.get("id").and_then(|v| v.as_str()).ok_or_else(|| SpecError::Pipeline {
+            file: file.clone(),
+            message: format!("experiments[{i}]: every experiment needs an `id` (text)"),
+        })?;
+        if ids.contains(&id) {
+            return Err(SpecError::Pipeline {
+                file: file.clone(),
+                message: format!("experiments[{i}]: duplicate id `{id}`"),
+            });
+        }
+        ids.push(id);
+    }
     let declared: BTreeMap<&str, &spec::RawStage> = raw.stages.0.iter().map(|(n, s)| (n.as_str(), s)).collect();
     let mut instances: Vec<Instance> = Vec::new();
     for (name, stage) in &raw.stages.0 {
@@ -107,7 +128,11 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         }
         let kind = registry::find(&stage.uses).ok_or_else(|| {
             let known: Vec<&str> = registry::kinds().iter().map(|k| k.name).collect();
-            stage_err(name, "uses", format!("unknown stage kind `{}`; known kinds: {}", stage.uses, known.join(", ")))
+            stage_err(
+                name,
+                "uses",
+                format!("unknown stage kind `{}`; known kinds: {}", stage.uses, known.join(", ")),
+            )
         })?;
         if let Some(f) = &stage.foreach {
             return Err(stage_err(name, "foreach", format!("fan-out over `{f}` is not supported yet")));
@@ -120,7 +145,11 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         for (slot, refs) in &stage.inputs {
             let decl = kind.inputs.iter().find(|d| d.slot == slot).ok_or_else(|| {
                 let slots: Vec<&str> = kind.inputs.iter().map(|d| d.slot).collect();
-                stage_err(name, slot, format!("`{}` has no input `{slot}`; its inputs: {}", kind.name, slots.join(", ")))
+                stage_err(
+                    name,
+                    slot,
+                    format!("`{}` has no input `{slot}`; its inputs: {}", kind.name, slots.join(", ")),
+                )
             })?;
             if !decl.many && matches!(refs, spec::OneOrMany::Many(_)) {
                 return Err(stage_err(name, slot, format!("input `{slot}` takes one reference, not a list")));
@@ -135,16 +164,28 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                     if let Some(k) = up_kind {
                         if !k.outputs.iter().any(|o| o.name == output) {
                             let outs: Vec<&str> = k.outputs.iter().map(|o| o.name).collect();
-                            return Err(stage_err(name, slot, format!("stage `{up}` has no output `{output}`; its outputs: {}", outs.join(", "))));
+                            return Err(stage_err(
+                                name,
+                                slot,
+                                format!("stage `{up}` has no output `{output}`; its outputs: {}", outs.join(", ")),
+                            ));
                         }
                     }
                 }
-                inputs.push(Binding { slot: slot.clone(), index, reference });
+                inputs.push(Binding {
+                    slot: slot.clone(),
+                    index,
+                    reference,
+                });
             }
         }
         for decl in kind.inputs {
             if !stage.inputs.contains_key(decl.slot) {
-                return Err(stage_err(name, "inputs", format!("input `{}` is missing ({})", decl.slot, decl.doc)));
+                return Err(stage_err(
+                    name,
+                    "inputs",
+                    format!("input `{}` is missing ({})", decl.slot, decl.doc),
+                ));
             }
         }
         let mut upstream: Vec<String> = inputs
@@ -159,15 +200,23 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
             .parse()
             .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
-        instances.push(Instance { name: name.clone(), kind, params, params_digest, code, inputs, upstream });
+        instances.push(Instance {
+            name: name.clone(),
+            kind,
+            params,
+            params_digest,
+            code,
+            inputs,
+            upstream,
+        });
     }
 
     // DAG and topological order (file order among ready stages)
     let mut graph: DiGraphMap<usize, ()> = DiGraphMap::new();
     let index: BTreeMap<&str, usize> = instances.iter().enumerate().map(|(i, s)| (s.name.as_str(), i)).collect();
-    for i in 0..instances.len() {
+    for (i, instance) in instances.iter().enumerate() {
         graph.add_node(i);
-        for up in &instances[i].upstream {
+        for up in &instance.upstream {
             graph.add_edge(index[up.as_str()], i, ());
         }
     }
@@ -207,7 +256,12 @@ impl Pipeline {
                 stack.extend(stage.upstream.iter().cloned());
             }
         }
-        Ok(self.stages.iter().filter(|s| want.contains(&s.name)).map(|s| s.name.clone()).collect())
+        Ok(self
+            .stages
+            .iter()
+            .filter(|s| want.contains(&s.name))
+            .map(|s| s.name.clone())
+            .collect())
     }
 
     /// Path of a data file reference.

@@ -30,9 +30,14 @@ impl Progress {
             let multi = MultiProgress::new();
             let overall = multi.add(ProgressBar::new(0));
             overall.set_style(
-                ProgressStyle::with_template("{bar:30.cyan/blue} {pos}/{len} stages {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()),
+                ProgressStyle::with_template("{bar:30.cyan/blue} {pos}/{len} stages {msg}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
-            Bars { multi, overall, running: Mutex::new(BTreeMap::new()) }
+            Bars {
+                multi,
+                overall,
+                running: Mutex::new(BTreeMap::new()),
+            }
         });
         Progress { bars, quiet }
     }
@@ -65,7 +70,9 @@ impl Progress {
         match &self.bars {
             Some(b) => {
                 let bar = b.multi.insert_before(&b.overall, ProgressBar::new_spinner());
-                bar.set_style(ProgressStyle::with_template("{spinner} {msg} {elapsed}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+                bar.set_style(
+                    ProgressStyle::with_template("{spinner} {msg} {elapsed}").unwrap_or_else(|_| ProgressStyle::default_spinner()),
+                );
                 bar.set_message(format!("{stage}@{}", key.short()));
                 bar.enable_steady_tick(Duration::from_millis(120));
                 if let Ok(mut r) = b.running.lock() {

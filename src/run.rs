@@ -25,7 +25,7 @@ pub enum RunError {
     #[error("stage `{stage}` failed: {error}")]
     Read { stage: String, error: TabularError },
     #[error("stage `{stage}` failed: {error}")]
-    Stage { stage: String, error: StageError },
+    Stage { stage: String, error: Box<StageError> },
     #[error("stage `{stage}`: could not encode output `{output}`: {message}")]
     Encode { stage: String, output: String, message: String },
     #[error(transparent)]
@@ -74,7 +74,11 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     }
 
     let mut produced = Produced::new();
-    let mut outcome = Outcome { executed: Vec::new(), fresh: Vec::new(), failures: Vec::new() };
+    let mut outcome = Outcome {
+        executed: Vec::new(),
+        fresh: Vec::new(),
+        failures: Vec::new(),
+    };
     let mut pending: Vec<&Instance> = order.clone();
     let mut failed: Vec<String> = Vec::new();
     let mut running = 0usize;
@@ -198,25 +202,52 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<E
             Reference::File(rel) => tabular::read(&p.data_path(rel), &label),
             Reference::Output { .. } => read_object(store, &locked.hash, &label),
         }
-        .map_err(|error| RunError::Read { stage: s.name.clone(), error })?;
+        .map_err(|error| RunError::Read {
+            stage: s.name.clone(),
+            error,
+        })?;
         inputs.slots.entry(b.slot.clone()).or_default().push(Table { source: label, frame });
     }
-    let out = (s.kind.run)(&s.params, &inputs).map_err(|error| RunError::Stage { stage: s.name.clone(), error })?;
+    let out = (s.kind.run)(&s.params, &inputs).map_err(|error| RunError::Stage {
+        stage: s.name.clone(),
+        error: Box::new(error),
+    })?;
     let mut outputs = BTreeMap::new();
     for decl in s.kind.outputs {
         let frame = &out.tables[decl.name];
-        let encode_err = |message: String| RunError::Encode { stage: s.name.clone(), output: decl.name.to_owned(), message };
+        let encode_err = |message: String| RunError::Encode {
+            stage: s.name.clone(),
+            output: decl.name.to_owned(),
+            message,
+        };
         let bytes = stages::table::parquet_bytes(frame).map_err(|e| encode_err(e.to_string()))?;
         let hash = store.put(&bytes)?;
-        outputs.insert(decl.name.to_owned(), LockedOutput { hash, rows: frame.height() as u64, bytes: bytes.len() as u64 });
+        outputs.insert(
+            decl.name.to_owned(),
+            LockedOutput {
+                hash,
+                rows: frame.height() as u64,
+                bytes: bytes.len() as u64,
+            },
+        );
     }
-    Ok(Executed { outputs, summary: out.summary, wall_time_s: started.elapsed().as_secs_f64() })
+    Ok(Executed {
+        outputs,
+        summary: out.summary,
+        wall_time_s: started.elapsed().as_secs_f64(),
+    })
 }
 
 pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars::prelude::DataFrame, TabularError> {
     let path = store.object_path(hash);
-    let bytes = std::fs::read(&path).map_err(|e| TabularError::Read { file: format!("{label} ({})", path.display()), message: e.to_string() })?;
-    stages::table::read_parquet(bytes).map_err(|e| TabularError::Parquet { file: label.to_owned(), message: e.to_string() })
+    let bytes = std::fs::read(&path).map_err(|e| TabularError::Read {
+        file: format!("{label} ({})", path.display()),
+        message: e.to_string(),
+    })?;
+    stages::table::read_parquet(bytes).map_err(|e| TabularError::Parquet {
+        file: label.to_owned(),
+        message: e.to_string(),
+    })
 }
 
 /// Convenience for commands that need the lock without running.

@@ -28,7 +28,13 @@ pub enum SpecError {
     #[error("{file}: {message}")]
     Yaml { file: String, message: String },
     #[error("{file}:{line}: stage `{stage}`, key `{key}`: {message}")]
-    Stage { file: String, line: usize, stage: String, key: String, message: String },
+    Stage {
+        file: String,
+        line: usize,
+        stage: String,
+        key: String,
+        message: String,
+    },
     #[error("{file}: {message}")]
     Pipeline { file: String, message: String },
 }
@@ -131,9 +137,10 @@ pub fn parse_reference(text: &str) -> Result<Reference, String> {
         return Ok(Reference::File(path.to_owned()));
     }
     match text.split_once('.') {
-        Some((stage, output)) if is_name(stage) && is_name(output) => {
-            Ok(Reference::Output { stage: stage.to_owned(), output: output.to_owned() })
-        }
+        Some((stage, output)) if is_name(stage) && is_name(output) => Ok(Reference::Output {
+            stage: stage.to_owned(),
+            output: output.to_owned(),
+        }),
         _ => Err(format!(
             "`{text}` is neither a data file (`data/<path>`) nor a stage output (`<stage>.<output>`)"
         )),
@@ -146,9 +153,15 @@ pub fn is_name(s: &str) -> bool {
 
 pub fn parse(file: &str, text: &str) -> Result<RawSpec, SpecError> {
     if text.trim().is_empty() {
-        return Err(SpecError::Yaml { file: file.into(), message: "empty file: a pipeline needs `stages:`".into() });
+        return Err(SpecError::Yaml {
+            file: file.into(),
+            message: "empty file: a pipeline needs `stages:`".into(),
+        });
     }
-    serde_yaml_ng::from_str(text).map_err(|e| SpecError::Yaml { file: file.into(), message: e.to_string() })
+    serde_yaml_ng::from_str(text).map_err(|e| SpecError::Yaml {
+        file: file.into(),
+        message: e.to_string(),
+    })
 }
 
 /// 1-based line of `key:` inside the block of stage `stage` (or of the stage itself),
@@ -160,7 +173,9 @@ pub fn line_of(text: &str, stage: &str, key: Option<&str>) -> usize {
         let t = l.trim_start();
         t.strip_prefix(k).is_some_and(|r| r.trim_start().starts_with(':'))
     };
-    let Some(start) = lines.iter().position(|l| is_key(l, stage) && indent(l) > 0) else { return 1 };
+    let Some(start) = lines.iter().position(|l| is_key(l, stage) && indent(l) > 0) else {
+        return 1;
+    };
     let Some(key) = key else { return start + 1 };
     let base = indent(lines[start]);
     for (i, l) in lines.iter().enumerate().skip(start + 1) {
@@ -186,7 +201,10 @@ mod tests {
         assert_eq!(parse_reference("data/survey/a.csv"), Ok(Reference::File("survey/a.csv".into())));
         assert_eq!(
             parse_reference("survey_ingest.points"),
-            Ok(Reference::Output { stage: "survey_ingest".into(), output: "points".into() })
+            Ok(Reference::Output {
+                stage: "survey_ingest".into(),
+                output: "points".into()
+            })
         );
         assert!(parse_reference("data/../etc/passwd").is_err());
         assert!(parse_reference("survey.csv/x").is_err());

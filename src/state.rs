@@ -18,16 +18,10 @@ pub enum Reason {
     Kind { old: String },
     Code,
     Params { changed: Vec<String> },
-    Input { slot: String, source: String, change: InputChange },
+    Input { slot: String, source: String },
     InputsRewired,
     OutputMissing(String),
     OutputCorrupt(String),
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub enum InputChange {
-    Bytes,
-    New,
 }
 
 impl std::fmt::Display for Reason {
@@ -37,8 +31,7 @@ impl std::fmt::Display for Reason {
             Reason::Kind { old } => write!(f, "stage kind changed (was {old})"),
             Reason::Code => write!(f, "code changed"),
             Reason::Params { changed } => write!(f, "params changed: {}", changed.join(", ")),
-            Reason::Input { slot, source, change: InputChange::Bytes } => write!(f, "input `{slot}` changed: {source}"),
-            Reason::Input { slot, source, change: InputChange::New } => write!(f, "input `{slot}` is new: {source}"),
+            Reason::Input { slot, source } => write!(f, "input `{slot}` changed: {source}"),
             Reason::InputsRewired => write!(f, "inputs rewired"),
             Reason::OutputMissing(o) => write!(f, "output `{o}` missing from the store"),
             Reason::OutputCorrupt(o) => write!(f, "output `{o}` corrupt in the store (bytes do not match the lock)"),
@@ -73,11 +66,20 @@ pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut Stat
                     Ok((h, _)) => h,
                     Err(e) => {
                         let error = if e.kind() == std::io::ErrorKind::NotFound {
-                            TabularError::Missing { file: format!("{label} ({})", path.display()) }
+                            TabularError::Missing {
+                                file: format!("{label} ({})", path.display()),
+                            }
                         } else {
-                            TabularError::Read { file: label, message: e.to_string() }
+                            TabularError::Read {
+                                file: label,
+                                message: e.to_string(),
+                            }
                         };
-                        return Err(InputError::File { stage: s.name.clone(), slot: b.slot.clone(), error });
+                        return Err(InputError::File {
+                            stage: s.name.clone(),
+                            slot: b.slot.clone(),
+                            error,
+                        });
                     }
                 }
             }
@@ -86,13 +88,21 @@ pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut Stat
                 None => return Ok(None),
             },
         };
-        inputs.push(LockedInput { slot: b.slot.clone(), source: b.reference.to_string(), hash });
+        inputs.push(LockedInput {
+            slot: b.slot.clone(),
+            source: b.reference.to_string(),
+            hash,
+        });
     }
     let parts = KeyParts {
         kind: s.kind.name,
         code: s.code,
         params: s.params_digest,
-        inputs: inputs.iter().zip(&s.inputs).map(|(i, b)| (b.slot.as_str(), b.index, i.hash)).collect(),
+        inputs: inputs
+            .iter()
+            .zip(&s.inputs)
+            .map(|(i, b)| (b.slot.as_str(), b.index, i.hash))
+            .collect(),
     };
     Ok(Some(Current { key: parts.key(), inputs }))
 }
@@ -109,17 +119,26 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
         out.push(Reason::Code);
     }
     if l.params != s.params_digest {
-        out.push(Reason::Params { changed: changed_params(&l.params_value, &s.params) });
+        out.push(Reason::Params {
+            changed: changed_params(&l.params_value, &s.params),
+        });
     }
     if let Some(now) = now {
         if now.inputs.len() != l.inputs.len()
-            || now.inputs.iter().zip(&l.inputs).any(|(a, b)| a.slot != b.slot || a.source != b.source)
+            || now
+                .inputs
+                .iter()
+                .zip(&l.inputs)
+                .any(|(a, b)| a.slot != b.slot || a.source != b.source)
         {
             out.push(Reason::InputsRewired);
         } else {
             for (a, b) in now.inputs.iter().zip(&l.inputs) {
                 if a.hash != b.hash {
-                    out.push(Reason::Input { slot: a.slot.clone(), source: a.source.clone(), change: InputChange::Bytes });
+                    out.push(Reason::Input {
+                        slot: a.slot.clone(),
+                        source: a.source.clone(),
+                    });
                 }
             }
         }
@@ -155,18 +174,27 @@ pub fn output_state(store: &Store, stats: &mut StatCache, o: &LockedOutput) -> O
 }
 
 fn changed_params(old: &serde_yaml_ng::Value, new: &serde_yaml_ng::Value) -> Vec<String> {
-    let (Some(o), Some(n)) = (old.as_mapping(), new.as_mapping()) else { return vec!["(all)".into()] };
+    let (Some(o), Some(n)) = (old.as_mapping(), new.as_mapping()) else {
+        return vec!["(all)".into()];
+    };
     let key = |k: &serde_yaml_ng::Value| k.as_str().unwrap_or("?").to_owned();
     let mut changed: Vec<String> = n
         .iter()
         .filter(|(k, v)| o.get(*k) != Some(*v))
         .map(|(k, v)| {
-            let was = o.get(k).map(|x| serde_yaml_ng::to_string(x).unwrap_or_default().trim().to_owned()).unwrap_or_else(|| "unset".into());
+            let was = o
+                .get(k)
+                .map(|x| serde_yaml_ng::to_string(x).unwrap_or_default().trim().to_owned())
+                .unwrap_or_else(|| "unset".into());
             let now = serde_yaml_ng::to_string(v).unwrap_or_default().trim().to_owned();
             format!("{} {was} -> {now}", key(k))
         })
         .collect();
-    changed.extend(o.iter().filter(|(k, _)| !n.contains_key(*k)).map(|(k, _)| format!("{} removed", key(k))));
+    changed.extend(
+        o.iter()
+            .filter(|(k, _)| !n.contains_key(*k))
+            .map(|(k, _)| format!("{} removed", key(k))),
+    );
     changed
 }
 
@@ -184,7 +212,12 @@ pub fn evaluate(p: &Pipeline, lock: &LockFile, store: &Store, stats: &mut StatCa
     let mut out = Vec::new();
     for s in &p.stages {
         let locked = lock.stages.get(&s.name);
-        let stale_upstream: Vec<String> = s.upstream.iter().filter(|u| !fresh.get(*u).copied().unwrap_or(false)).cloned().collect();
+        let stale_upstream: Vec<String> = s
+            .upstream
+            .iter()
+            .filter(|u| !fresh.get(*u).copied().unwrap_or(false))
+            .cloned()
+            .collect();
         let now = current(p, s, &produced, stats)?;
         let reasons = reasons(s, now.as_ref(), locked, store, stats);
         let is_fresh = reasons.is_empty() && stale_upstream.is_empty();
@@ -192,7 +225,11 @@ pub fn evaluate(p: &Pipeline, lock: &LockFile, store: &Store, stats: &mut StatCa
             produced.insert(s.name.clone(), l.outputs.iter().map(|(k, o)| (k.clone(), o.hash)).collect());
         }
         fresh.insert(s.name.clone(), is_fresh);
-        out.push(Report { name: s.name.clone(), reasons, stale_upstream });
+        out.push(Report {
+            name: s.name.clone(),
+            reasons,
+            stale_upstream,
+        });
     }
     Ok(out)
 }

@@ -25,7 +25,10 @@ pub enum StoreError {
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
-    move |source| StoreError::Io { path: path.display().to_string(), source }
+    move |source| StoreError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
 /// Writes `bytes` to `path` atomically (temp in the same directory, fsync, rename,
@@ -69,7 +72,12 @@ impl Store {
     pub fn lock(&self, wait: bool) -> Result<StoreLock, StoreError> {
         fs::create_dir_all(&self.root).map_err(io(&self.root))?;
         let path = self.root.join(".lock");
-        let file = File::options().create(true).truncate(false).write(true).open(&path).map_err(io(&path))?;
+        let file = File::options()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(io(&path))?;
         if wait {
             file.lock().map_err(io(&path))?;
         } else {
@@ -159,8 +167,15 @@ const RACY_WINDOW: Duration = Duration::from_secs(3);
 
 impl StatCache {
     pub fn load(path: PathBuf) -> StatCache {
-        let entries = fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
-        StatCache { path, entries, dirty: false }
+        let entries = fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default();
+        StatCache {
+            path,
+            entries,
+            dirty: false,
+        }
     }
 
     pub fn save(&mut self) {
@@ -188,7 +203,14 @@ impl StatCache {
         let hash = Digest::of_bytes(&bytes);
         let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
         if old_enough {
-            self.entries.insert(key, StatEntry { size: bytes.len() as u64, mtime_ns, hash });
+            self.entries.insert(
+                key,
+                StatEntry {
+                    size: bytes.len() as u64,
+                    mtime_ns,
+                    hash,
+                },
+            );
             self.dirty = true;
         } else if self.entries.remove(&key).is_some() {
             self.dirty = true;

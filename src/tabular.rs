@@ -15,7 +15,13 @@ pub enum TabularError {
     #[error("{file}: empty file (no header row)")]
     Empty { file: String },
     #[error("{file}: row {row} (line {line}) has {found} fields, the header has {expected}")]
-    Ragged { file: String, row: usize, line: usize, found: usize, expected: usize },
+    Ragged {
+        file: String,
+        row: usize,
+        line: usize,
+        found: usize,
+        expected: usize,
+    },
     #[error("{file}: not a readable Parquet file (truncated or corrupt?): {message}")]
     Parquet { file: String, message: String },
     #[error("{file}: unknown format; data files are .csv or .parquet")]
@@ -26,7 +32,10 @@ pub fn read(path: &Path, label: &str) -> Result<DataFrame, TabularError> {
     let file = label.to_owned();
     let bytes = std::fs::read(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => TabularError::Missing { file: file.clone() },
-        _ => TabularError::Read { file: file.clone(), message: e.to_string() },
+        _ => TabularError::Read {
+            file: file.clone(),
+            message: e.to_string(),
+        },
     })?;
     match path.extension().and_then(|e| e.to_str()) {
         Some("csv") => read_csv(&bytes, &file),
@@ -34,33 +43,46 @@ pub fn read(path: &Path, label: &str) -> Result<DataFrame, TabularError> {
             if bytes.is_empty() {
                 return Err(TabularError::Empty { file });
             }
-            stages::table::read_parquet(bytes).map_err(|e| TabularError::Parquet { file, message: e.to_string() })
+            stages::table::read_parquet(bytes).map_err(|e| TabularError::Parquet {
+                file,
+                message: e.to_string(),
+            })
         }
         _ => Err(TabularError::Format { file }),
     }
 }
 
 fn read_csv(bytes: &[u8], file: &str) -> Result<DataFrame, TabularError> {
-    let text = std::str::from_utf8(bytes).map_err(|e| TabularError::Read { file: file.into(), message: format!("not UTF-8 text: {e}") })?;
+    let text = std::str::from_utf8(bytes).map_err(|e| TabularError::Read {
+        file: file.into(),
+        message: format!("not UTF-8 text: {e}"),
+    })?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-    let Some((_, header)) = lines.next() else { return Err(TabularError::Empty { file: file.into() }) };
+    let Some((_, header)) = lines.next() else {
+        return Err(TabularError::Empty { file: file.into() });
+    };
     let names: Vec<&str> = header.split(',').map(|h| h.trim().trim_matches('"')).collect();
     let mut cells: Vec<Vec<&str>> = vec![Vec::new(); names.len()];
     for (row, (line_index, line)) in lines.enumerate() {
         let fields: Vec<&str> = line.split(',').map(|f| f.trim().trim_matches('"')).collect();
         if fields.len() != names.len() {
-            return Err(TabularError::Ragged { file: file.into(), row, line: line_index + 1, found: fields.len(), expected: names.len() });
+            return Err(TabularError::Ragged {
+                file: file.into(),
+                row,
+                line: line_index + 1,
+                found: fields.len(),
+                expected: names.len(),
+            });
         }
         for (c, f) in cells.iter_mut().zip(fields) {
             c.push(f);
         }
     }
-    let columns: Vec<Column> = names
-        .iter()
-        .zip(cells)
-        .map(|(name, values)| infer_column(name, &values))
-        .collect();
-    DataFrame::new_infer_height(columns).map_err(|e| TabularError::Read { file: file.into(), message: e.to_string() })
+    let columns: Vec<Column> = names.iter().zip(cells).map(|(name, values)| infer_column(name, &values)).collect();
+    DataFrame::new_infer_height(columns).map_err(|e| TabularError::Read {
+        file: file.into(),
+        message: e.to_string(),
+    })
 }
 
 fn infer_column(name: &str, values: &[&str]) -> Column {

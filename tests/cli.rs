@@ -43,7 +43,11 @@ impl Scratch {
 
     fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new(BIN);
-        c.arg("-C").arg(&self.dir).args(args).env_remove("WHEELRAIL_DATA").env_remove("WHEELRAIL_STORE");
+        c.arg("-C")
+            .arg(&self.dir)
+            .args(args)
+            .env_remove("WHEELRAIL_DATA")
+            .env_remove("WHEELRAIL_STORE");
         c
     }
 
@@ -53,7 +57,12 @@ impl Scratch {
 
     fn ok(&self, args: &[&str]) -> String {
         let out = self.run(args);
-        assert!(out.status.success(), "wheelrail {args:?} failed:\n{}\n{}", text(&out.stdout), text(&out.stderr));
+        assert!(
+            out.status.success(),
+            "wheelrail {args:?} failed:\n{}\n{}",
+            text(&out.stdout),
+            text(&out.stderr)
+        );
         text(&out.stdout)
     }
 
@@ -79,7 +88,12 @@ impl Scratch {
         let mut out = Vec::new();
         for (stage, entry) in lock["stages"].as_mapping().unwrap() {
             for (name, o) in entry["outputs"].as_mapping().unwrap() {
-                out.push(format!("{}.{} {}", stage.as_str().unwrap(), name.as_str().unwrap(), o["hash"].as_str().unwrap()));
+                out.push(format!(
+                    "{}.{} {}",
+                    stage.as_str().unwrap(),
+                    name.as_str().unwrap(),
+                    o["hash"].as_str().unwrap()
+                ));
             }
         }
         out.sort();
@@ -116,7 +130,13 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     let p = Scratch::new("cold");
     let out = p.ok(&["run"]);
     assert_eq!(ran(&out), ["survey_ingest", "station_sync"]);
-    for view in ["survey_ingest/points", "survey_ingest/samples", "station_sync/transforms", "station_sync/residuals", "station_sync/centre_line"] {
+    for view in [
+        "survey_ingest/points",
+        "survey_ingest/samples",
+        "station_sync/transforms",
+        "station_sync/residuals",
+        "station_sync/centre_line",
+    ] {
         let path = p.path(&format!("artifacts/{view}.parquet"));
         assert!(std::fs::metadata(&path).unwrap().len() > 0, "{view}");
     }
@@ -132,12 +152,19 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     let p = Scratch::new("param");
     p.ok(&["run"]);
     let ingest_key = p.key_of("survey_ingest");
-    p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("duplicate_distance_mm: 20.0", "duplicate_distance_mm: 15.0"));
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml")
+            .replace("duplicate_distance_mm: 20.0", "duplicate_distance_mm: 15.0"),
+    );
     let status = p.run(&["status"]);
     assert_eq!(status.status.code(), Some(1));
     let s = text(&status.stdout);
     assert!(s.contains("fresh    survey_ingest"), "{s}");
-    assert!(s.contains("stale    station_sync: params changed: duplicate_distance_mm 20.0 -> 15.0"), "{s}");
+    assert!(
+        s.contains("stale    station_sync: params changed: duplicate_distance_mm 20.0 -> 15.0"),
+        "{s}"
+    );
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.contains("* params") && e.contains("duplicate_distance_mm 20.0 -> 15.0"), "{e}");
     let out = p.ok(&["run"]);
@@ -163,7 +190,10 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     lines[1] = format!("{},{},{},{x:.5},{},{}", fields[0], fields[1], fields[2], fields[4], fields[5]);
     p.write("data/survey/sync_P.csv", &(lines.join("\n") + "\n"));
     let s = text(&p.run(&["status"]).stdout);
-    assert!(s.contains("stale    station_sync: input `sync` changed: data/survey/sync_P.csv"), "{s}");
+    assert!(
+        s.contains("stale    station_sync: input `sync` changed: data/survey/sync_P.csv"),
+        "{s}"
+    );
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
     assert_eq!(ran(&p.ok(&["run"])), ["station_sync"]);
@@ -220,7 +250,10 @@ fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
         p.ok(&["run", "-q"]);
         let audit = p.ok(&["audit"]);
         assert!(audit.contains("audit passed"), "trial {trial} ({delay:?}):\n{audit}");
-        let leftovers: Vec<_> = walk(&p.path("artifacts")).into_iter().filter(|f| f.to_string_lossy().ends_with(".tmp")).collect();
+        let leftovers: Vec<_> = walk(&p.path("artifacts"))
+            .into_iter()
+            .filter(|f| f.to_string_lossy().ends_with(".tmp"))
+            .collect();
         assert!(leftovers.is_empty(), "trial {trial}: {leftovers:?}");
     }
 }
@@ -244,12 +277,21 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
 fn a_second_concurrent_run_exits_at_once_with_a_clear_message_or_waits_if_asked() {
     let p = Scratch::new("concurrent");
     std::fs::create_dir_all(p.path("artifacts")).unwrap();
-    let held = std::fs::File::options().create(true).truncate(false).write(true).open(p.path("artifacts/.lock")).unwrap();
+    let held = std::fs::File::options()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(p.path("artifacts/.lock"))
+        .unwrap();
     held.lock().unwrap();
     let started = std::time::Instant::now();
     let out = p.run(&["run"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("another wheelrail run holds the store lock"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("another wheelrail run holds the store lock"),
+        "{}",
+        text(&out.stderr)
+    );
     assert!(started.elapsed() < Duration::from_secs(5));
     assert!(!p.path("pipeline.lock").exists());
 
@@ -274,7 +316,12 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     let committed: Value = serde_yaml_ng::from_str(&std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap()).unwrap();
     for (stage, entry) in committed["stages"].as_mapping().unwrap() {
         for (name, o) in entry["outputs"].as_mapping().unwrap() {
-            let line = format!("{}.{} {}", stage.as_str().unwrap(), name.as_str().unwrap(), o["hash"].as_str().unwrap());
+            let line = format!(
+                "{}.{} {}",
+                stage.as_str().unwrap(),
+                name.as_str().unwrap(),
+                o["hash"].as_str().unwrap()
+            );
             assert!(a.output_hashes().contains(&line), "committed lock differs: {line}");
         }
     }
@@ -299,7 +346,12 @@ fn bad_input(name: &str, edit: impl FnOnce(&Scratch), expect: &[&str]) {
     edit(&p);
     let out = p.run(&["run"]);
     let err = text(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{name}: exit code; stderr:\n{err}\nstdout:\n{}", text(&out.stdout));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{name}: exit code; stderr:\n{err}\nstdout:\n{}",
+        text(&out.stdout)
+    );
     for e in expect {
         assert!(err.contains(e), "{name}: message lacks {e:?}:\n{err}");
     }
@@ -307,7 +359,10 @@ fn bad_input(name: &str, edit: impl FnOnce(&Scratch), expect: &[&str]) {
     for h in hashes {
         let (view, _) = h.split_once(' ').unwrap();
         let (stage, output) = view.split_once('.').unwrap();
-        assert!(p.path(&format!("artifacts/{stage}/{output}.parquet")).exists(), "{name}: {view} gone");
+        assert!(
+            p.path(&format!("artifacts/{stage}/{output}.parquet")).exists(),
+            "{name}: {view} gone"
+        );
     }
 }
 
@@ -325,7 +380,11 @@ fn set_field(line: &str, index: usize, value: &str) -> String {
 
 #[test]
 fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact() {
-    bad_input("missing-file", |p| std::fs::remove_file(p.path("data/survey/sync_Q.csv")).unwrap(), &["data/survey/sync_Q.csv", "no such file", "station_sync", "sync"]);
+    bad_input(
+        "missing-file",
+        |p| std::fs::remove_file(p.path("data/survey/sync_Q.csv")).unwrap(),
+        &["data/survey/sync_Q.csv", "no such file", "station_sync", "sync"],
+    );
     bad_input(
         "missing-column",
         |p| edit_csv(p, "data/survey/station2.csv", |l| l[0] = "t_s,x_m,y_m,height_m".into()),
@@ -341,7 +400,11 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
         |p| edit_csv(p, "data/survey/station3.csv", |l| l[101] = set_field(&l[101], 2, "NaN")),
         &["data/survey/station3.csv", "column `y_m`", "row 100", "not finite"],
     );
-    bad_input("empty-file", |p| p.write("data/survey/station3.csv", ""), &["data/survey/station3.csv", "empty file"]);
+    bad_input(
+        "empty-file",
+        |p| p.write("data/survey/station3.csv", ""),
+        &["data/survey/station3.csv", "empty file"],
+    );
     bad_input(
         "non-monotone-time",
         |p| edit_csv(p, "data/survey/station1.csv", |l| l.swap(51, 52)),
@@ -363,10 +426,15 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
     bad_input(
         "truncated-parquet",
         |p| {
-            let frame = polars::prelude::DataFrame::new_infer_height(vec![polars::prelude::Column::new("t_s".into(), vec![0.0f64, 0.05, 0.1])]).unwrap();
+            let frame =
+                polars::prelude::DataFrame::new_infer_height(vec![polars::prelude::Column::new("t_s".into(), vec![0.0f64, 0.05, 0.1])])
+                    .unwrap();
             let bytes = stages::table::parquet_bytes(&frame).unwrap();
             std::fs::write(p.path("data/survey/station1.parquet"), &bytes[..bytes.len() / 2]).unwrap();
-            p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("station1.csv", "station1.parquet"));
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml").replace("station1.csv", "station1.parquet"),
+            );
         },
         &["data/survey/station1.parquet", "not a readable Parquet file"],
     );
@@ -375,33 +443,80 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
     let at_line = format!("line {params_line}");
     bad_input(
         "unknown-key",
-        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("    params:\n      max_residual", "    parms:\n      max_residual")),
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml")
+                    .replace("    params:\n      max_residual", "    parms:\n      max_residual"),
+            )
+        },
         &["pipeline.yaml", "unknown field `parms`", &at_line],
     );
-    let uses_line = format!("pipeline.yaml:{}", spec.lines().position(|l| l.trim() == "uses: station_sync").unwrap() + 1);
+    let uses_line = format!(
+        "pipeline.yaml:{}",
+        spec.lines().position(|l| l.trim() == "uses: station_sync").unwrap() + 1
+    );
     bad_input(
         "unknown-kind",
-        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("uses: station_sync", "uses: station_synch")),
-        &[&uses_line, "stage `station_sync`", "key `uses`", "unknown stage kind `station_synch`"],
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml").replace("uses: station_sync", "uses: station_synch"),
+            )
+        },
+        &[
+            &uses_line,
+            "stage `station_sync`",
+            "key `uses`",
+            "unknown stage kind `station_synch`",
+        ],
     );
     bad_input(
         "cycle",
-        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("        - data/survey/station3.csv", "        - data/survey/station3.csv\n        - station_sync.centre_line")),
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml").replace(
+                    "        - data/survey/station3.csv",
+                    "        - data/survey/station3.csv\n        - station_sync.centre_line",
+                ),
+            )
+        },
         &["pipeline.yaml", "cycle"],
     );
     bad_input(
         "duplicate-stage",
-        |p| p.write("pipeline.yaml", &(p.read("pipeline.yaml") + "  survey_ingest:\n    uses: survey_ingest\n")),
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &(p.read("pipeline.yaml") + "  survey_ingest:\n    uses: survey_ingest\n"),
+            )
+        },
         &["pipeline.yaml", "duplicate stage name `survey_ingest`", "line"],
     );
     bad_input(
         "unknown-param",
-        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("min_samples: 20", "min_sample: 20")),
-        &["pipeline.yaml:", "stage `survey_ingest`", "key `params`", "unknown field `min_sample`"],
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml").replace("min_samples: 20", "min_sample: 20"),
+            )
+        },
+        &[
+            "pipeline.yaml:",
+            "stage `survey_ingest`",
+            "key `params`",
+            "unknown field `min_sample`",
+        ],
     );
     bad_input(
         "unknown-output",
-        |p| p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("survey_ingest.points", "survey_ingest.point")),
+        |p| {
+            p.write(
+                "pipeline.yaml",
+                &p.read("pipeline.yaml").replace("survey_ingest.points", "survey_ingest.point"),
+            )
+        },
         &["pipeline.yaml:", "stage `station_sync`", "has no output `point`"],
     );
 }
@@ -429,25 +544,41 @@ fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong(
     let json: serde_json::Value = serde_json::from_str(&p.ok(&["validate", "--json"])).unwrap();
     assert!(json.as_array().unwrap().len() >= 15);
     // without the settling trim the plate's rocking is averaged in
-    p.write("pipeline.yaml", &p.read("pipeline.yaml").replace("settle_trim_s: 0.5", "settle_trim_s: 0.0"));
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml").replace("settle_trim_s: 0.5", "settle_trim_s: 0.0"),
+    );
     p.ok(&["run", "-q"]);
     let out = p.run(&["validate"]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(text(&out.stdout).lines().any(|l| l.starts_with("fault samples inside kept points") && l.ends_with("FAIL")), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout)
+            .lines()
+            .any(|l| l.starts_with("fault samples inside kept points") && l.ends_with("FAIL")),
+        "{}",
+        text(&out.stdout)
+    );
 }
 
 #[test]
 fn the_twin_regenerates_the_bundled_campaign_byte_for_byte() {
     let out = std::env::temp_dir().join(format!("wheelrail-twin-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let o = Command::new(BIN).args(["twin", "--out", out.to_str().unwrap(), "--seed", "2019"]).output().unwrap();
+    let o = Command::new(BIN)
+        .args(["twin", "--out", out.to_str().unwrap(), "--seed", "2019"])
+        .output()
+        .unwrap();
     assert!(o.status.success());
     let files = walk(&out);
     assert!(files.len() >= 12);
     for f in files {
         let rel = f.strip_prefix(&out).unwrap();
         let bundled = Path::new(ROOT).join("data").join(rel);
-        assert!(std::fs::read(&f).unwrap() == std::fs::read(&bundled).unwrap_or_default(), "{} differs from the bundled campaign", rel.display());
+        assert!(
+            std::fs::read(&f).unwrap() == std::fs::read(&bundled).unwrap_or_default(),
+            "{} differs from the bundled campaign",
+            rel.display()
+        );
     }
     let _ = std::fs::remove_dir_all(&out);
 }
@@ -456,9 +587,15 @@ fn the_twin_regenerates_the_bundled_campaign_byte_for_byte() {
 fn dag_and_show_describe_the_pipeline_and_its_artifacts() {
     let p = Scratch::new("dag");
     let d = p.ok(&["dag"]);
-    assert!(d.contains("station_sync (station_sync)") && d.contains("<- points     survey_ingest.points"), "{d}");
+    assert!(
+        d.contains("station_sync (station_sync)") && d.contains("<- points     survey_ingest.points"),
+        "{d}"
+    );
     let dot = p.ok(&["dag", "--dot"]);
-    assert!(dot.starts_with("digraph") && dot.contains("\"survey_ingest\" -> \"station_sync\""), "{dot}");
+    assert!(
+        dot.starts_with("digraph") && dot.contains("\"survey_ingest\" -> \"station_sync\""),
+        "{dot}"
+    );
     p.ok(&["run", "-q"]);
     let s = p.ok(&["show", "survey_ingest.points", "-n", "3"]);
     assert!(s.contains("scatter_mm") && s.contains(" mm ") && s.contains("first 3 rows"), "{s}");

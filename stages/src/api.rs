@@ -56,13 +56,10 @@ impl Inputs {
     }
 
     pub fn many(&self, slot: &str) -> Result<&[Table], StageError> {
-        self.slots
-            .get(slot)
-            .map(Vec::as_slice)
-            .ok_or_else(|| StageError::Invalid {
-                artifact: format!("input slot `{slot}`"),
-                message: "missing".into(),
-            })
+        self.slots.get(slot).map(Vec::as_slice).ok_or_else(|| StageError::Invalid {
+            artifact: format!("input slot `{slot}`"),
+            message: "missing".into(),
+        })
     }
 }
 

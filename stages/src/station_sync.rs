@@ -34,42 +34,105 @@ pub struct Params {
 
 impl Default for Params {
     fn default() -> Self {
-        Params { max_residual_mm: 2.0, duplicate_distance_mm: 20.0 }
+        Params {
+            max_residual_mm: 2.0,
+            duplicate_distance_mm: 20.0,
+        }
     }
 }
 
 const TRANSFORM_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "from_station", doc: "set-up whose coordinates are transformed" },
-    ColumnDecl { name: "to_station", doc: "set-up whose frame they are expressed in" },
-    ColumnDecl { name: "kind", doc: "pair (fitted on sync points) or chained (to F1)" },
-    ColumnDecl { name: "tx_m", doc: "origin of the from-frame in the to-frame (R_12 of Eq. 2.3)" },
+    ColumnDecl {
+        name: "from_station",
+        doc: "set-up whose coordinates are transformed",
+    },
+    ColumnDecl {
+        name: "to_station",
+        doc: "set-up whose frame they are expressed in",
+    },
+    ColumnDecl {
+        name: "kind",
+        doc: "pair (fitted on sync points) or chained (to F1)",
+    },
+    ColumnDecl {
+        name: "tx_m",
+        doc: "origin of the from-frame in the to-frame (R_12 of Eq. 2.3)",
+    },
     ColumnDecl { name: "ty_m", doc: "" },
     ColumnDecl { name: "tz_m", doc: "" },
-    ColumnDecl { name: "yaw_deg", doc: "psi, about Z; A = A_psi A_phi A_theta" },
-    ColumnDecl { name: "roll_deg", doc: "phi, about X" },
-    ColumnDecl { name: "pitch_deg", doc: "theta, about Y" },
-    ColumnDecl { name: "residual_rms_mm", doc: "RMS sync-point residual of the fit (of the last link when chained)" },
-    ColumnDecl { name: "n_points", doc: "sync points in the fit" },
+    ColumnDecl {
+        name: "yaw_deg",
+        doc: "psi, about Z; A = A_psi A_phi A_theta",
+    },
+    ColumnDecl {
+        name: "roll_deg",
+        doc: "phi, about X",
+    },
+    ColumnDecl {
+        name: "pitch_deg",
+        doc: "theta, about Y",
+    },
+    ColumnDecl {
+        name: "residual_rms_mm",
+        doc: "RMS sync-point residual of the fit (of the last link when chained)",
+    },
+    ColumnDecl {
+        name: "n_points",
+        doc: "sync points in the fit",
+    },
 ];
 
 const RESIDUAL_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "from_station", doc: "" },
-    ColumnDecl { name: "to_station", doc: "" },
-    ColumnDecl { name: "point_id", doc: "sync point" },
-    ColumnDecl { name: "dx_mm", doc: "measured from to_station minus transformed from from_station, to-frame" },
+    ColumnDecl {
+        name: "from_station",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "to_station",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "point_id",
+        doc: "sync point",
+    },
+    ColumnDecl {
+        name: "dx_mm",
+        doc: "measured from to_station minus transformed from from_station, to-frame",
+    },
     ColumnDecl { name: "dy_mm", doc: "" },
     ColumnDecl { name: "dz_mm", doc: "" },
     ColumnDecl { name: "norm_mm", doc: "" },
 ];
 
 const CENTRE_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "order_index", doc: "position along the track" },
-    ColumnDecl { name: "station_id", doc: "set-up that measured the point" },
-    ColumnDecl { name: "step_index", doc: "plateau in that set-up's stream" },
-    ColumnDecl { name: "x_m", doc: "F1 frame" },
-    ColumnDecl { name: "y_m", doc: "F1 frame" },
-    ColumnDecl { name: "z_m", doc: "F1 frame" },
-    ColumnDecl { name: "chord_m", doc: "cumulative chord length from the first point" },
+    ColumnDecl {
+        name: "order_index",
+        doc: "position along the track",
+    },
+    ColumnDecl {
+        name: "station_id",
+        doc: "set-up that measured the point",
+    },
+    ColumnDecl {
+        name: "step_index",
+        doc: "plateau in that set-up's stream",
+    },
+    ColumnDecl {
+        name: "x_m",
+        doc: "F1 frame",
+    },
+    ColumnDecl {
+        name: "y_m",
+        doc: "F1 frame",
+    },
+    ColumnDecl {
+        name: "z_m",
+        doc: "F1 frame",
+    },
+    ColumnDecl {
+        name: "chord_m",
+        doc: "cumulative chord length from the first point",
+    },
 ];
 
 impl Stage for StationSync {
@@ -78,20 +141,42 @@ impl Stage for StationSync {
     const MODULE: &'static str = "station_sync.rs";
     const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/rigid.rs", "models/track.rs"];
     const INPUTS: &'static [InputDecl] = &[
-        InputDecl { slot: "points", many: false, doc: "survey_ingest.points" },
-        InputDecl { slot: "sync", many: true, doc: "sync points of each linked pair, in chain order" },
+        InputDecl {
+            slot: "points",
+            many: false,
+            doc: "survey_ingest.points",
+        },
+        InputDecl {
+            slot: "sync",
+            many: true,
+            doc: "sync points of each linked pair, in chain order",
+        },
     ];
     const OUTPUTS: &'static [OutputDecl] = &[
-        OutputDecl { name: "transforms", doc: "pair and chained transforms with Euler angles", columns: TRANSFORM_COLUMNS },
-        OutputDecl { name: "residuals", doc: "per sync point residuals of each pair fit", columns: RESIDUAL_COLUMNS },
-        OutputDecl { name: "centre_line", doc: "merged centre line in F1, ordered along the track", columns: CENTRE_COLUMNS },
+        OutputDecl {
+            name: "transforms",
+            doc: "pair and chained transforms with Euler angles",
+            columns: TRANSFORM_COLUMNS,
+        },
+        OutputDecl {
+            name: "residuals",
+            doc: "per sync point residuals of each pair fit",
+            columns: RESIDUAL_COLUMNS,
+        },
+        OutputDecl {
+            name: "centre_line",
+            doc: "merged centre line in F1, ordered along the track",
+            columns: CENTRE_COLUMNS,
+        },
     ];
     type Params = Params;
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
         let stations = read_points(inputs.one("points")?)?;
         let mut to_f1: BTreeMap<i64, (RigidTransform, f64)> = BTreeMap::new();
-        let first = *stations.keys().next().ok_or_else(|| StageError::Empty { artifact: inputs.one("points").unwrap().source.clone() })?;
+        let first = *stations.keys().next().ok_or_else(|| StageError::Empty {
+            artifact: inputs.one("points").unwrap().source.clone(),
+        })?;
         to_f1.insert(first, (RigidTransform::identity(), 0.0));
         let mut transforms = TransformRows::default();
         let mut residuals = ResidualRows::default();
@@ -122,17 +207,29 @@ impl Stage for StationSync {
             }
             let rms = (sum_sq / pair.ids.len() as f64).sqrt();
             transforms.push(pair.from, pair.to, "pair", &fit, rms, pair.ids.len());
-            summary.push(format!("F{} -> F{}: {} sync points, residual RMS {rms:.3} mm", pair.from, pair.to, pair.ids.len()));
+            summary.push(format!(
+                "F{} -> F{}: {} sync points, residual RMS {rms:.3} mm",
+                pair.from,
+                pair.to,
+                pair.ids.len()
+            ));
             let (base, _) = to_f1.get(&pair.to).copied().ok_or_else(|| StageError::Invalid {
                 artifact: table.source.clone(),
-                message: format!("set-up {} is not yet linked to F{first}: list the sync pairs in chain order", pair.to),
+                message: format!(
+                    "set-up {} is not yet linked to F{first}: list the sync pairs in chain order",
+                    pair.to
+                ),
             })?;
             to_f1.insert(pair.from, (base.compose(&fit), rms));
         }
         for (&station, (t, rms)) in &to_f1 {
             transforms.push(station, first, "chained", t, *rms, 0);
         }
-        let missing: Vec<String> = stations.keys().filter(|s| !to_f1.contains_key(s)).map(|s| format!("F{s}")).collect();
+        let missing: Vec<String> = stations
+            .keys()
+            .filter(|s| !to_f1.contains_key(s))
+            .map(|s| format!("F{s}"))
+            .collect();
         if !missing.is_empty() {
             return Err(StageError::Invalid {
                 artifact: "sync".into(),
@@ -142,7 +239,10 @@ impl Stage for StationSync {
         let (centre, overlap_notes) = merge(&stations, &to_f1, params.duplicate_distance_mm * 1e-3);
         summary.extend(overlap_notes);
         summary.push(format!("centre line: {} points in F{first}", centre.order.len()));
-        let mut out = StageOutput { summary, ..Default::default() };
+        let mut out = StageOutput {
+            summary,
+            ..Default::default()
+        };
         out.tables.insert("transforms".into(), transforms.into_frame()?);
         out.tables.insert("residuals".into(), residuals.into_frame()?);
         out.tables.insert("centre_line".into(), centre.into_frame()?);
@@ -150,8 +250,10 @@ impl Stage for StationSync {
     }
 }
 
-/// Kept points of each set-up, in stream order: (step_index, position).
-type StationPoints = BTreeMap<i64, Vec<(i64, Vector3<f64>)>>;
+/// Kept points of one set-up, in stream order: (step_index, position).
+type Points = Vec<(i64, Vector3<f64>)>;
+/// Kept points of each set-up.
+type StationPoints = BTreeMap<i64, Points>;
 
 fn read_points(table: &Table) -> Result<StationPoints, StageError> {
     table::require_rows(table, 1)?;
@@ -201,16 +303,33 @@ fn read_pair(table: &Table) -> Result<Pair, StageError> {
     let mut seen: BTreeMap<(String, i64), usize> = BTreeMap::new();
     for (row, (id, s)) in ids.iter().zip(&setup).enumerate() {
         if let Some(first) = seen.insert((id.clone(), *s), row) {
-            return Err(table::bad(table, "point_id", row, &format!("point {id} from set-up {s} already given at row {first}")));
+            return Err(table::bad(
+                table,
+                "point_id",
+                row,
+                &format!("point {id} from set-up {s} already given at row {first}"),
+            ));
         }
     }
-    let mut pair = Pair { from, to, ids: Vec::new(), rows: Vec::new(), from_points: Vec::new(), to_points: Vec::new() };
+    let mut pair = Pair {
+        from,
+        to,
+        ids: Vec::new(),
+        rows: Vec::new(),
+        from_points: Vec::new(),
+        to_points: Vec::new(),
+    };
     for ((id, s), &row) in &seen {
         if *s != to {
             continue;
         }
         let Some(&other) = seen.get(&(id.clone(), from)) else {
-            return Err(table::bad(table, "point_id", row, &format!("point {id} was measured from set-up {to} but not from set-up {from}")));
+            return Err(table::bad(
+                table,
+                "point_id",
+                row,
+                &format!("point {id} was measured from set-up {to} but not from set-up {from}"),
+            ));
         };
         pair.ids.push(id.clone());
         pair.rows.push(other);
@@ -218,7 +337,12 @@ fn read_pair(table: &Table) -> Result<Pair, StageError> {
         pair.from_points.push(Vector3::new(x[other], y[other], z[other]));
     }
     if let Some(((id, _), &row)) = seen.iter().find(|((id, s), _)| *s == from && !seen.contains_key(&(id.clone(), to))) {
-        return Err(table::bad(table, "point_id", row, &format!("point {id} was measured from set-up {from} but not from set-up {to}")));
+        return Err(table::bad(
+            table,
+            "point_id",
+            row,
+            &format!("point {id} was measured from set-up {from} but not from set-up {to}"),
+        ));
     }
     Ok(pair)
 }
@@ -232,7 +356,7 @@ struct CentreRows {
 }
 
 fn merge(stations: &StationPoints, to_f1: &BTreeMap<i64, (RigidTransform, f64)>, dup_m: f64) -> (CentreRows, Vec<String>) {
-    let mut lists: Vec<(i64, Vec<(i64, Vector3<f64>)>)> = stations
+    let mut lists: Vec<(i64, Points)> = stations
         .iter()
         .map(|(&s, pts)| {
             let t = to_f1[&s].0;
@@ -376,5 +500,164 @@ impl ResidualRows {
             f64s("dz_mm", dz),
             f64s("norm_mm", norm),
         ])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::rigid::EulerZxy;
+    use crate::table::{bools, f64_column, i64_column, str_column};
+
+    fn frames() -> Vec<RigidTransform> {
+        vec![
+            RigidTransform::from_euler(
+                EulerZxy {
+                    yaw: 0.3,
+                    roll: 0.0002,
+                    pitch: -0.0001,
+                },
+                Vector3::new(5.0, -15.0, 1.0),
+            ),
+            RigidTransform::from_euler(
+                EulerZxy {
+                    yaw: -2.0,
+                    roll: -0.0003,
+                    pitch: 0.0002,
+                },
+                Vector3::new(25.0, 15.0, 0.8),
+            ),
+            RigidTransform::from_euler(
+                EulerZxy {
+                    yaw: 1.1,
+                    roll: 0.0001,
+                    pitch: 0.0003,
+                },
+                Vector3::new(45.0, -15.0, 1.2),
+            ),
+        ]
+    }
+
+    /// A gently curving line of stops every 50 mm, each set-up seeing its third plus
+    /// an overlap of 1 m with the next.
+    fn inputs() -> Inputs {
+        let poses = frames();
+        let track = |s: f64| Vector3::new(s, 0.002 * s * s, 0.01 * s);
+        let ranges = [(0.0, 21.0), (20.0, 41.0), (40.0, 60.0)];
+        let (mut st, mut step, mut x, mut y, mut z) = (vec![], vec![], vec![], vec![], vec![]);
+        for (k, (a, b)) in ranges.iter().enumerate() {
+            let to_local = poses[k].inverse();
+            let mut i = 0;
+            let mut s = *a;
+            while s <= *b + 1e-9 {
+                let p = to_local.apply(&track(s));
+                st.push(k as i64 + 1);
+                step.push(i);
+                x.push(p.x);
+                y.push(p.y);
+                z.push(p.z);
+                i += 1;
+                s += 0.05;
+            }
+        }
+        let n = st.len();
+        let points = table::frame(vec![
+            i64s("station_id", st),
+            i64s("step_index", step),
+            f64s("x_m", x),
+            f64s("y_m", y),
+            f64s("z_m", z),
+            bools("kept", vec![true; n]),
+        ])
+        .unwrap();
+        let mut sync = Vec::new();
+        for (pair, middle) in [(0usize, 20.5), (1, 40.5)] {
+            let (mut ids, mut setup, mut x, mut y, mut z) = (vec![], vec![], vec![], vec![], vec![]);
+            for j in 0..12 {
+                let g = track(middle + (j / 3) as f64 - 1.5) + Vector3::new(0.0, if j % 2 == 0 { 0.6 } else { -0.6 }, 0.5 * (j % 3) as f64);
+                for k in [pair, pair + 1] {
+                    let p = poses[k].inverse().apply(&g);
+                    ids.push(format!("S{j}"));
+                    setup.push(k as i64 + 1);
+                    x.push(p.x);
+                    y.push(p.y);
+                    z.push(p.z);
+                }
+            }
+            let frame = table::frame(vec![
+                strs("point_id", ids),
+                i64s("setup", setup),
+                f64s("x_m", x),
+                f64s("y_m", y),
+                f64s("z_m", z),
+            ])
+            .unwrap();
+            sync.push(Table {
+                source: format!("sync{pair}"),
+                frame,
+            });
+        }
+        let mut inputs = Inputs::default();
+        inputs.slots.insert(
+            "points".into(),
+            vec![Table {
+                source: "points".into(),
+                frame: points,
+            }],
+        );
+        inputs.slots.insert("sync".into(), sync);
+        inputs
+    }
+
+    #[test]
+    fn recovers_the_chained_transforms_and_merges_overlaps_once() {
+        let out = StationSync::run(&Params::default(), &inputs()).unwrap();
+        let t = Table {
+            source: "transforms".into(),
+            frame: out.tables["transforms"].clone(),
+        };
+        let from = i64_column(&t, "from_station").unwrap();
+        let kind = str_column(&t, "kind").unwrap();
+        let tx = f64_column(&t, "tx_m").unwrap();
+        let yaw = f64_column(&t, "yaw_deg").unwrap();
+        let poses = frames();
+        for i in 0..from.len() {
+            if kind[i] == "chained" {
+                let truth = poses[0].inverse().compose(&poses[from[i] as usize - 1]);
+                assert!((tx[i] - truth.translation.x).abs() < 1e-9, "F{} tx", from[i]);
+                assert!((yaw[i] - truth.euler().yaw.to_degrees()).abs() < 1e-9);
+            }
+        }
+        let c = Table {
+            source: "centre".into(),
+            frame: out.tables["centre_line"].clone(),
+        };
+        let x = f64_column(&c, "x_m").unwrap();
+        let y = f64_column(&c, "y_m").unwrap();
+        // 0..60 m every 50 mm: 1201 distinct stops, none twice, all in F1 order
+        assert_eq!(x.len(), 1201);
+        let g: Vec<Vector3<f64>> = (0..x.len())
+            .map(|i| poses[0].apply(&Vector3::new(x[i], y[i], f64_column(&c, "z_m").unwrap()[i])))
+            .collect();
+        for w in g.windows(2) {
+            assert!(((w[1] - w[0]).norm() - 0.05).abs() < 2e-3, "step {}", (w[1] - w[0]).norm());
+        }
+    }
+
+    #[test]
+    fn a_point_seen_from_one_setup_only_is_named_with_its_row() {
+        let mut inp = inputs();
+        let sync = &mut inp.slots.get_mut("sync").unwrap()[0];
+        sync.frame = sync.frame.slice(1, sync.frame.height() - 1);
+        let e = StationSync::run(&Params::default(), &inp).unwrap_err().to_string();
+        assert!(e.contains("sync0") && e.contains("point S0") && e.contains("row"), "{e}");
+    }
+
+    #[test]
+    fn pairs_out_of_chain_order_are_refused() {
+        let mut inp = inputs();
+        inp.slots.get_mut("sync").unwrap().reverse();
+        let e = StationSync::run(&Params::default(), &inp).unwrap_err().to_string();
+        assert!(e.contains("chain order"), "{e}");
     }
 }

@@ -62,27 +62,81 @@ impl Default for Params {
 }
 
 const POINT_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "station_id", doc: "total-station set-up (1-based, order of the `streams` list)" },
-    ColumnDecl { name: "step_index", doc: "ordinal of the plateau in its stream" },
-    ColumnDecl { name: "x_m", doc: "mean x of the kept samples, station frame" },
-    ColumnDecl { name: "y_m", doc: "mean y, station frame" },
-    ColumnDecl { name: "z_m", doc: "mean z, station frame" },
-    ColumnDecl { name: "n_samples", doc: "samples averaged" },
-    ColumnDecl { name: "scatter_mm", doc: "RMS distance of the samples from their mean" },
-    ColumnDecl { name: "t_start_s", doc: "first averaged sample" },
-    ColumnDecl { name: "t_end_s", doc: "last averaged sample" },
-    ColumnDecl { name: "first_sample", doc: "row of the first averaged sample in the stream" },
-    ColumnDecl { name: "last_sample", doc: "row of the last averaged sample" },
-    ColumnDecl { name: "kept", doc: "true when the point is a valid centre-line point" },
-    ColumnDecl { name: "drop_reason", doc: "empty when kept; short_plateau or high_scatter" },
+    ColumnDecl {
+        name: "station_id",
+        doc: "total-station set-up (1-based, order of the `streams` list)",
+    },
+    ColumnDecl {
+        name: "step_index",
+        doc: "ordinal of the plateau in its stream",
+    },
+    ColumnDecl {
+        name: "x_m",
+        doc: "mean x of the kept samples, station frame",
+    },
+    ColumnDecl {
+        name: "y_m",
+        doc: "mean y, station frame",
+    },
+    ColumnDecl {
+        name: "z_m",
+        doc: "mean z, station frame",
+    },
+    ColumnDecl {
+        name: "n_samples",
+        doc: "samples averaged",
+    },
+    ColumnDecl {
+        name: "scatter_mm",
+        doc: "RMS distance of the samples from their mean",
+    },
+    ColumnDecl {
+        name: "t_start_s",
+        doc: "first averaged sample",
+    },
+    ColumnDecl {
+        name: "t_end_s",
+        doc: "last averaged sample",
+    },
+    ColumnDecl {
+        name: "first_sample",
+        doc: "row of the first averaged sample in the stream",
+    },
+    ColumnDecl {
+        name: "last_sample",
+        doc: "row of the last averaged sample",
+    },
+    ColumnDecl {
+        name: "kept",
+        doc: "true when the point is a valid centre-line point",
+    },
+    ColumnDecl {
+        name: "drop_reason",
+        doc: "empty when kept; short_plateau or high_scatter",
+    },
 ];
 
 const SAMPLE_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "station_id", doc: "set-up" },
-    ColumnDecl { name: "sample", doc: "row in the stream" },
-    ColumnDecl { name: "t_s", doc: "time stamp" },
-    ColumnDecl { name: "step_index", doc: "plateau the sample belongs to, -1 for none" },
-    ColumnDecl { name: "role", doc: "used, gross, moving, trimmed, or dropped (in a dropped plateau)" },
+    ColumnDecl {
+        name: "station_id",
+        doc: "set-up",
+    },
+    ColumnDecl {
+        name: "sample",
+        doc: "row in the stream",
+    },
+    ColumnDecl {
+        name: "t_s",
+        doc: "time stamp",
+    },
+    ColumnDecl {
+        name: "step_index",
+        doc: "plateau the sample belongs to, -1 for none",
+    },
+    ColumnDecl {
+        name: "role",
+        doc: "used, gross, moving, trimmed, or dropped (in a dropped plateau)",
+    },
 ];
 
 impl Stage for SurveyIngest {
@@ -96,8 +150,16 @@ impl Stage for SurveyIngest {
         doc: "one 20 Hz stream per set-up: t_s, x_m, y_m, z_m",
     }];
     const OUTPUTS: &'static [OutputDecl] = &[
-        OutputDecl { name: "points", doc: "one row per plateau, kept or dropped with a reason", columns: POINT_COLUMNS },
-        OutputDecl { name: "samples", doc: "the role of every sample of every stream", columns: SAMPLE_COLUMNS },
+        OutputDecl {
+            name: "points",
+            doc: "one row per plateau, kept or dropped with a reason",
+            columns: POINT_COLUMNS,
+        },
+        OutputDecl {
+            name: "samples",
+            doc: "the role of every sample of every stream",
+            columns: SAMPLE_COLUMNS,
+        },
     ];
     type Params = Params;
 
@@ -121,7 +183,10 @@ impl Stage for SurveyIngest {
             points.push(station, &result);
             samples.push(station, &s, &result);
         }
-        let mut out = StageOutput { summary, ..Default::default() };
+        let mut out = StageOutput {
+            summary,
+            ..Default::default()
+        };
         out.tables.insert("points".into(), points.into_frame()?);
         out.tables.insert("samples".into(), samples.into_frame()?);
         Ok(out)
@@ -138,12 +203,18 @@ fn check_params(p: &Params) -> Result<(), StageError> {
         ("max_abs_coordinate_m", p.max_abs_coordinate_m),
     ];
     for (name, v) in positive {
-        if !(v > 0.0) {
-            return Err(StageError::Invalid { artifact: "params of survey_ingest".into(), message: format!("`{name}` must be positive, got {v}") });
+        if v.is_nan() || v <= 0.0 {
+            return Err(StageError::Invalid {
+                artifact: "params of survey_ingest".into(),
+                message: format!("`{name}` must be positive, got {v}"),
+            });
         }
     }
     if p.speed_half_window == 0 || p.min_samples == 0 {
-        return Err(StageError::Invalid { artifact: "params of survey_ingest".into(), message: "`speed_half_window` and `min_samples` must be at least 1".into() });
+        return Err(StageError::Invalid {
+            artifact: "params of survey_ingest".into(),
+            message: "`speed_half_window` and `min_samples` must be at least 1".into(),
+        });
     }
     Ok(())
 }
@@ -209,7 +280,11 @@ struct Detection {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 fn detect(s: &Stream, params: &Params) -> Detection {
@@ -219,6 +294,7 @@ fn detect(s: &Stream, params: &Params) -> Detection {
     let h = params.hampel_half_window;
     let gross_m = params.gross_threshold_mm * 1e-3;
     let mut clean = Vec::with_capacity(n);
+    #[allow(clippy::needless_range_loop)] // i indexes the stream and the roles alike
     for i in 0..n {
         let lo = i.saturating_sub(h);
         let hi = (i + h + 1).min(n);
@@ -245,10 +321,8 @@ fn detect(s: &Stream, params: &Params) -> Detection {
     let mut last_clean: Option<usize> = None;
     for (k, &i) in clean.iter().enumerate() {
         let gap = last_clean.is_some_and(|j| s.t[i] - s.t[j] > params.max_gap_s);
-        if !still[k] || gap {
-            if !current.is_empty() {
-                runs.push(std::mem::take(&mut current));
-            }
+        if (!still[k] || gap) && !current.is_empty() {
+            runs.push(std::mem::take(&mut current));
         }
         if still[k] {
             current.push(i);
@@ -302,7 +376,14 @@ fn detect(s: &Stream, params: &Params) -> Detection {
         }
         let span = if kept.is_empty() { &run } else { &kept };
         let (t_start_s, t_end_s) = (s.t[span[0]], s.t[span[span.len() - 1]]);
-        plateaus.push(Plateau { mean: m, samples: kept, scatter_mm, t_start_s, t_end_s, drop_reason });
+        plateaus.push(Plateau {
+            mean: m,
+            samples: kept,
+            scatter_mm,
+            t_start_s,
+            t_end_s,
+            drop_reason,
+        });
     }
     Detection { plateaus, roles, owner }
 }
@@ -388,5 +469,122 @@ impl SampleRows {
             i64s("step_index", self.step),
             strs("role", self.role),
         ])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::table::{f64_column, str_column};
+
+    /// A staircase of 8 stops 50 mm apart along x, 3 s holds, 1 s smooth moves, with
+    /// a gross spike inside stop 2, a reflector loss splitting stop 4, and stop 6 held
+    /// only 0.6 s. Deterministic small noise.
+    fn staircase() -> Table {
+        let (mut t, mut x, mut y, mut z) = (vec![], vec![], vec![], vec![]);
+        let mut noise = 12345u64;
+        let mut next = || {
+            noise = noise.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((noise >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.0004
+        };
+        let mut time: f64 = 0.0;
+        let dt = 0.05;
+        for stop in 0..8 {
+            let hold = if stop == 6 { 0.6 } else { 3.0 };
+            let x0 = stop as f64 * 0.05;
+            let mut u: f64 = 0.0;
+            while u < hold {
+                let lost = stop == 4 && (1.0..1.8).contains(&u);
+                if !lost {
+                    let spike = if stop == 2 && (u - 1.5).abs() < 1e-9 { 0.3 } else { 0.0 };
+                    t.push(time);
+                    x.push(10.0 + x0 + next() + spike);
+                    y.push(5.0 + next());
+                    z.push(-1.0 + next());
+                }
+                u = ((u + dt) * 1e6).round() / 1e6;
+                time = ((time + dt) * 1e6).round() / 1e6;
+            }
+            if stop < 7 {
+                let mut u: f64 = 0.0;
+                while u < 1.0 {
+                    let f = 0.5 * (1.0 - (std::f64::consts::PI * u).cos());
+                    t.push(time);
+                    x.push(10.0 + x0 + 0.05 * f);
+                    y.push(5.0);
+                    z.push(-1.0);
+                    u = ((u + dt) * 1e6).round() / 1e6;
+                    time = ((time + dt) * 1e6).round() / 1e6;
+                }
+            }
+        }
+        let frame = table::frame(vec![f64s("t_s", t), f64s("x_m", x), f64s("y_m", y), f64s("z_m", z)]).unwrap();
+        Table {
+            source: "staircase".into(),
+            frame,
+        }
+    }
+
+    fn run_on(stream: Table, params: &Params) -> StageOutput {
+        let mut inputs = Inputs::default();
+        inputs.slots.insert("streams".into(), vec![stream]);
+        SurveyIngest::run(params, &inputs).unwrap()
+    }
+
+    #[test]
+    fn each_stop_becomes_one_point_and_faults_stay_out() {
+        let out = run_on(staircase(), &Params::default());
+        let points = Table {
+            source: "points".into(),
+            frame: out.tables["points"].clone(),
+        };
+        let x = f64_column(&points, "x_m").unwrap();
+        let reasons = str_column(&points, "drop_reason").unwrap();
+        assert_eq!(x.len(), 8, "one plateau per stop, the split one merged: {reasons:?}");
+        for (k, xk) in x.iter().enumerate() {
+            if k == 6 {
+                assert_eq!(reasons[k], "short_plateau");
+            } else {
+                assert_eq!(reasons[k], "", "stop {k}");
+                assert!((xk - (10.0 + 0.05 * k as f64)).abs() < 1e-4, "stop {k}: {xk}");
+            }
+        }
+        let samples = Table {
+            source: "samples".into(),
+            frame: out.tables["samples"].clone(),
+        };
+        let roles = str_column(&samples, "role").unwrap();
+        assert_eq!(roles.iter().filter(|r| *r == "gross").count(), 1);
+        let t = f64_column(&samples, "t_s").unwrap();
+        // no sample of a move is ever used
+        let x_all = f64_column(
+            &Table {
+                source: "s".into(),
+                frame: staircase().frame,
+            },
+            "x_m",
+        )
+        .unwrap();
+        for (i, r) in roles.iter().enumerate() {
+            if r == "used" {
+                let off = ((x_all[i] - 10.0) / 0.05 - ((x_all[i] - 10.0) / 0.05).round()).abs() * 50.0;
+                assert!(off < 1.0, "used sample at t {} is {off} mm off a stop", t[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn stricter_rules_drop_more_and_say_why() {
+        let params = Params {
+            max_scatter_mm: 0.01,
+            ..Params::default()
+        };
+        let out = run_on(staircase(), &params);
+        let points = Table {
+            source: "points".into(),
+            frame: out.tables["points"].clone(),
+        };
+        let reasons = str_column(&points, "drop_reason").unwrap();
+        assert!(reasons.iter().filter(|r| *r == "high_scatter").count() >= 6, "{reasons:?}");
     }
 }

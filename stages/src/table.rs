@@ -80,10 +80,7 @@ pub fn str_column(table: &Table, name: &str) -> Result<Vec<String>, StageError> 
     cast.str()?
         .iter()
         .enumerate()
-        .map(|(row, v)| {
-            v.map(str::to_owned)
-                .ok_or_else(|| bad(table, name, row, "missing value (null)"))
-        })
+        .map(|(row, v)| v.map(str::to_owned).ok_or_else(|| bad(table, name, row, "missing value (null)")))
         .collect()
 }
 
@@ -104,7 +101,9 @@ pub fn bool_column(table: &Table, name: &str) -> Result<Vec<bool>, StageError> {
 pub fn require_rows(table: &Table, min_rows: usize) -> Result<(), StageError> {
     let rows = table.frame.height();
     if rows == 0 {
-        return Err(StageError::Empty { artifact: table.source.clone() });
+        return Err(StageError::Empty {
+            artifact: table.source.clone(),
+        });
     }
     if rows < min_rows {
         return Err(StageError::Invalid {
@@ -135,13 +134,7 @@ pub fn require_increasing(table: &Table, name: &str, values: &[f64]) -> Result<(
 
 /// Checks |value| <= limit; a violation by about a factor 1000 is reported as a likely
 /// unit mistake (millimetres where metres are expected).
-pub fn require_magnitude(
-    table: &Table,
-    name: &str,
-    values: &[f64],
-    limit: f64,
-    unit: &str,
-) -> Result<(), StageError> {
+pub fn require_magnitude(table: &Table, name: &str, values: &[f64], limit: f64, unit: &str) -> Result<(), StageError> {
     match values.iter().position(|v| v.abs() > limit) {
         None => Ok(()),
         Some(row) => {

@@ -77,7 +77,14 @@ impl Irregularities {
             }
             sj += cfg.joint_spacing_m;
         }
-        Irregularities { s0_m, step_m: cfg.grid_step_m, alignment_mm, vertical_mm, gauge_mm, cross_level_mm }
+        Irregularities {
+            s0_m,
+            step_m: cfg.grid_step_m,
+            alignment_mm,
+            vertical_mm,
+            gauge_mm,
+            cross_level_mm,
+        }
     }
 
     pub fn s(&self, i: usize) -> f64 {
@@ -113,7 +120,11 @@ mod tests {
 
     #[test]
     fn channels_have_their_target_rms_and_joint_dips() {
-        let cfg = IrregularityConfig { joint_dip_mm: 0.0, joint_kink_mm: 0.0, ..Default::default() };
+        let cfg = IrregularityConfig {
+            joint_dip_mm: 0.0,
+            joint_kink_mm: 0.0,
+            ..Default::default()
+        };
         let irr = Irregularities::generate(1, &cfg, 0.0, 90.0);
         let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
         assert!((rms(&irr.alignment_mm) - 0.8).abs() < 1e-9);

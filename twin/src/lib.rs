@@ -196,13 +196,39 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
             index.push(k as i64);
             valid.push(stop.valid);
             let (pf1, pown) = (to_f1.apply(&stop.centre), own.apply(&stop.centre));
-            let vals = [stop.s_m, stop.t_arrive_s, stop.t_leave_s, stop.centre.x, stop.centre.y, stop.centre.z, pf1.x, pf1.y, pf1.z, pown.x, pown.y, pown.z];
+            let vals = [
+                stop.s_m,
+                stop.t_arrive_s,
+                stop.t_leave_s,
+                stop.centre.x,
+                stop.centre.y,
+                stop.centre.z,
+                pf1.x,
+                pf1.y,
+                pf1.z,
+                pown.x,
+                pown.y,
+                pown.z,
+            ];
             for (c, v) in cols.iter_mut().zip(vals) {
                 c.push(v);
             }
         }
     }
-    let names = ["s_m", "t_arrive_s", "t_leave_s", "x_global_m", "y_global_m", "z_global_m", "x_f1_m", "y_f1_m", "z_f1_m", "x_station_m", "y_station_m", "z_station_m"];
+    let names = [
+        "s_m",
+        "t_arrive_s",
+        "t_leave_s",
+        "x_global_m",
+        "y_global_m",
+        "z_global_m",
+        "x_f1_m",
+        "y_f1_m",
+        "z_f1_m",
+        "x_station_m",
+        "y_station_m",
+        "z_station_m",
+    ];
     let mut columns = vec![i64s("station_id", station), i64s("stop_index", index), bools("valid", valid)];
     columns.extend(names.iter().zip(cols).map(|(n, c)| f64s(n, c)));
     write::parquet(&path, &frame(columns).map_err(|e| table_err(&path, e))?)?;
@@ -218,8 +244,13 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
             label.push(setup.labels[i].name().to_owned());
         }
     }
-    let df = frame(vec![i64s("station_id", station), i64s("sample", sample), i64s("stop_index", stop), strs("label", label)])
-        .map_err(|e| table_err(&path, e))?;
+    let df = frame(vec![
+        i64s("station_id", station),
+        i64s("sample", sample),
+        i64s("stop_index", stop),
+        strs("label", label),
+    ])
+    .map_err(|e| table_err(&path, e))?;
     write::parquet(&path, &df)?;
     files.push(path);
 

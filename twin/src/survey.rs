@@ -151,8 +151,19 @@ pub fn simulate(seed: u64, track: &Track, irr: &Irregularities, cfg: &SurveyConf
 }
 
 enum Segment {
-    Hold { stop: usize, t0: f64, t1: f64, settle_dir: Vector3<f64>, settle_mm: f64 },
-    Move { from: usize, to: usize, t0: f64, t1: f64 },
+    Hold {
+        stop: usize,
+        t0: f64,
+        t1: f64,
+        settle_dir: Vector3<f64>,
+        settle_mm: f64,
+    },
+    Move {
+        from: usize,
+        to: usize,
+        t0: f64,
+        t1: f64,
+    },
 }
 
 fn simulate_setup(
@@ -174,11 +185,20 @@ fn simulate_setup(
         let jitter = cfg.placement_jitter_mm * 1e-3 * rng.range(-1.0, 1.0);
         let s = (mark as f64 * cfg.step_m + jitter).clamp(track.s_start(), track.s_end());
         let early = rng.chance(cfg.early_move_probability);
-        let hold = if early { rng.range(cfg.early_hold_s[0], cfg.early_hold_s[1]) } else { rng.range(cfg.hold_s[0], cfg.hold_s[1]) };
+        let hold = if early {
+            rng.range(cfg.early_hold_s[0], cfg.early_hold_s[1])
+        } else {
+            rng.range(cfg.hold_s[0], cfg.hold_s[1])
+        };
         let index = stops.len();
         if index > 0 {
             let m = rng.range(cfg.move_s[0], cfg.move_s[1]);
-            segments.push(Segment::Move { from: index - 1, to: index, t0: t, t1: t + m });
+            segments.push(Segment::Move {
+                from: index - 1,
+                to: index,
+                t0: t,
+                t1: t + m,
+            });
             t += m;
         }
         let angle = rng.range(0.0, std::f64::consts::TAU);
@@ -189,7 +209,13 @@ fn simulate_setup(
             settle_dir: Vector3::new(angle.cos(), angle.sin(), 0.0),
             settle_mm: rng.range(cfg.settle_amplitude_mm[0], cfg.settle_amplitude_mm[1]),
         });
-        stops.push(Stop { s_m: s, centre: true_centre(track, irr, s), t_arrive_s: t, t_leave_s: t + hold, valid: !early });
+        stops.push(Stop {
+            s_m: s,
+            centre: true_centre(track, irr, s),
+            t_arrive_s: t,
+            t_leave_s: t + hold,
+            valid: !early,
+        });
         t += hold;
     }
     let t_end = t;
@@ -213,7 +239,15 @@ fn simulate_setup(
     let dt = 1.0 / cfg.sample_rate_hz;
     let n = ((t_end - segments_start(&segments)) / dt).floor() as usize;
     let t0 = segments_start(&segments);
-    let mut out = Setup { station_id, pose, stops: Vec::new(), t_s: Vec::new(), readings: Vec::new(), labels: Vec::new(), stop_of_sample: Vec::new() };
+    let mut out = Setup {
+        station_id,
+        pose,
+        stops: Vec::new(),
+        t_s: Vec::new(),
+        readings: Vec::new(),
+        labels: Vec::new(),
+        stop_of_sample: Vec::new(),
+    };
     let mut seg = 0;
     let tau = cfg.settle_time_constant_s;
     for i in 0..n {
@@ -225,7 +259,13 @@ fn simulate_setup(
             continue;
         }
         let (position, mut label, stop_index, error) = match &segments[seg] {
-            Segment::Hold { stop, t0, settle_dir, settle_mm, .. } => {
+            Segment::Hold {
+                stop,
+                t0,
+                settle_dir,
+                settle_mm,
+                ..
+            } => {
                 let u = ti - t0;
                 let envelope = settle_mm * (-u / tau).exp();
                 let rock = settle_dir * envelope * (std::f64::consts::TAU * cfg.settle_frequency_hz * u).cos() * 1e-3;

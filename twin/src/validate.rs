@@ -35,7 +35,14 @@ impl Check {
             Bound::AtMost => value <= tolerance,
             Bound::AtLeast => value >= tolerance,
         };
-        Check { quantity: quantity.into(), value, bound, tolerance, unit, pass }
+        Check {
+            quantity: quantity.into(),
+            value,
+            bound,
+            tolerance,
+            unit,
+            pass,
+        }
     }
 }
 
@@ -56,21 +63,31 @@ fn truth_table(dir: &Path, name: &str) -> Result<Option<Table>, ValidateError> {
         return Ok(None);
     }
     let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-    let frame: DataFrame = stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-    Ok(Some(Table { source: path.display().to_string(), frame }))
+    let frame: DataFrame =
+        stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+    Ok(Some(Table {
+        source: path.display().to_string(),
+        frame,
+    }))
 }
 
 /// Every check for which both the artifact and the truth exist.
 pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, ValidateError> {
     let mut checks = Vec::new();
-    if let (Some(art), Some(truth)) = (lookup("station_sync", "transforms"), truth_table(truth_dir, "station_transforms.parquet")?) {
+    if let (Some(art), Some(truth)) = (
+        lookup("station_sync", "transforms"),
+        truth_table(truth_dir, "station_transforms.parquet")?,
+    ) {
         transforms(&art, &truth, &mut checks)?;
     }
     let stops = truth_table(truth_dir, "survey_stops.parquet")?;
     if let (Some(points), Some(stops)) = (lookup("survey_ingest", "points"), stops.as_ref()) {
         let matched = match_points(&points, stops)?;
         recovery(&matched, stops, &mut checks)?;
-        if let (Some(samples), Some(labels)) = (lookup("survey_ingest", "samples"), truth_table(truth_dir, "survey_samples.parquet")?) {
+        if let (Some(samples), Some(labels)) = (
+            lookup("survey_ingest", "samples"),
+            truth_table(truth_dir, "survey_samples.parquet")?,
+        ) {
             fault_samples(&samples, &labels, &mut checks)?;
         }
         if let Some(centre) = lookup("station_sync", "centre_line") {
@@ -92,7 +109,12 @@ fn transforms(art: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(),
             .collect::<Result<_, _>>()?;
         let rms = f64_column(t, "residual_rms_mm").unwrap_or_else(|_| vec![f64::NAN; from.len()]);
         Ok((0..from.len())
-            .map(|i| ((from[i], to[i], kind[i].clone()), [cols[0][i], cols[1][i], cols[2][i], cols[3][i], cols[4][i], cols[5][i], rms[i]]))
+            .map(|i| {
+                (
+                    (from[i], to[i], kind[i].clone()),
+                    [cols[0][i], cols[1][i], cols[2][i], cols[3][i], cols[4][i], cols[5][i], rms[i]],
+                )
+            })
             .collect())
     };
     let a = read(art)?;
@@ -102,16 +124,40 @@ fn transforms(art: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(),
             continue;
         }
         let Some(av) = a.get(&(*from, *to, kind.clone())) else {
-            checks.push(Check::new(format!("transform F{from}->F{to} ({kind}) present"), 0.0, Bound::AtLeast, 1.0, "count"));
+            checks.push(Check::new(
+                format!("transform F{from}->F{to} ({kind}) present"),
+                0.0,
+                Bound::AtLeast,
+                1.0,
+                "count",
+            ));
             continue;
         };
         let dt = ((av[0] - tv[0]).powi(2) + (av[1] - tv[1]).powi(2) + (av[2] - tv[2]).powi(2)).sqrt() * 1e3;
-        checks.push(Check::new(format!("F{from}->F{to} ({kind}) translation error"), dt, Bound::AtMost, 1.0, "mm"));
+        checks.push(Check::new(
+            format!("F{from}->F{to} ({kind}) translation error"),
+            dt,
+            Bound::AtMost,
+            1.0,
+            "mm",
+        ));
         let wrap = |d: f64| (d + 180.0).rem_euclid(360.0) - 180.0;
         let da = (3..6).map(|k| wrap(av[k] - tv[k]).abs()).fold(0.0, f64::max);
-        checks.push(Check::new(format!("F{from}->F{to} ({kind}) largest Euler angle error"), da, Bound::AtMost, 0.01, "deg"));
+        checks.push(Check::new(
+            format!("F{from}->F{to} ({kind}) largest Euler angle error"),
+            da,
+            Bound::AtMost,
+            0.01,
+            "deg",
+        ));
         if kind == "pair" {
-            checks.push(Check::new(format!("F{from}->F{to} sync residual RMS"), av[6], Bound::AtMost, 0.6, "mm"));
+            checks.push(Check::new(
+                format!("F{from}->F{to} sync residual RMS"),
+                av[6],
+                Bound::AtMost,
+                0.6,
+                "mm",
+            ));
         }
     }
     Ok(())
@@ -138,9 +184,9 @@ fn match_points(points: &Table, stops: &Table) -> Result<Matched, ValidateError>
     }
     let mut by_step = BTreeMap::new();
     for i in 0..st.len() {
-        let truth = by_station.get(&st[i]).and_then(|rows| {
-            rows.iter().copied().find(|&r| ta[r] <= t0[i] + 1e-9 && t1[i] <= tl[r] + 1e-9)
-        });
+        let truth = by_station
+            .get(&st[i])
+            .and_then(|rows| rows.iter().copied().find(|&r| ta[r] <= t0[i] + 1e-9 && t1[i] <= tl[r] + 1e-9));
         by_step.insert((st[i], step[i]), (truth, kept[i]));
     }
     Ok(Matched { by_step })
@@ -161,9 +207,27 @@ fn recovery(m: &Matched, stops: &Table, checks: &mut Vec<Check>) -> Result<(), V
         }
     }
     let n_rec = recovered.iter().filter(|v| **v).count();
-    checks.push(Check::new("true stops recovered", 100.0 * n_rec as f64 / n_valid.max(1) as f64, Bound::AtLeast, 99.0, "%"));
-    checks.push(Check::new("kept points of stops left before the reading settled", invalid_kept as f64, Bound::AtMost, 0.0, "count"));
-    checks.push(Check::new("kept points spanning more than one true stop", unmatched_kept as f64, Bound::AtMost, 0.0, "count"));
+    checks.push(Check::new(
+        "true stops recovered",
+        100.0 * n_rec as f64 / n_valid.max(1) as f64,
+        Bound::AtLeast,
+        99.0,
+        "%",
+    ));
+    checks.push(Check::new(
+        "kept points of stops left before the reading settled",
+        invalid_kept as f64,
+        Bound::AtMost,
+        0.0,
+        "count",
+    ));
+    checks.push(Check::new(
+        "kept points spanning more than one true stop",
+        unmatched_kept as f64,
+        Bound::AtMost,
+        0.0,
+        "count",
+    ));
     Ok(())
 }
 
@@ -178,7 +242,13 @@ fn fault_samples(samples: &Table, labels: &Table, checks: &mut Vec<Check>) -> Re
     let faults = (0..st.len())
         .filter(|&i| role[i] == "used" && truth.get(&(st[i], row[i])).is_none_or(|l| *l != "still"))
         .count();
-    checks.push(Check::new("fault samples inside kept points", faults as f64, Bound::AtMost, 0.0, "count"));
+    checks.push(Check::new(
+        "fault samples inside kept points",
+        faults as f64,
+        Bound::AtMost,
+        0.0,
+        "count",
+    ));
     Ok(())
 }
 
@@ -198,7 +268,9 @@ fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Chec
     let mut previous_s: Option<f64> = None;
     let mut out_of_order = 0usize;
     for i in 0..st.len() {
-        let Some((Some(r), _)) = m.by_step.get(&(st[i], step[i])) else { continue };
+        let Some((Some(r), _)) = m.by_step.get(&(st[i], step[i])) else {
+            continue;
+        };
         let e = ((x[i] - tx[*r]).powi(2) + (y[i] - ty[*r]).powi(2) + (z[i] - tz[*r]).powi(2)).sqrt() * 1e3;
         sum_sq += e * e;
         max_mm = max_mm.max(e);
@@ -210,9 +282,27 @@ fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Chec
         }
         previous_s = Some(s_true[*r]);
     }
-    checks.push(Check::new("centre-line points matched to a true stop", 100.0 * n as f64 / st.len().max(1) as f64, Bound::AtLeast, 100.0, "%"));
-    checks.push(Check::new("centre-line point error RMS (F1)", (sum_sq / n.max(1) as f64).sqrt(), Bound::AtMost, 0.5, "mm"));
+    checks.push(Check::new(
+        "centre-line points matched to a true stop",
+        100.0 * n as f64 / st.len().max(1) as f64,
+        Bound::AtLeast,
+        100.0,
+        "%",
+    ));
+    checks.push(Check::new(
+        "centre-line point error RMS (F1)",
+        (sum_sq / n.max(1) as f64).sqrt(),
+        Bound::AtMost,
+        0.5,
+        "mm",
+    ));
     checks.push(Check::new("centre-line point error max (F1)", max_mm, Bound::AtMost, 2.0, "mm"));
-    checks.push(Check::new("centre-line points doubled or out of order", out_of_order as f64, Bound::AtMost, 0.0, "count"));
+    checks.push(Check::new(
+        "centre-line points doubled or out of order",
+        out_of_order as f64,
+        Bound::AtMost,
+        0.0,
+        "count",
+    ));
     Ok(())
 }

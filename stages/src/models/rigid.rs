@@ -24,7 +24,10 @@ pub struct EulerZxy {
 
 impl RigidTransform {
     pub fn identity() -> Self {
-        RigidTransform { rotation: Matrix3::identity(), translation: Vector3::zeros() }
+        RigidTransform {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
     pub fn from_euler(angles: EulerZxy, translation: Vector3<f64>) -> Self {
@@ -48,7 +51,10 @@ impl RigidTransform {
 
     pub fn inverse(&self) -> RigidTransform {
         let rt = self.rotation.transpose();
-        RigidTransform { rotation: rt, translation: -(rt * self.translation) }
+        RigidTransform {
+            rotation: rt,
+            translation: -(rt * self.translation),
+        }
     }
 
     /// A = R_z(yaw) R_x(roll) R_y(pitch): the third row is (-cos(roll) sin(pitch),
@@ -94,7 +100,10 @@ pub fn fit_rigid(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<RigidTran
     let d = (v * u.transpose()).determinant().signum();
     let correction = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d));
     let rotation = v * correction * u.transpose();
-    Ok(RigidTransform { rotation, translation: ct - rotation * cf })
+    Ok(RigidTransform {
+        rotation,
+        translation: ct - rotation * cf,
+    })
 }
 
 #[cfg(test)]
@@ -103,7 +112,11 @@ mod tests {
 
     #[test]
     fn euler_angles_round_trip() {
-        let e = EulerZxy { yaw: 2.5, roll: -0.01, pitch: 0.02 };
+        let e = EulerZxy {
+            yaw: 2.5,
+            roll: -0.01,
+            pitch: 0.02,
+        };
         let t = RigidTransform::from_euler(e, Vector3::new(1.0, 2.0, 3.0));
         let back = t.euler();
         assert!((back.yaw - e.yaw).abs() < 1e-14);
@@ -113,7 +126,14 @@ mod tests {
 
     #[test]
     fn fit_recovers_a_known_transform_and_composes() {
-        let truth = RigidTransform::from_euler(EulerZxy { yaw: -1.2, roll: 0.003, pitch: -0.002 }, Vector3::new(12.0, -3.0, 0.4));
+        let truth = RigidTransform::from_euler(
+            EulerZxy {
+                yaw: -1.2,
+                roll: 0.003,
+                pitch: -0.002,
+            },
+            Vector3::new(12.0, -3.0, 0.4),
+        );
         let from: Vec<_> = (0..12)
             .map(|i| Vector3::new(i as f64 * 0.7, (i % 3) as f64 * 0.4 - 0.4, (i % 2) as f64 * 0.3))
             .collect();

@@ -46,7 +46,11 @@ pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
         (89.957, 0.0, 0.0),
     ]
     .into_iter()
-    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow { s_m, curvature_1_m, cant_mm })
+    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow {
+        s_m,
+        curvature_1_m,
+        cant_mm,
+    })
     .collect()
 }
 
@@ -110,7 +114,11 @@ impl Section {
     }
     /// Heading change from the section start to local abscissa u.
     fn heading_gain(&self, u: f64) -> f64 {
-        let dk = if self.length > 0.0 { (self.k1 - self.k0) / self.length } else { 0.0 };
+        let dk = if self.length > 0.0 {
+            (self.k1 - self.k0) / self.length
+        } else {
+            0.0
+        };
         self.k0 * u + 0.5 * dk * u * u
     }
 }
@@ -166,7 +174,7 @@ const GL_X: [f64; 5] = [
 const GL_W: [f64; 5] = [
     0.295_524_224_714_752_9,
     0.269_266_719_309_996_4,
-    0.219_086_362_515_982_0,
+    0.219_086_362_515_982,
     0.149_451_349_150_580_6,
     0.066_671_344_308_688_1,
 ];
@@ -194,10 +202,18 @@ impl Track {
         check_rows("horizontal", horizontal.iter().map(|r| (r.s_m, [r.curvature_1_m, r.cant_mm])))?;
         check_rows("vertical", vertical.iter().map(|r| (r.s_m, [r.radius_m, r.slope_rad])))?;
         if vertical.is_empty() {
-            return Err(TrackError::BadRow { table: "vertical", row: 0, message: "no rows".into() });
+            return Err(TrackError::BadRow {
+                table: "vertical",
+                row: 0,
+                message: "no rows".into(),
+            });
         }
-        if !(gauge_m > 0.0) {
-            return Err(TrackError::BadRow { table: "horizontal", row: 0, message: format!("gauge {gauge_m} m must be positive") });
+        if gauge_m.is_nan() || gauge_m <= 0.0 {
+            return Err(TrackError::BadRow {
+                table: "horizontal",
+                row: 0,
+                message: format!("gauge {gauge_m} m must be positive"),
+            });
         }
         let kinds: Vec<SectionKind> = horizontal
             .windows(2)
@@ -256,7 +272,13 @@ impl Track {
             for p in 0..pieces {
                 let u0 = sec.length * p as f64 / pieces as f64;
                 let u1 = sec.length * (p + 1) as f64 / pieces as f64;
-                nodes.push(Node { s: sec.s0 + u0, section: i, x, y, heading });
+                nodes.push(Node {
+                    s: sec.s0 + u0,
+                    section: i,
+                    x,
+                    y,
+                    heading,
+                });
                 let h0 = heading - sec.heading_gain(u0);
                 let (dx, dy) = gauss_legendre(u0, u1, |u| {
                     let h = h0 + sec.heading_gain(u);
@@ -268,14 +290,24 @@ impl Track {
             }
         }
         let last = sections.len() - 1;
-        nodes.push(Node { s: horizontal[last + 1].s_m, section: last, x, y, heading });
+        nodes.push(Node {
+            s: horizontal[last + 1].s_m,
+            section: last,
+            x,
+            y,
+            heading,
+        });
 
         let mut vsections = Vec::with_capacity(vertical.len());
         let mut z = 0.0;
         let mut slope_before = vertical[0].slope_rad;
         for (i, row) in vertical.iter().enumerate() {
             let change = row.slope_rad - slope_before;
-            let length = if i == 0 || row.radius_m == 0.0 { 0.0 } else { (row.radius_m * change).abs() };
+            let length = if i == 0 || row.radius_m == 0.0 {
+                0.0
+            } else {
+                (row.radius_m * change).abs()
+            };
             if i > 0 && row.radius_m != 0.0 && change != 0.0 && row.radius_m.signum() != change.signum() {
                 return Err(TrackError::BadRow {
                     table: "vertical",
@@ -291,10 +323,7 @@ impl Track {
                     return Err(TrackError::BadRow {
                         table: "vertical",
                         row: i,
-                        message: format!(
-                            "transition of {length:.3} m overruns the next vertex at {} m",
-                            next.s_m
-                        ),
+                        message: format!("transition of {length:.3} m overruns the next vertex at {} m", next.s_m),
                     });
                 }
             }
@@ -457,7 +486,11 @@ impl Track {
     /// dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length).
     fn derivatives(&self, s: f64) -> (Vector3<f64>, Vector3<f64>) {
         let (_, _, h) = self.plan(s);
-        let k = if s < self.s_start() || s > self.s_end() { 0.0 } else { self.curvature(s) };
+        let k = if s < self.s_start() || s > self.s_end() {
+            0.0
+        } else {
+            self.curvature(s)
+        };
         let d1 = Vector3::new(h.cos(), h.sin(), self.slope(s));
         let d2 = Vector3::new(-h.sin() * k, h.cos() * k, self.vertical_curvature(s));
         (d1, d2)
@@ -488,7 +521,11 @@ impl Track {
         let mut s = s_guess;
         for _ in 0..60 {
             let (f, df) = g(s);
-            if f > 0.0 { lo = s } else { hi = s }
+            if f > 0.0 {
+                lo = s
+            } else {
+                hi = s
+            }
             let mut next = if df < 0.0 { s - f / df } else { f64::NAN };
             if !(next > lo && next < hi) {
                 next = 0.5 * (lo + hi);
@@ -513,8 +550,7 @@ impl VerticalSection {
             self.z0 + self.slope_before * u + 0.5 * k * u * u
         } else {
             let l = self.transition_length;
-            let z_end = self.z0 + self.slope_before * l
-                + if l > 0.0 { 0.5 * l * l / self.radius } else { 0.0 };
+            let z_end = self.z0 + self.slope_before * l + if l > 0.0 { 0.5 * l * l / self.radius } else { 0.0 };
             z_end + self.slope_after * (u - l)
         }
     }
@@ -540,7 +576,11 @@ fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) 
     let mut prev = f64::NEG_INFINITY;
     for (row, (s, values)) in rows.enumerate() {
         if !s.is_finite() || values.iter().any(|v| !v.is_finite()) {
-            return Err(TrackError::BadRow { table, row, message: "value is not finite".into() });
+            return Err(TrackError::BadRow {
+                table,
+                row,
+                message: "value is not finite".into(),
+            });
         }
         if s <= prev {
             return Err(TrackError::NotIncreasing { table, row, s });
@@ -571,17 +611,53 @@ mod tests {
     fn layout() -> Track {
         let k = 0.05;
         let h = [
-            HorizontalRow { s_m: 0.0, curvature_1_m: 0.0, cant_mm: 0.0 },
-            HorizontalRow { s_m: 10.0, curvature_1_m: 0.0, cant_mm: 0.0 },
-            HorizontalRow { s_m: 15.0, curvature_1_m: k, cant_mm: 4.0 },
-            HorizontalRow { s_m: 25.0, curvature_1_m: k, cant_mm: 0.0 },
-            HorizontalRow { s_m: 30.0, curvature_1_m: 0.0, cant_mm: 0.0 },
-            HorizontalRow { s_m: 40.0, curvature_1_m: 0.0, cant_mm: 0.0 },
+            HorizontalRow {
+                s_m: 0.0,
+                curvature_1_m: 0.0,
+                cant_mm: 0.0,
+            },
+            HorizontalRow {
+                s_m: 10.0,
+                curvature_1_m: 0.0,
+                cant_mm: 0.0,
+            },
+            HorizontalRow {
+                s_m: 15.0,
+                curvature_1_m: k,
+                cant_mm: 4.0,
+            },
+            HorizontalRow {
+                s_m: 25.0,
+                curvature_1_m: k,
+                cant_mm: 0.0,
+            },
+            HorizontalRow {
+                s_m: 30.0,
+                curvature_1_m: 0.0,
+                cant_mm: 0.0,
+            },
+            HorizontalRow {
+                s_m: 40.0,
+                curvature_1_m: 0.0,
+                cant_mm: 0.0,
+            },
         ];
         let v = [
-            VerticalRow { s_m: 0.0, radius_m: 0.0, slope_rad: 0.0 },
-            VerticalRow { s_m: 12.0, radius_m: 100.0, slope_rad: 0.01 },
-            VerticalRow { s_m: 30.0, radius_m: -50.0, slope_rad: 0.0 },
+            VerticalRow {
+                s_m: 0.0,
+                radius_m: 0.0,
+                slope_rad: 0.0,
+            },
+            VerticalRow {
+                s_m: 12.0,
+                radius_m: 100.0,
+                slope_rad: 0.01,
+            },
+            VerticalRow {
+                s_m: 30.0,
+                radius_m: -50.0,
+                slope_rad: 0.0,
+            },
         ];
         Track::new(&h, &v, DESIGN_GAUGE_M).unwrap()
     }
@@ -706,7 +782,11 @@ mod tests {
         v[3].radius_m = -10.4;
         assert!(matches!(
             Track::new(&thesis_optimised_horizontal(), &v, DESIGN_GAUGE_M),
-            Err(TrackError::BadRow { table: "vertical", row: 3, .. })
+            Err(TrackError::BadRow {
+                table: "vertical",
+                row: 3,
+                ..
+            })
         ));
     }
 }
