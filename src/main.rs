@@ -5,6 +5,7 @@
 //! `validate`); 2 an error (bad input, bad spec, a failed stage, a busy store).
 
 mod audit;
+mod bench;
 mod canon;
 mod digest;
 mod inspect;
@@ -90,6 +91,12 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Measure hashing throughput, a cold run, peak memory and an up-to-date run.
+    Bench {
+        /// Up-to-date runs to time.
+        #[arg(long, default_value_t = 50)]
+        iterations: usize,
+    },
     /// Write a raw campaign and its truth with the digital twin.
     Twin {
         #[arg(long, value_name = "DIR")]
@@ -148,12 +155,22 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 force: false,
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
+            if std::env::var_os("WHEELRAIL_REPORT_PEAK_RSS").is_some() {
+                if let Some(mb) = bench::peak_rss_mb() {
+                    eprintln!("peak_rss_mb {mb:.1}");
+                }
+            }
             if let Some(first) = outcome.failures.first() {
                 for f in &outcome.failures[1..] {
                     eprintln!("error: {f}");
                 }
                 anyhow::bail!("{first}");
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { iterations } => {
+            let p = pipeline::load(&loc)?;
+            print!("{}", bench::bench(&p, iterations.max(1))?);
             Ok(ExitCode::SUCCESS)
         }
         Command::Status => {

@@ -228,24 +228,29 @@ fn a_flipped_byte_fails_audit_naming_the_artifact_and_the_next_run_restores_it()
 #[test]
 fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
     let p = Scratch::new("kill");
-    // deterministic pseudo-random kill times over the length of a cold run
+    // kill times spread over the length of a cold run, measured here
+    let started = std::time::Instant::now();
+    p.ok(&["run", "-q"]);
+    let cold_ms = started.elapsed().as_millis() as u64 + 1;
     let mut x: u64 = 0x2545F4914F6CDD1D;
+    let mut interrupted = 0;
     for trial in 0..24 {
-        if trial % 3 == 0 {
-            let _ = std::fs::remove_dir_all(p.path("artifacts"));
-            let _ = std::fs::remove_file(p.path("pipeline.lock"));
-        }
+        let _ = std::fs::remove_dir_all(p.path("artifacts"));
+        let _ = std::fs::remove_file(p.path("pipeline.lock"));
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
-        let delay = Duration::from_millis(x % 260);
+        let delay = Duration::from_millis(x % (cold_ms * 6 / 5));
         let mut child = p.cmd(&["run", "-q"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         std::thread::sleep(delay);
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
-        if p.path("pipeline.lock").exists() {
+        let complete = p.path("pipeline.lock").exists() && {
             // whatever the lock holds must parse: it is written whole or not at all
-            p.lock();
+            p.lock()["stages"].as_mapping().is_some_and(|m| m.len() == 2)
+        };
+        if !complete {
+            interrupted += 1;
         }
         p.ok(&["run", "-q"]);
         let audit = p.ok(&["audit"]);
@@ -256,6 +261,7 @@ fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
             .collect();
         assert!(leftovers.is_empty(), "trial {trial}: {leftovers:?}");
     }
+    assert!(interrupted >= 8, "only {interrupted} of 24 kills landed before the run finished");
 }
 
 fn walk(dir: &Path) -> Vec<PathBuf> {

@@ -1,0 +1,119 @@
+//! `wheelrail bench`: the engine's speed and memory, measured (never asserted in
+//! tests). Spawns the binary itself so that start-up is part of the figures:
+//! - hashing throughput over the campaign's data files;
+//! - a cold run into a scratch store (wall time and peak resident memory);
+//! - an up-to-date `run` end to end as a process.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use crate::digest::{Content, Digest};
+use crate::pipeline::Pipeline;
+
+fn files(dir: &std::path::Path, out: &mut Vec<PathBuf>) {
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                files(&p, out);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+}
+
+fn stats_ms(mut v: Vec<f64>) -> String {
+    v.sort_by(f64::total_cmp);
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    format!(
+        "median {:.1} ms, mean {:.1} ms, min {:.1} ms, max {:.1} ms ({} runs)",
+        v[v.len() / 2],
+        mean,
+        v[0],
+        v[v.len() - 1],
+        v.len()
+    )
+}
+
+/// Peak resident memory of this process (Linux), in MB.
+pub fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
+    let mut out = String::new();
+    let exe = std::env::current_exe()?;
+    let root = p.project.root.clone();
+
+    let mut data = Vec::new();
+    files(&p.project.data_root, &mut data);
+    let bytes: Vec<Vec<u8>> = data.iter().filter_map(|f| std::fs::read(f).ok()).collect();
+    let total: usize = bytes.iter().map(Vec::len).sum();
+    let started = Instant::now();
+    let rounds = 20;
+    for _ in 0..rounds {
+        for b in &bytes {
+            std::hint::black_box(Digest::<Content>::of_bytes(b));
+        }
+    }
+    let secs = started.elapsed().as_secs_f64();
+    out.push_str(&format!(
+        "input hashing: {:.0} MB/s ({} files, {:.1} MB, {rounds} rounds)\n",
+        (total * rounds) as f64 / secs / 1e6,
+        bytes.len(),
+        total as f64 / 1e6
+    ));
+
+    let scratch = std::env::temp_dir().join(format!("wheelrail-bench-{}", std::process::id()));
+    let mut cold = Vec::new();
+    let mut peak = 0.0f64;
+    for _ in 0..3 {
+        let _ = std::fs::remove_dir_all(&scratch);
+        let t = Instant::now();
+        let o = Command::new(&exe)
+            .arg("-C")
+            .arg(&root)
+            .arg("--data")
+            .arg(&p.project.data_root)
+            .arg("--store")
+            .arg(&scratch)
+            .args(["run", "-q"])
+            .env("WHEELRAIL_REPORT_PEAK_RSS", "1")
+            .output()?;
+        cold.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(o.status.success(), "cold run failed: {}", String::from_utf8_lossy(&o.stderr));
+        if let Some(mb) = String::from_utf8_lossy(&o.stderr)
+            .lines()
+            .find_map(|l| l.strip_prefix("peak_rss_mb "))
+            .and_then(|v| v.parse::<f64>().ok())
+        {
+            peak = peak.max(mb);
+        }
+    }
+    out.push_str(&format!("cold run (all stages, as a process): {}\n", stats_ms(cold)));
+    out.push_str(&format!("peak resident memory of a cold run: {peak:.0} MB\n"));
+
+    let mut warm = Vec::new();
+    for _ in 0..iterations {
+        let t = Instant::now();
+        let o = Command::new(&exe)
+            .arg("-C")
+            .arg(&root)
+            .arg("--data")
+            .arg(&p.project.data_root)
+            .arg("--store")
+            .arg(&scratch)
+            .args(["run", "-q"])
+            .output()?;
+        warm.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(o.status.success(), "up-to-date run failed");
+    }
+    out.push_str(&format!("up-to-date run (as a process): {}\n", stats_ms(warm)));
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(out)
+}
