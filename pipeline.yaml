@@ -29,3 +29,36 @@ stages:
     params:
       max_residual_mm: 2.0
       duplicate_distance_mm: 20.0
+
+  # Thesis 2.5: the ideal track fitted to the centre line (Eq. 2.9), horizontal then
+  # vertical, from the thesis's initial estimates; cant from the inclinometer.
+  geometry_fit:
+    uses: geometry_fit
+    inputs:
+      centre_line: station_sync.centre_line
+      meter: data/survey/gauge_cant_meter.csv
+      calliper: data/survey/gauge_calliper.csv
+    params:
+      # Table 2.4 (rows s_m, curvature_1_m, cant_mm)
+      initial_horizontal:
+        - {s_m: 0.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 21.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 24.0, curvature_1_m: -0.0385, cant_mm: 1.3}
+        - {s_m: 50.0, curvature_1_m: -0.0385, cant_mm: 0.0}
+        - {s_m: 53.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 59.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 62.0, curvature_1_m: 0.167, cant_mm: 5.18}
+        - {s_m: 74.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 77.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 89.0, curvature_1_m: 0.0, cant_mm: 0.0}
+      # Table 2.6 (rows s_m, radius_m, slope_rad), with the slight early grade at
+      # s 21-36 that Table 2.7 found: the fit does not insert sections itself.
+      initial_vertical:
+        - {s_m: 0.0, radius_m: 0.0, slope_rad: 0.0}
+        - {s_m: 21.0, radius_m: 10.0, slope_rad: 0.0005}
+        - {s_m: 36.0, radius_m: 0.0, slope_rad: 0.0}
+        - {s_m: 77.0, radius_m: 200.0, slope_rad: 0.00375}
+        - {s_m: 81.0, radius_m: -200.0, slope_rad: 0.0}
+        - {s_m: 84.0, radius_m: -200.0, slope_rad: -0.005}
+        - {s_m: 87.0, radius_m: 200.0, slope_rad: 0.0}
+        - {s_m: 89.0, radius_m: 0.0, slope_rad: 0.0}

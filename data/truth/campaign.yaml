@@ -59,7 +59,7 @@ mean_gauge_mm: 127.9
 irregularities:
   grid_step_m: 0.005
   shortest_wavelength_m: 0.1
-  longest_wavelength_m: 20.0
+  longest_wavelength_m: 8.0
   components: 240
   amplitude_exponent: 1.0
   alignment_rms_mm: 0.8
@@ -125,3 +125,13 @@ survey:
   - 1.05
   sync_samples: 200
   sync_point_error_mm: 0.015
+meter:
+  step_m: 0.05
+  placement_jitter_mm: 2.0
+  calliper_resolution_mm: 0.02
+  calliper_error_mm: 0.02
+  lvdt_stroke_mm: 10.0
+  lvdt_accuracy_mm: 0.05
+  inclinometer_range_deg: 10.0
+  inclinometer_resolution_deg: 0.01
+  inclinometer_noise_deg: 0.005

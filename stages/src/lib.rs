@@ -9,6 +9,7 @@ pub mod fingerprint;
 pub mod models;
 pub mod table;
 
+pub mod geometry_fit;
 pub mod station_sync;
 pub mod survey_ingest;
 
@@ -17,5 +18,6 @@ pub fn registry() -> Vec<api::StageKind> {
     vec![
         api::StageKind::of::<survey_ingest::SurveyIngest>(),
         api::StageKind::of::<station_sync::StationSync>(),
+        api::StageKind::of::<geometry_fit::GeometryFit>(),
     ]
 }

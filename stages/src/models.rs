@@ -1,4 +1,6 @@
 //! Shared railway models: plain, tested libraries the stages (and the twin) use.
 
+pub mod lsq;
+pub mod meter;
 pub mod rigid;
 pub mod track;

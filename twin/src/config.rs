@@ -15,6 +15,38 @@ pub struct TwinConfig {
     pub mean_gauge_mm: f64,
     pub irregularities: IrregularityConfig,
     pub survey: SurveyConfig,
+    pub meter: MeterConfig,
+}
+
+/// The gauge and cant meter (thesis 2.4.2).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MeterConfig {
+    pub step_m: f64,
+    pub placement_jitter_mm: f64,
+    pub calliper_resolution_mm: f64,
+    pub calliper_error_mm: f64,
+    pub lvdt_stroke_mm: f64,
+    pub lvdt_accuracy_mm: f64,
+    pub inclinometer_range_deg: f64,
+    pub inclinometer_resolution_deg: f64,
+    pub inclinometer_noise_deg: f64,
+}
+
+impl Default for MeterConfig {
+    fn default() -> Self {
+        MeterConfig {
+            step_m: 0.05,
+            placement_jitter_mm: 2.0,
+            calliper_resolution_mm: 0.02,
+            calliper_error_mm: 0.02,
+            lvdt_stroke_mm: 10.0,
+            lvdt_accuracy_mm: 0.05,
+            inclinometer_range_deg: 10.0,
+            inclinometer_resolution_deg: 0.01,
+            inclinometer_noise_deg: 0.005,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -90,6 +122,7 @@ impl Default for TwinConfig {
             mean_gauge_mm: 127.9,
             irregularities: IrregularityConfig::default(),
             survey: SurveyConfig::default(),
+            meter: MeterConfig::default(),
         }
     }
 }
@@ -99,7 +132,7 @@ impl Default for IrregularityConfig {
         IrregularityConfig {
             grid_step_m: 0.005,
             shortest_wavelength_m: 0.1,
-            longest_wavelength_m: 20.0,
+            longest_wavelength_m: 8.0,
             components: 240,
             amplitude_exponent: 1.0,
             alignment_rms_mm: 0.8,

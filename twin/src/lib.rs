@@ -11,6 +11,7 @@
 
 pub mod config;
 pub mod irregularities;
+pub mod meter;
 pub mod rng;
 pub mod survey;
 pub mod validate;
@@ -101,8 +102,42 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
         files.push(path);
     }
 
+    // raw: gauge and cant meter, and the calliper's first gauge
+    let meter = meter::simulate(cfg.seed, &track, &irr, cfg.mean_gauge_mm, &cfg.meter);
+    let path = out.join("survey/gauge_cant_meter.csv");
+    let text = write::csv(&[
+        CsvColumn::Int("step", &meter.step),
+        CsvColumn::Float("s_m", &meter.s_mark_m, 3),
+        CsvColumn::Float("lvdt_mm", &meter.lvdt_mm, 3),
+        CsvColumn::Float("tilt_deg", &meter.tilt_deg, 2),
+    ]);
+    write::atomic_write(&path, text.as_bytes())?;
+    files.push(path);
+    let path = out.join("survey/gauge_calliper.csv");
+    let text = write::csv(&[
+        CsvColumn::Int("step", &[0]),
+        CsvColumn::Float("gauge_mm", &[meter.calliper_gauge_mm], 2),
+    ]);
+    write::atomic_write(&path, text.as_bytes())?;
+    files.push(path);
+    lines.push(format!(
+        "gauge and cant meter: {} readings, first gauge {:.2} mm",
+        meter.step.len(),
+        meter.calliper_gauge_mm
+    ));
+
     // truth
     let truth = out.join("truth");
+    let path = truth.join("meter_points.parquet");
+    let df = frame(vec![
+        i64s("step", meter.step.clone()),
+        f64s("s_m", meter.s_true_m.clone()),
+        f64s("gauge_mm", meter.gauge_true_mm.clone()),
+        f64s("superelevation_mm", meter.superelevation_true_mm.clone()),
+    ])
+    .map_err(|e| table_err(&path, e))?;
+    write::parquet(&path, &df)?;
+    files.push(path);
     let path = truth.join("campaign.yaml");
     let yaml = serde_yaml_ng::to_string(cfg).map_err(|e| TwinError::Config("twin config".into(), e.to_string()))?;
     write::atomic_write(&path, yaml.as_bytes())?;

@@ -501,18 +501,15 @@ impl Track {
     pub fn project(&self, p: &Vector3<f64>, hint: Option<f64>) -> Projection {
         let s_guess = match hint {
             Some(s) => s,
-            None => {
-                let best = self
-                    .coarse
-                    .iter()
-                    .min_by(|a, b| (a.1 - p).norm_squared().total_cmp(&(b.1 - p).norm_squared()))
-                    .map(|c| c.0)
-                    .unwrap_or(self.s_start());
-                best
-            }
+            None => self
+                .coarse
+                .iter()
+                .min_by(|a, b| (a.1 - p).norm_squared().total_cmp(&(b.1 - p).norm_squared()))
+                .map(|c| c.0)
+                .unwrap_or(self.s_start()),
         };
-        let mut lo = s_guess - COARSE_SPACING_M * 1.5;
-        let mut hi = s_guess + COARSE_SPACING_M * 1.5;
+        let (lo0, hi0) = (s_guess - COARSE_SPACING_M * 1.5, s_guess + COARSE_SPACING_M * 1.5);
+        let (mut lo, mut hi) = (lo0, hi0);
         let g = |s: f64| {
             let (d1, d2) = self.derivatives(s);
             let r = p - self.position(s);
@@ -535,6 +532,10 @@ impl Track {
             if step < 1e-13 {
                 break;
             }
+        }
+        // a hint too far off leaves the root outside its bracket: scan instead
+        if hint.is_some() && ((s - lo0).abs() < 1e-9 || (s - hi0).abs() < 1e-9) {
+            return self.project(p, None);
         }
         let point = self.position(s);
         let local = self.frame(s).transpose() * (p - point);

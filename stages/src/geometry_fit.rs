@@ -1,0 +1,804 @@
+//! Stage `geometry_fit` (thesis 2.5, Eq. 2.9): the ideal track that best fits the
+//! synchronised centre line, by nonlinear least squares on the distance of each
+//! measured point to its closest point on the ideal centre line. Two phases, as in
+//! the thesis:
+//! 1. horizontal: interior section starts, one curvature per curve, and the placement
+//!    of the track in F1 (heading, and the lateral offset of its origin from the first
+//!    surveyed point, which fixes s = 0 there); residual = signed lateral distance;
+//! 2. vertical: vertex positions, slopes and transition radii, and the placement in
+//!    height (offset, and the tilt of F1 against the track's level); residual =
+//!    height difference at each point's s.
+//! The cant of each curve then follows from the inclinometer by linear least squares:
+//! the ideal superelevation is linear in the cant values.
+//!
+//! Parameters that the data cannot determine stay as given and are marked unfitted:
+//! the first and last rows, a joint between two tangents, a final vertical row that
+//! changes nothing.
+
+use serde::{Deserialize, Serialize};
+
+use nalgebra::Vector3;
+
+use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
+use crate::models::lsq::{self, Report};
+use crate::models::meter;
+use crate::models::rigid::{EulerZxy, RigidTransform};
+use crate::models::track::{HorizontalRow, Track, VerticalRow};
+use crate::table::{self, bools, f64s, i64s, strs};
+
+pub struct GeometryFit;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// Starting horizontal table (Table 2.4 by default).
+    pub initial_horizontal: Vec<HorizontalRow>,
+    /// Starting vertical table (Table 2.6 by default, see `default_vertical`).
+    pub initial_vertical: Vec<VerticalRow>,
+    pub max_iterations: usize,
+    /// Fewer centre-line points than this is an error.
+    pub min_points: usize,
+    /// A hole in the centre line wider than this is an error.
+    pub max_gap_m: f64,
+    /// A fit whose RMS residual stays above this has not found the track: an error.
+    pub max_rms_mm: f64,
+}
+
+/// Table 2.4, with the structure of the optimised Table 2.5 as DOMAIN.md gives it
+/// (the second curve two clothoids meeting at its apex row).
+pub fn default_horizontal() -> Vec<HorizontalRow> {
+    [
+        (0.0, 0.0, 0.0),
+        (21.0, 0.0, 0.0),
+        (24.0, -0.0385, 1.3),
+        (50.0, -0.0385, 0.0),
+        (53.0, 0.0, 0.0),
+        (59.0, 0.0, 0.0),
+        (62.0, 0.167, 5.18),
+        (74.0, 0.0, 0.0),
+        (77.0, 0.0, 0.0),
+        (89.0, 0.0, 0.0),
+    ]
+    .into_iter()
+    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow {
+        s_m,
+        curvature_1_m,
+        cant_mm,
+    })
+    .collect()
+}
+
+/// Table 2.6, plus the two rows of the slight early grade (s 21 and 36) that the
+/// optimised Table 2.7 has: this fit does not insert sections by itself.
+pub fn default_vertical() -> Vec<VerticalRow> {
+    [
+        (0.0, 0.0, 0.0),
+        (21.0, 10.0, 0.0005),
+        (36.0, 0.0, 0.0),
+        (77.0, 200.0, 0.00375),
+        (81.0, -200.0, 0.0),
+        (84.0, -200.0, -0.005),
+        (87.0, 200.0, 0.0),
+        (89.0, 0.0, 0.0),
+    ]
+    .into_iter()
+    .map(|(s_m, radius_m, slope_rad)| VerticalRow { s_m, radius_m, slope_rad })
+    .collect()
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            initial_horizontal: default_horizontal(),
+            initial_vertical: default_vertical(),
+            max_iterations: 100,
+            min_points: 50,
+            max_gap_m: 0.5,
+            max_rms_mm: 5.0,
+        }
+    }
+}
+
+const HORIZONTAL_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "s_m",
+        doc: "start of the section (Table 2.5)",
+    },
+    ColumnDecl {
+        name: "curvature_1_m",
+        doc: "curvature at the row, > 0 turning left",
+    },
+    ColumnDecl {
+        name: "cant_mm",
+        doc: "cant of the curve (on its circular or apex row), from the inclinometer",
+    },
+    ColumnDecl {
+        name: "fitted",
+        doc: "false where the data cannot determine the row's s",
+    },
+];
+const VERTICAL_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "s_m",
+        doc: "vertex: start of the constant-slope section (Table 2.7)",
+    },
+    ColumnDecl {
+        name: "radius_m",
+        doc: "transition radius, signed as the slope change; 0 a slope break",
+    },
+    ColumnDecl {
+        name: "slope_rad",
+        doc: "slope of the section, > 0 ascending",
+    },
+    ColumnDecl {
+        name: "fitted",
+        doc: "false where the row was held as given",
+    },
+];
+const PLACEMENT_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "tx_m",
+        doc: "track origin (s = 0) in F1",
+    },
+    ColumnDecl { name: "ty_m", doc: "" },
+    ColumnDecl { name: "tz_m", doc: "" },
+    ColumnDecl {
+        name: "yaw_deg",
+        doc: "initial heading of the track in F1",
+    },
+    ColumnDecl {
+        name: "roll_deg",
+        doc: "tilt of F1 against the track's level, about X",
+    },
+    ColumnDecl {
+        name: "pitch_deg",
+        doc: "about Y",
+    },
+];
+const RESIDUAL_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "order_index",
+        doc: "centre-line point",
+    },
+    ColumnDecl {
+        name: "s_m",
+        doc: "arc length of its closest point on the fitted track",
+    },
+    ColumnDecl {
+        name: "lateral_mm",
+        doc: "horizontal residual, > 0 left of the fitted track",
+    },
+    ColumnDecl {
+        name: "vertical_mm",
+        doc: "vertical residual, > 0 above",
+    },
+];
+const STATS_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "phase",
+        doc: "horizontal or vertical",
+    },
+    ColumnDecl { name: "points", doc: "" },
+    ColumnDecl {
+        name: "parameters",
+        doc: "free parameters",
+    },
+    ColumnDecl {
+        name: "rms_initial_mm",
+        doc: "RMS residual at the start",
+    },
+    ColumnDecl {
+        name: "rms_final_mm",
+        doc: "RMS residual at the solution; MSE of Eq. 2.9 is its square",
+    },
+    ColumnDecl {
+        name: "iterations",
+        doc: "Levenberg-Marquardt iterations",
+    },
+    ColumnDecl {
+        name: "evaluations",
+        doc: "residual evaluations",
+    },
+    ColumnDecl {
+        name: "gradient_norm",
+        doc: "scaled gradient at the solution",
+    },
+    ColumnDecl {
+        name: "converged",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "stop_reason",
+        doc: "",
+    },
+];
+
+impl Stage for GeometryFit {
+    const KIND: &'static str = "geometry_fit";
+    const DOC: &'static str = "ideal track tables fitted to the centre line (Eq. 2.9), cant from the inclinometer";
+    const MODULE: &'static str = "geometry_fit.rs";
+    const SHARED: &'static [&'static str] = &[
+        "api.rs",
+        "table.rs",
+        "models/lsq.rs",
+        "models/meter.rs",
+        "models/rigid.rs",
+        "models/track.rs",
+    ];
+    const INPUTS: &'static [InputDecl] = &[
+        InputDecl {
+            slot: "centre_line",
+            many: false,
+            doc: "station_sync.centre_line",
+        },
+        InputDecl {
+            slot: "meter",
+            many: false,
+            doc: "gauge and cant meter readings: step, s_m, lvdt_mm, tilt_deg",
+        },
+        InputDecl {
+            slot: "calliper",
+            many: false,
+            doc: "the first gauge read with a vernier calliper: gauge_mm",
+        },
+    ];
+    const OUTPUTS: &'static [OutputDecl] = &[
+        OutputDecl {
+            name: "horizontal",
+            doc: "optimised horizontal table (Table 2.5)",
+            columns: HORIZONTAL_COLUMNS,
+        },
+        OutputDecl {
+            name: "vertical",
+            doc: "optimised vertical table (Table 2.7)",
+            columns: VERTICAL_COLUMNS,
+        },
+        OutputDecl {
+            name: "placement",
+            doc: "the ideal track's frame in F1",
+            columns: PLACEMENT_COLUMNS,
+        },
+        OutputDecl {
+            name: "residuals",
+            doc: "per-point residuals of the fit",
+            columns: RESIDUAL_COLUMNS,
+        },
+        OutputDecl {
+            name: "fit_stats",
+            doc: "convergence of each phase",
+            columns: STATS_COLUMNS,
+        },
+    ];
+    type Params = Params;
+
+    fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
+        let centre = inputs.one("centre_line")?;
+        let points = read_centre_line(centre, params)?;
+        let meter_table = inputs.one("meter")?;
+        let meter = meter::read(meter_table, inputs.one("calliper")?)?;
+        let gauge_m = meter.mean_gauge_mm() * 1e-3;
+        let invalid = |m: String| StageError::Invalid {
+            artifact: "params of geometry_fit".into(),
+            message: m,
+        };
+        Track::new(&params.initial_horizontal, &params.initial_vertical, gauge_m).map_err(|e| invalid(format!("initial tables: {e}")))?;
+
+        let h = fit_horizontal(&points, params, gauge_m)?;
+        let v = fit_vertical(&points, &h, params, gauge_m)?;
+        let mut horizontal = h.table.clone();
+        meter.require_cover(&meter_table.source, 0.0, h.s.iter().copied().fold(0.0, f64::max), 1.0)?;
+        fit_cant(&mut horizontal, &v.table, gauge_m, &meter)?;
+
+        let track = Track::new(&horizontal, &v.table, gauge_m).map_err(|e| StageError::Numerical(format!("fitted tables: {e}")))?;
+        let placement = v.placement;
+        let to_track = placement.inverse();
+        let mut summary = vec![format!(
+            "horizontal: RMS {:.3} -> {:.3} mm in {} iterations ({}); vertical: RMS {:.3} -> {:.3} mm in {} iterations ({})",
+            rms_mm(h.report.initial_cost, h.report.residual_count),
+            rms_mm(h.report.cost, h.report.residual_count),
+            h.report.iterations,
+            h.report.stop.name(),
+            rms_mm(v.report.initial_cost, v.report.residual_count),
+            rms_mm(v.report.cost, v.report.residual_count),
+            v.report.iterations,
+            v.report.stop.name()
+        )];
+        summary.push("horizontal (fitted | thesis Table 2.5):".into());
+        let thesis_h = crate::models::track::thesis_optimised_horizontal();
+        for (i, row) in horizontal.iter().enumerate() {
+            let t = thesis_h.get(i);
+            summary.push(format!(
+                "  s {:>8.3} k {:>8.5} cant {:>5.2} | s {:>8.3} k {:>8.5} cant {:>5.2}",
+                row.s_m,
+                row.curvature_1_m,
+                row.cant_mm,
+                t.map_or(f64::NAN, |t| t.s_m),
+                t.map_or(f64::NAN, |t| t.curvature_1_m),
+                t.map_or(f64::NAN, |t| t.cant_mm)
+            ));
+        }
+        summary.push("vertical (fitted | thesis Table 2.7):".into());
+        let thesis_v = crate::models::track::thesis_optimised_vertical();
+        for (i, row) in v.table.iter().enumerate() {
+            let t = thesis_v.get(i);
+            summary.push(format!(
+                "  s {:>7.3} R {:>8.2} slope {:>9.5} | s {:>7.3} R {:>8.2} slope {:>9.5}",
+                row.s_m,
+                row.radius_m,
+                row.slope_rad,
+                t.map_or(f64::NAN, |t| t.s_m),
+                t.map_or(f64::NAN, |t| t.radius_m),
+                t.map_or(f64::NAN, |t| t.slope_rad)
+            ));
+        }
+
+        // final residuals in 3D against the fitted track
+        let (mut order, mut s_out, mut lat, mut vert) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut hint = None;
+        for (k, p) in points.p.iter().enumerate() {
+            let q = track.project(&to_track.apply(p), hint);
+            hint = Some(q.s_m);
+            order.push(points.order[k]);
+            s_out.push(q.s_m);
+            lat.push(q.local.y * 1e3);
+            vert.push(q.local.z * 1e3);
+        }
+
+        let mut out = StageOutput {
+            summary,
+            ..Default::default()
+        };
+        out.tables.insert(
+            "horizontal".into(),
+            table::frame(vec![
+                f64s("s_m", horizontal.iter().map(|r| r.s_m).collect()),
+                f64s("curvature_1_m", horizontal.iter().map(|r| r.curvature_1_m).collect()),
+                f64s("cant_mm", horizontal.iter().map(|r| r.cant_mm).collect()),
+                bools("fitted", h.fitted.clone()),
+            ])?,
+        );
+        out.tables.insert(
+            "vertical".into(),
+            table::frame(vec![
+                f64s("s_m", v.table.iter().map(|r| r.s_m).collect()),
+                f64s("radius_m", v.table.iter().map(|r| r.radius_m).collect()),
+                f64s("slope_rad", v.table.iter().map(|r| r.slope_rad).collect()),
+                bools("fitted", v.fitted.clone()),
+            ])?,
+        );
+        let e = placement.euler();
+        out.tables.insert(
+            "placement".into(),
+            table::frame(vec![
+                f64s("tx_m", vec![placement.translation.x]),
+                f64s("ty_m", vec![placement.translation.y]),
+                f64s("tz_m", vec![placement.translation.z]),
+                f64s("yaw_deg", vec![e.yaw.to_degrees()]),
+                f64s("roll_deg", vec![e.roll.to_degrees()]),
+                f64s("pitch_deg", vec![e.pitch.to_degrees()]),
+            ])?,
+        );
+        out.tables.insert(
+            "residuals".into(),
+            table::frame(vec![
+                i64s("order_index", order),
+                f64s("s_m", s_out),
+                f64s("lateral_mm", lat),
+                f64s("vertical_mm", vert),
+            ])?,
+        );
+        let reports = [("horizontal", &h.report), ("vertical", &v.report)];
+        out.tables.insert(
+            "fit_stats".into(),
+            table::frame(vec![
+                strs("phase", reports.iter().map(|r| r.0.to_owned()).collect()),
+                i64s("points", reports.iter().map(|r| r.1.residual_count as i64).collect()),
+                i64s("parameters", vec![h.free as i64, v.free as i64]),
+                f64s(
+                    "rms_initial_mm",
+                    reports.iter().map(|r| rms_mm(r.1.initial_cost, r.1.residual_count)).collect(),
+                ),
+                f64s(
+                    "rms_final_mm",
+                    reports.iter().map(|r| rms_mm(r.1.cost, r.1.residual_count)).collect(),
+                ),
+                i64s("iterations", reports.iter().map(|r| r.1.iterations as i64).collect()),
+                i64s("evaluations", reports.iter().map(|r| r.1.evaluations as i64).collect()),
+                f64s("gradient_norm", reports.iter().map(|r| r.1.gradient_norm).collect()),
+                bools("converged", reports.iter().map(|r| r.1.stop.converged()).collect()),
+                strs("stop_reason", reports.iter().map(|r| r.1.stop.name().to_owned()).collect()),
+            ])?,
+        );
+        Ok(out)
+    }
+}
+
+fn rms_mm(cost: f64, n: usize) -> f64 {
+    (2.0 * cost / n.max(1) as f64).sqrt() * 1e3
+}
+
+pub struct CentrePoints {
+    pub order: Vec<i64>,
+    pub p: Vec<Vector3<f64>>,
+}
+
+pub fn read_centre_line(t: &Table, params: &Params) -> Result<CentrePoints, StageError> {
+    table::require_rows(t, params.min_points)?;
+    let order = table::i64_column(t, "order_index")?;
+    let x = table::f64_column(t, "x_m")?;
+    let y = table::f64_column(t, "y_m")?;
+    let z = table::f64_column(t, "z_m")?;
+    let p: Vec<Vector3<f64>> = (0..x.len()).map(|i| Vector3::new(x[i], y[i], z[i])).collect();
+    for (i, w) in p.windows(2).enumerate() {
+        let gap = (w[1] - w[0]).norm();
+        if gap > params.max_gap_m {
+            return Err(table::bad(
+                t,
+                "x_m, y_m, z_m",
+                i + 1,
+                &format!(
+                    "a gap of {gap:.2} m in the centre line after the previous point (at most {} m allowed)",
+                    params.max_gap_m
+                ),
+            ));
+        }
+    }
+    Ok(CentrePoints { order, p })
+}
+
+/// Curves of a horizontal table: runs of consecutive rows with non-zero curvature.
+fn curve_groups(rows: &[HorizontalRow]) -> Vec<Vec<usize>> {
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut open = false;
+    for (i, r) in rows.iter().enumerate() {
+        if r.curvature_1_m != 0.0 {
+            if !open {
+                groups.push(Vec::new());
+            }
+            groups.last_mut().expect("group opened").push(i);
+            open = true;
+        } else {
+            open = false;
+        }
+    }
+    groups
+}
+
+pub struct HorizontalFit {
+    pub table: Vec<HorizontalRow>,
+    pub fitted: Vec<bool>,
+    pub free: usize,
+    pub report: Report,
+    /// Origin of the track in F1 and its initial heading.
+    pub origin: Vector3<f64>,
+    pub heading: f64,
+    /// s of each point on the fitted track.
+    pub s: Vec<f64>,
+}
+
+fn lsq_options(params: &Params) -> lsq::Options {
+    lsq::Options {
+        max_iterations: params.max_iterations,
+        ..Default::default()
+    }
+}
+
+fn fit_error(phase: &str, report: &Report, params: &Params) -> Option<StageError> {
+    let rms = rms_mm(report.cost, report.residual_count);
+    if !report.stop.converged() || rms > params.max_rms_mm {
+        Some(StageError::Numerical(format!(
+            "geometry_fit, {phase} phase: the fit did not converge ({}, {} iterations, RMS residual {rms:.2} mm, limit {} mm); check the initial tables",
+            report.stop.name(),
+            report.iterations,
+            params.max_rms_mm
+        )))
+    } else {
+        None
+    }
+}
+
+pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> Result<HorizontalFit, StageError> {
+    let rows = &params.initial_horizontal;
+    let n = rows.len();
+    let tangent = |i: usize| rows[i].curvature_1_m == 0.0 && rows[i + 1].curvature_1_m == 0.0;
+    // interior rows whose s shapes the track: not a joint between two tangents
+    let free_s: Vec<usize> = (1..n - 1).filter(|&i| !(tangent(i - 1) && tangent(i))).collect();
+    let groups = curve_groups(rows);
+    let first = points.p[0];
+    let ahead = points.p[points.p.len().min(20) - 1];
+    let heading0 = (ahead.y - first.y).atan2(ahead.x - first.x);
+    let flat = [VerticalRow {
+        s_m: 0.0,
+        radius_m: 0.0,
+        slope_rad: 0.0,
+    }];
+
+    let build = |p: &[f64]| -> Result<(Track, Vector3<f64>, f64), String> {
+        let mut table = rows.clone();
+        for (k, &i) in free_s.iter().enumerate() {
+            table[i].s_m = p[2 + k];
+        }
+        for (g, group) in groups.iter().enumerate() {
+            for &i in group {
+                table[i].curvature_1_m = p[2 + free_s.len() + g];
+            }
+        }
+        let track = Track::new(&table, &flat, gauge_m).map_err(|e| e.to_string())?;
+        let heading = p[1];
+        let origin = first + Vector3::new(-heading.sin(), heading.cos(), 0.0) * p[0];
+        Ok((track, origin, heading))
+    };
+    let to_track = |origin: &Vector3<f64>, heading: f64, q: &Vector3<f64>| {
+        let d = q - origin;
+        let (s, c) = heading.sin_cos();
+        Vector3::new(c * d.x + s * d.y, -s * d.x + c * d.y, 0.0)
+    };
+    let mut start = vec![0.0, heading0];
+    start.extend(free_s.iter().map(|&i| rows[i].s_m));
+    start.extend(groups.iter().map(|g| rows[g[0]].curvature_1_m));
+    let mut typical = vec![0.01, 0.01];
+    typical.extend(free_s.iter().map(|_| 1.0));
+    typical.extend(groups.iter().map(|g| rows[g[0]].curvature_1_m.abs().max(1e-3)));
+    // hints: each point's s on the starting track
+    let hints: Vec<f64> = {
+        let (track, origin, heading) =
+            build(&start).map_err(|e| StageError::Numerical(format!("geometry_fit: initial horizontal table: {e}")))?;
+        let mut hint = None;
+        points
+            .p
+            .iter()
+            .map(|q| {
+                let pr = track.project(&to_track(&origin, heading, q), hint);
+                hint = Some(pr.s_m);
+                pr.s_m
+            })
+            .collect()
+    };
+    let residuals = |p: &[f64]| -> Result<Vec<f64>, String> {
+        let (track, origin, heading) = build(p)?;
+        Ok(points
+            .p
+            .iter()
+            .zip(&hints)
+            .map(|(q, h)| track.project(&to_track(&origin, heading, q), Some(*h)).local.y)
+            .collect())
+    };
+    let report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
+        .map_err(|e| StageError::Numerical(format!("geometry_fit, horizontal phase: {e}")))?;
+    if let Some(e) = fit_error("horizontal", &report, params) {
+        return Err(e);
+    }
+    let (track, origin, heading) = build(&report.params).map_err(StageError::Numerical)?;
+    let mut hint = None;
+    let s: Vec<f64> = points
+        .p
+        .iter()
+        .map(|q| {
+            let pr = track.project(&to_track(&origin, heading, q), hint);
+            hint = Some(pr.s_m);
+            pr.s_m
+        })
+        .collect();
+    let mut table = track.horizontal().to_vec();
+    // the end row: as far as the survey reaches
+    let reach = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if reach > table[n - 2].s_m {
+        table[n - 1].s_m = (reach * 1e3).round() / 1e3;
+    }
+    let mut fitted = vec![false; n];
+    for &i in &free_s {
+        fitted[i] = true;
+    }
+    Ok(HorizontalFit {
+        table,
+        fitted,
+        free: start.len(),
+        report,
+        origin,
+        heading,
+        s,
+    })
+}
+
+pub struct VerticalFit {
+    pub table: Vec<VerticalRow>,
+    pub fitted: Vec<bool>,
+    pub free: usize,
+    pub report: Report,
+    /// The ideal track's frame in F1: p_F1 = placement(p_track).
+    pub placement: RigidTransform,
+}
+
+#[derive(Clone, Copy)]
+enum VParam {
+    S(usize),
+    Radius(usize),
+    Slope(usize),
+}
+
+pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, gauge_m: f64) -> Result<VerticalFit, StageError> {
+    let rows = &params.initial_vertical;
+    let n = rows.len();
+    let last_is_marker = n > 1 && rows[n - 1].radius_m == 0.0 && rows[n - 1].slope_rad == rows[n - 2].slope_rad;
+    let plan = Track::new(
+        &h.table,
+        &[VerticalRow {
+            s_m: 0.0,
+            radius_m: 0.0,
+            slope_rad: 0.0,
+        }],
+        gauge_m,
+    )
+    .map_err(|e| StageError::Numerical(e.to_string()))?;
+    // each point's plan position on the track, fixed by the horizontal phase
+    let plan_xy: Vec<(f64, f64)> = h.s.iter().map(|&s| (plan.position(s).x, plan.position(s).y)).collect();
+    let z0 = points.p[0].z;
+
+    // 1. slopes and placement with every transition a slope break: nearly linear
+    let mut breaks = rows.clone();
+    for r in breaks.iter_mut() {
+        r.radius_m = 0.0;
+    }
+    let slopes: Vec<VParam> = (1..n).filter(|&i| !(i == n - 1 && last_is_marker)).map(VParam::Slope).collect();
+    let pre = vertical_lsq(points, h, &plan_xy, &breaks, &slopes, &[z0, 0.0, 0.0], params, gauge_m)?;
+    // 2. radii back, each shrunk to fit 40 % of its interval, signed as its slope change
+    let mut repaired = pre.1.clone();
+    for i in 1..n {
+        let r = rows[i].radius_m;
+        if r == 0.0 {
+            continue;
+        }
+        let change = repaired[i].slope_rad - repaired[i - 1].slope_rad;
+        let room = rows.get(i + 1).map_or(f64::INFINITY, |next| next.s_m - rows[i].s_m);
+        let limit = if change != 0.0 { 0.4 * room / change.abs() } else { r.abs() };
+        repaired[i].radius_m = if change == 0.0 { r } else { change.signum() * r.abs().min(limit) };
+    }
+    // 3. everything
+    let mut layout = Vec::new();
+    for i in 1..n {
+        if i == n - 1 && last_is_marker {
+            continue;
+        }
+        layout.push(VParam::S(i));
+        if rows[i].radius_m != 0.0 {
+            layout.push(VParam::Radius(i));
+        }
+        layout.push(VParam::Slope(i));
+    }
+    let (report, mut table, placement) = vertical_lsq(points, h, &plan_xy, &repaired, &layout, &pre.0.params[..3], params, gauge_m)?;
+    if let Some(e) = fit_error("vertical", &report, params) {
+        return Err(e);
+    }
+    if last_is_marker {
+        table[n - 1].s_m = table[n - 1].s_m.max(table[n - 2].s_m);
+    }
+    let mut fitted = vec![false; n];
+    for v in &layout {
+        if let VParam::S(i) = v {
+            fitted[*i] = true;
+        }
+    }
+    Ok(VerticalFit {
+        table,
+        fitted,
+        free: 3 + layout.len(),
+        placement,
+        report,
+    })
+}
+
+/// Fits the height placement (offset, two tilts) and the `layout` entries of `rows`.
+#[allow(clippy::too_many_arguments)]
+fn vertical_lsq(
+    points: &CentrePoints,
+    h: &HorizontalFit,
+    plan_xy: &[(f64, f64)],
+    rows: &[VerticalRow],
+    layout: &[VParam],
+    placement_start: &[f64],
+    params: &Params,
+    gauge_m: f64,
+) -> Result<(Report, Vec<VerticalRow>, RigidTransform), StageError> {
+    let table_of = |p: &[f64]| {
+        let mut t = rows.to_vec();
+        for (k, v) in layout.iter().enumerate() {
+            match *v {
+                VParam::S(i) => t[i].s_m = p[3 + k],
+                VParam::Radius(i) => t[i].radius_m = p[3 + k],
+                VParam::Slope(i) => t[i].slope_rad = p[3 + k],
+            }
+        }
+        t
+    };
+    let placement_of = |p: &[f64]| {
+        RigidTransform::from_euler(
+            EulerZxy {
+                yaw: h.heading,
+                roll: p[1],
+                pitch: p[2],
+            },
+            Vector3::new(h.origin.x, h.origin.y, p[0]),
+        )
+    };
+    let residuals = |p: &[f64]| -> Result<Vec<f64>, String> {
+        let t = table_of(p);
+        let track = Track::new(&h.table, &t, gauge_m).map_err(|e| e.to_string())?;
+        let place = placement_of(p);
+        Ok(points
+            .p
+            .iter()
+            .zip(&h.s)
+            .zip(plan_xy)
+            .map(|((q, &s), &(x, y))| q.z - place.apply(&Vector3::new(x, y, track.elevation(s))).z)
+            .collect())
+    };
+    let mut start = placement_start.to_vec();
+    let mut typical = vec![0.01, 1e-4, 1e-4];
+    for v in layout {
+        match *v {
+            VParam::S(i) => {
+                start.push(rows[i].s_m);
+                typical.push(1.0);
+            }
+            VParam::Radius(i) => {
+                start.push(rows[i].radius_m);
+                typical.push(rows[i].radius_m.abs().max(1.0));
+            }
+            VParam::Slope(i) => {
+                start.push(rows[i].slope_rad);
+                typical.push(1e-3);
+            }
+        }
+    }
+    let report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
+        .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
+    let table = table_of(&report.params);
+    let placement = placement_of(&report.params);
+    Ok((report, table, placement))
+}
+
+/// Cant of each curve by linear least squares on the measured superelevation: the
+/// ideal signed superelevation is the sum over curves of cant_c times the shape the
+/// track model gives to a unit cant on curve c.
+pub fn fit_cant(
+    horizontal: &mut [HorizontalRow],
+    vertical: &[VerticalRow],
+    gauge_m: f64,
+    meter: &meter::MeterPoints,
+) -> Result<(), StageError> {
+    let groups = curve_groups(horizontal);
+    for group in &groups {
+        let mut unit: Vec<HorizontalRow> = horizontal.to_vec();
+        for r in unit.iter_mut() {
+            r.cant_mm = 0.0;
+        }
+        for &i in group {
+            unit[i].cant_mm = 1.0;
+        }
+        let track = Track::new(&unit, vertical, gauge_m).map_err(|e| StageError::Numerical(e.to_string()))?;
+        let (mut sbh, mut sbb) = (0.0, 0.0);
+        for (s, h) in meter.s_m.iter().zip(&meter.superelevation_mm) {
+            let b = track.roll(*s).sin() * gauge_m * 1e3;
+            sbh += b * h;
+            sbb += b * b;
+        }
+        let cant = if sbb > 0.0 { (sbh / sbb).max(0.0) } else { 0.0 };
+        // written on the rows that carry a curve's cant: its circular start, or its apex
+        let kinds: Vec<bool> = (0..horizontal.len() - 1)
+            .map(|i| horizontal[i].curvature_1_m != 0.0 && horizontal[i].curvature_1_m == horizontal[i + 1].curvature_1_m)
+            .collect();
+        let circular: Vec<usize> = group.iter().copied().filter(|&i| kinds.get(i).copied().unwrap_or(false)).collect();
+        for &i in group {
+            horizontal[i].cant_mm = 0.0;
+        }
+        match circular.first() {
+            Some(&i) => horizontal[i].cant_mm = (cant * 1e3).round() / 1e3,
+            None => {
+                for &i in group {
+                    horizontal[i].cant_mm = (cant * 1e3).round() / 1e3;
+                }
+            }
+        }
+    }
+    Ok(())
+}
