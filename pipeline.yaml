@@ -62,3 +62,18 @@ stages:
         - {s_m: 84.0, radius_m: -200.0, slope_rad: -0.005}
         - {s_m: 87.0, radius_m: 200.0, slope_rad: 0.0}
         - {s_m: 89.0, radius_m: 0.0, slope_rad: 0.0}
+
+  # Thesis 2.6: irregularities against the optimised track, the rail components of
+  # Eq. 5.6 on a uniform grid for the simulation, and a track-quality summary.
+  irregularities:
+    uses: irregularities
+    inputs:
+      centre_line: station_sync.centre_line
+      horizontal: geometry_fit.horizontal
+      vertical: geometry_fit.vertical
+      placement: geometry_fit.placement
+      meter: data/survey/gauge_cant_meter.csv
+      calliper: data/survey/gauge_calliper.csv
+    params:
+      nominal_gauge_mm: measured_mean
+      grid_step_m: 0.01

@@ -227,14 +227,14 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&checks)?);
             } else {
-                println!("{:<58} {:>12} {:>12} {:<6} result", "quantity", "value", "tolerance", "unit");
+                println!("{:<72} {:>12} {:>12} {:<6} result", "quantity", "value", "tolerance", "unit");
                 for c in &checks {
                     let bound = match c.bound {
                         twin::validate::Bound::AtMost => "<=",
                         twin::validate::Bound::AtLeast => ">=",
                     };
                     println!(
-                        "{:<58} {:>12.4} {:>2}{:>10} {:<6} {}",
+                        "{:<72} {:>12.4} {:>2}{:>10} {:<6} {}",
                         c.quantity,
                         c.value,
                         bound,

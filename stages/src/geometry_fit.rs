@@ -91,7 +91,7 @@ impl Default for Params {
         Params {
             initial_horizontal: default_horizontal(),
             initial_vertical: default_vertical(),
-            max_iterations: 100,
+            max_iterations: 200,
             min_points: 50,
             max_gap_m: 0.5,
             max_rms_mm: 5.0,
@@ -531,7 +531,7 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
     let to_track = |origin: &Vector3<f64>, heading: f64, q: &Vector3<f64>| {
         let d = q - origin;
         let (s, c) = heading.sin_cos();
-        Vector3::new(c * d.x + s * d.y, -s * d.x + c * d.y, 0.0)
+        (c * d.x + s * d.y, -s * d.x + c * d.y)
     };
     let mut start = vec![0.0, heading0];
     start.extend(free_s.iter().map(|&i| rows[i].s_m));
@@ -548,9 +548,10 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
             .p
             .iter()
             .map(|q| {
-                let pr = track.project(&to_track(&origin, heading, q), hint);
-                hint = Some(pr.s_m);
-                pr.s_m
+                let (x, y) = to_track(&origin, heading, q);
+                let (s, _) = track.project_plan(x, y, hint);
+                hint = Some(s);
+                s
             })
             .collect()
     };
@@ -560,7 +561,10 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
             .p
             .iter()
             .zip(&hints)
-            .map(|(q, h)| track.project(&to_track(&origin, heading, q), Some(*h)).local.y)
+            .map(|(q, h)| {
+                let (x, y) = to_track(&origin, heading, q);
+                track.project_plan(x, y, Some(*h)).1
+            })
             .collect())
     };
     let report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
@@ -574,9 +578,10 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
         .p
         .iter()
         .map(|q| {
-            let pr = track.project(&to_track(&origin, heading, q), hint);
-            hint = Some(pr.s_m);
-            pr.s_m
+            let (x, y) = to_track(&origin, heading, q);
+            let (s, _) = track.project_plan(x, y, hint);
+            hint = Some(s);
+            s
         })
         .collect();
     let mut table = track.horizontal().to_vec();
@@ -609,10 +614,16 @@ pub struct VerticalFit {
     pub placement: RigidTransform,
 }
 
+/// Free parameters of the vertical phase. The table's (vertex, radius, slope) is
+/// fitted through the middle of each transition c, where the two grade lines meet, and
+/// its length as l^2: then s = c - L/2 and R = L / (slope change), signed by
+/// construction. The thesis's own parameters couple strongly (a new radius moves the
+/// kink by L/2, a steeper grade at a fixed radius lengthens the transition into the
+/// next one); these do not, and map onto them exactly.
 #[derive(Clone, Copy)]
 enum VParam {
-    S(usize),
-    Radius(usize),
+    Middle(usize),
+    RootLength(usize),
     Slope(usize),
 }
 
@@ -632,80 +643,49 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     .map_err(|e| StageError::Numerical(e.to_string()))?;
     // each point's plan position on the track, fixed by the horizontal phase
     let plan_xy: Vec<(f64, f64)> = h.s.iter().map(|&s| (plan.position(s).x, plan.position(s).y)).collect();
-    let z0 = points.p[0].z;
-
-    // 1. slopes and placement with every transition a slope break: nearly linear
-    let mut breaks = rows.clone();
-    for r in breaks.iter_mut() {
-        r.radius_m = 0.0;
-    }
-    let slopes: Vec<VParam> = (1..n).filter(|&i| !(i == n - 1 && last_is_marker)).map(VParam::Slope).collect();
-    let pre = vertical_lsq(points, h, &plan_xy, &breaks, &slopes, &[z0, 0.0, 0.0], params, gauge_m)?;
-    // 2. radii back, each shrunk to fit 40 % of its interval, signed as its slope change
-    let mut repaired = pre.1.clone();
-    for i in 1..n {
-        let r = rows[i].radius_m;
-        if r == 0.0 {
-            continue;
+    let length = |i: usize| {
+        if i == 0 {
+            0.0
+        } else {
+            (rows[i].radius_m * (rows[i].slope_rad - rows[i - 1].slope_rad)).abs()
         }
-        let change = repaired[i].slope_rad - repaired[i - 1].slope_rad;
-        let room = rows.get(i + 1).map_or(f64::INFINITY, |next| next.s_m - rows[i].s_m);
-        let limit = if change != 0.0 { 0.4 * room / change.abs() } else { r.abs() };
-        repaired[i].radius_m = if change == 0.0 { r } else { change.signum() * r.abs().min(limit) };
-    }
-    // 3. everything
+    };
+
     let mut layout = Vec::new();
+    let mut start = vec![points.p[0].z, 0.0, 0.0];
+    let mut typical = vec![0.01, 1e-4, 1e-4];
     for i in 1..n {
         if i == n - 1 && last_is_marker {
             continue;
         }
-        layout.push(VParam::S(i));
+        layout.push(VParam::Middle(i));
+        start.push(rows[i].s_m + 0.5 * length(i));
+        typical.push(1.0);
         if rows[i].radius_m != 0.0 {
-            layout.push(VParam::Radius(i));
+            layout.push(VParam::RootLength(i));
+            start.push(length(i).sqrt());
+            typical.push(0.1);
         }
         layout.push(VParam::Slope(i));
+        start.push(rows[i].slope_rad);
+        typical.push(1e-3);
     }
-    let (report, mut table, placement) = vertical_lsq(points, h, &plan_xy, &repaired, &layout, &pre.0.params[..3], params, gauge_m)?;
-    if let Some(e) = fit_error("vertical", &report, params) {
-        return Err(e);
-    }
-    if last_is_marker {
-        table[n - 1].s_m = table[n - 1].s_m.max(table[n - 2].s_m);
-    }
-    let mut fitted = vec![false; n];
-    for v in &layout {
-        if let VParam::S(i) = v {
-            fitted[*i] = true;
-        }
-    }
-    Ok(VerticalFit {
-        table,
-        fitted,
-        free: 3 + layout.len(),
-        placement,
-        report,
-    })
-}
-
-/// Fits the height placement (offset, two tilts) and the `layout` entries of `rows`.
-#[allow(clippy::too_many_arguments)]
-fn vertical_lsq(
-    points: &CentrePoints,
-    h: &HorizontalFit,
-    plan_xy: &[(f64, f64)],
-    rows: &[VerticalRow],
-    layout: &[VParam],
-    placement_start: &[f64],
-    params: &Params,
-    gauge_m: f64,
-) -> Result<(Report, Vec<VerticalRow>, RigidTransform), StageError> {
     let table_of = |p: &[f64]| {
-        let mut t = rows.to_vec();
+        let mut t = rows.clone();
+        let mut middle = vec![0.0; n];
+        let mut len = vec![0.0; n];
         for (k, v) in layout.iter().enumerate() {
             match *v {
-                VParam::S(i) => t[i].s_m = p[3 + k],
-                VParam::Radius(i) => t[i].radius_m = p[3 + k],
+                VParam::Middle(i) => middle[i] = p[3 + k],
+                VParam::RootLength(i) => len[i] = p[3 + k] * p[3 + k],
                 VParam::Slope(i) => t[i].slope_rad = p[3 + k],
+            }
+        }
+        for v in &layout {
+            if let VParam::Middle(i) = *v {
+                let change = t[i].slope_rad - t[i - 1].slope_rad;
+                t[i].s_m = middle[i] - 0.5 * len[i];
+                t[i].radius_m = if len[i] > 0.0 && change != 0.0 { len[i] / change } else { 0.0 };
             }
         }
         t
@@ -728,33 +708,55 @@ fn vertical_lsq(
             .p
             .iter()
             .zip(&h.s)
-            .zip(plan_xy)
+            .zip(&plan_xy)
             .map(|((q, &s), &(x, y))| q.z - place.apply(&Vector3::new(x, y, track.elevation(s))).z)
             .collect())
     };
-    let mut start = placement_start.to_vec();
-    let mut typical = vec![0.01, 1e-4, 1e-4];
-    for v in layout {
-        match *v {
-            VParam::S(i) => {
-                start.push(rows[i].s_m);
-                typical.push(1.0);
-            }
-            VParam::Radius(i) => {
-                start.push(rows[i].radius_m);
-                typical.push(rows[i].radius_m.abs().max(1.0));
-            }
-            VParam::Slope(i) => {
-                start.push(rows[i].slope_rad);
-                typical.push(1e-3);
-            }
+    // first the placement and the slopes alone: linear in them, and no transition can
+    // run into the next while its length and middle are held
+    let slopes_only: Vec<usize> = (0..start.len())
+        .filter(|&k| k < 3 || matches!(layout[k - 3], VParam::Slope(_)))
+        .collect();
+    let sub = |q: &[f64]| {
+        let mut p = start.clone();
+        for (j, &k) in slopes_only.iter().enumerate() {
+            p[k] = q[j];
+        }
+        p
+    };
+    let pre = lsq::minimise(
+        |q: &[f64]| residuals(&sub(q)),
+        &slopes_only.iter().map(|&k| start[k]).collect::<Vec<_>>(),
+        &slopes_only.iter().map(|&k| typical[k]).collect::<Vec<_>>(),
+        &lsq_options(params),
+    )
+    .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
+    let start = sub(&pre.params);
+    let mut report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
+        .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
+    report.initial_cost = pre.initial_cost;
+    report.iterations += pre.iterations;
+    report.evaluations += pre.evaluations;
+    if let Some(e) = fit_error("vertical", &report, params) {
+        return Err(e);
+    }
+    let mut table = table_of(&report.params);
+    if last_is_marker {
+        table[n - 1].s_m = table[n - 1].s_m.max(table[n - 2].s_m);
+    }
+    let mut fitted = vec![false; n];
+    for v in &layout {
+        if let VParam::Middle(i) = v {
+            fitted[*i] = true;
         }
     }
-    let report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
-        .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
-    let table = table_of(&report.params);
-    let placement = placement_of(&report.params);
-    Ok((report, table, placement))
+    Ok(VerticalFit {
+        table,
+        fitted,
+        free: start.len(),
+        placement: placement_of(&report.params),
+        report,
+    })
 }
 
 /// Cant of each curve by linear least squares on the measured superelevation: the

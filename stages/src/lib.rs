@@ -10,6 +10,7 @@ pub mod models;
 pub mod table;
 
 pub mod geometry_fit;
+pub mod irregularities;
 pub mod station_sync;
 pub mod survey_ingest;
 
@@ -19,5 +20,6 @@ pub fn registry() -> Vec<api::StageKind> {
         api::StageKind::of::<survey_ingest::SurveyIngest>(),
         api::StageKind::of::<station_sync::StationSync>(),
         api::StageKind::of::<geometry_fit::GeometryFit>(),
+        api::StageKind::of::<irregularities::Irregularities>(),
     ]
 }

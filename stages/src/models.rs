@@ -3,4 +3,5 @@
 pub mod lsq;
 pub mod meter;
 pub mod rigid;
+pub mod signal;
 pub mod track;

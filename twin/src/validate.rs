@@ -94,7 +94,146 @@ pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, Validat
             centre_line(&centre, &matched, stops, &mut checks)?;
         }
     }
+    let truth_h = truth_dir.join("track_horizontal.csv");
+    let truth_v = truth_dir.join("track_vertical.csv");
+    if let (Some(h), Some(v), true, true) = (
+        lookup("geometry_fit", "horizontal"),
+        lookup("geometry_fit", "vertical"),
+        truth_h.exists(),
+        truth_v.exists(),
+    ) {
+        geometry(&h, &v, &csv_table(&truth_h)?, &csv_table(&truth_v)?, &mut checks)?;
+    }
+    if let (Some(rails), Some(truth)) = (lookup("irregularities", "rails"), truth_table(truth_dir, "irregularities.parquet")?) {
+        irregularities(&rails, &truth, &mut checks)?;
+    }
     Ok(checks)
+}
+
+/// The twin's own CSV (plain numbers, a header row).
+fn csv_table(path: &Path) -> Result<Table, ValidateError> {
+    let err = |m: String| ValidateError::Truth(path.display().to_string(), m);
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| err("empty".into()))?.split(',').collect();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+    for line in lines.filter(|l| !l.trim().is_empty()) {
+        for (c, f) in cols.iter_mut().zip(line.split(',')) {
+            c.push(f.trim().parse().map_err(|_| err(format!("not a number: {f}")))?);
+        }
+    }
+    let frame =
+        stages::table::frame(header.iter().zip(cols).map(|(h, c)| stages::table::f64s(h, c)).collect()).map_err(ValidateError::Table)?;
+    Ok(Table {
+        source: path.display().to_string(),
+        frame,
+    })
+}
+
+fn geometry(h: &Table, v: &Table, th: &Table, tv: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    let (s, k, cant) = (f64_column(h, "s_m")?, f64_column(h, "curvature_1_m")?, f64_column(h, "cant_mm")?);
+    let fitted = bool_column(h, "fitted")?;
+    let (ts, tk, tc) = (f64_column(th, "s_m")?, f64_column(th, "curvature_1_m")?, f64_column(th, "cant_mm")?);
+    if s.len() != ts.len() {
+        checks.push(Check::new(
+            "horizontal table has the truth's rows",
+            s.len() as f64,
+            Bound::AtLeast,
+            ts.len() as f64,
+            "count",
+        ));
+        return Ok(());
+    }
+    for i in 0..s.len() {
+        if fitted[i] {
+            checks.push(Check::new(
+                format!("horizontal row {i} section start error (truth s {:.3} m)", ts[i]),
+                (s[i] - ts[i]).abs(),
+                Bound::AtMost,
+                0.15,
+                "m",
+            ));
+        }
+        if tk[i] != 0.0 {
+            checks.push(Check::new(
+                format!("horizontal row {i} curvature error (truth {} 1/m)", tk[i]),
+                100.0 * ((k[i] - tk[i]) / tk[i]).abs(),
+                Bound::AtMost,
+                1.5,
+                "%",
+            ));
+        }
+        if tc[i] != 0.0 || cant[i] != 0.0 {
+            checks.push(Check::new(
+                format!("horizontal row {i} cant error (truth {} mm)", tc[i]),
+                (cant[i] - tc[i]).abs(),
+                Bound::AtMost,
+                0.3,
+                "mm",
+            ));
+        }
+    }
+    let slope = f64_column(v, "slope_rad")?;
+    let tslope = f64_column(tv, "slope_rad")?;
+    if slope.len() != tslope.len() {
+        checks.push(Check::new(
+            "vertical table has the truth's rows",
+            slope.len() as f64,
+            Bound::AtLeast,
+            tslope.len() as f64,
+            "count",
+        ));
+        return Ok(());
+    }
+    for i in 1..slope.len() {
+        let tol = (0.05 * tslope[i].abs()).max(0.002);
+        // reported as a fraction of the tolerance: 5 % of the slope or 0.002 rad
+        checks.push(Check::new(
+            format!("vertical row {i} slope error / max(5 %, 0.002 rad) (truth {} rad)", tslope[i]),
+            (slope[i] - tslope[i]).abs() / tol,
+            Bound::AtMost,
+            1.0,
+            "ratio",
+        ));
+    }
+    Ok(())
+}
+
+/// Irregularity channels against truth for the wavelengths the 50 mm steps resolve:
+/// both low-passed at 0.2 m (twice the Nyquist wavelength), away from the track ends.
+fn irregularities(rails: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    use stages::models::signal;
+    let s = f64_column(rails, "s_m")?;
+    let ts = f64_column(truth, "s_m")?;
+    if s.len() < 3 {
+        return Ok(());
+    }
+    let step = s[1] - s[0];
+    let cutoff_m = 0.2;
+    let margin = (1.0 / step) as usize;
+    for (name, tol) in [
+        ("alignment_mm", 0.4),
+        ("vertical_mm", 0.4),
+        ("gauge_mm", 0.1),
+        ("cross_level_mm", 0.2),
+    ] {
+        let measured = signal::band_pass(&f64_column(rails, name)?, step, cutoff_m, f64::INFINITY);
+        let truth_on_grid = signal::resample_linear(&ts, &f64_column(truth, name)?, &s);
+        let expected = signal::band_pass(&truth_on_grid, step, cutoff_m, f64::INFINITY);
+        let inner = margin..s.len().saturating_sub(margin);
+        let diff: Vec<f64> = inner.map(|i| measured[i] - expected[i]).collect();
+        checks.push(Check::new(
+            format!(
+                "{} irregularity RMS error (wavelengths > {cutoff_m} m)",
+                name.trim_end_matches("_mm")
+            ),
+            signal::rms(&diff),
+            Bound::AtMost,
+            tol,
+            "mm",
+        ));
+    }
+    Ok(())
 }
 
 fn transforms(art: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {

@@ -160,7 +160,8 @@ pub struct Track {
     nodes: Vec<Node>,
     vsections: Vec<VerticalSection>,
     gauge_m: f64,
-    coarse: Vec<(f64, Vector3<f64>)>,
+    /// Centre-line samples for projections without a hint, built on first use.
+    coarse: std::sync::OnceLock<Vec<(f64, Vector3<f64>)>>,
 }
 
 // 10-point Gauss-Legendre on [-1, 1].
@@ -342,23 +343,77 @@ impl Track {
             vsections.push(sec);
         }
 
-        let mut track = Track {
+        Ok(Track {
             horizontal: horizontal.to_vec(),
             vertical: vertical.to_vec(),
             sections,
             nodes,
             vsections,
             gauge_m,
-            coarse: Vec::new(),
+            coarse: std::sync::OnceLock::new(),
+        })
+    }
+
+    fn coarse(&self) -> &[(f64, Vector3<f64>)] {
+        self.coarse.get_or_init(|| {
+            let n = (self.length_m() / COARSE_SPACING_M).ceil() as usize;
+            (0..=n)
+                .map(|i| {
+                    let s = self.s_start() + self.length_m() * i as f64 / n as f64;
+                    (s, self.position(s))
+                })
+                .collect()
+        })
+    }
+
+    /// The closest point in plan (x, y only) of a plan point: (s, signed lateral
+    /// distance, > 0 left of the centre line). Newton on (P - C(s)) . t(s) = 0 with one
+    /// heading evaluation per step; `hint` a nearby s.
+    pub fn project_plan(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64) {
+        let s_guess = match hint {
+            Some(s) => s,
+            None => self
+                .coarse()
+                .iter()
+                .min_by(|a, b| ((a.1.x - x).powi(2) + (a.1.y - y).powi(2)).total_cmp(&((b.1.x - x).powi(2) + (b.1.y - y).powi(2))))
+                .map(|c| c.0)
+                .unwrap_or(self.s_start()),
         };
-        let n = ((track.length_m()) / COARSE_SPACING_M).ceil() as usize;
-        track.coarse = (0..=n)
-            .map(|i| {
-                let s = track.s_start() + track.length_m() * i as f64 / n as f64;
-                (s, track.position(s))
-            })
-            .collect();
-        Ok(track)
+        let (lo0, hi0) = (s_guess - COARSE_SPACING_M * 1.5, s_guess + COARSE_SPACING_M * 1.5);
+        let (mut lo, mut hi) = (lo0, hi0);
+        let mut s = s_guess;
+        for _ in 0..60 {
+            let (cx, cy, h) = self.plan(s);
+            let (dx, dy) = (x - cx, y - cy);
+            let (sh, ch) = h.sin_cos();
+            let along = dx * ch + dy * sh;
+            let lateral = -dx * sh + dy * ch;
+            let k = if s < self.s_start() || s > self.s_end() {
+                0.0
+            } else {
+                self.curvature(s)
+            };
+            let slope = -1.0 + lateral * k;
+            if along > 0.0 {
+                lo = s
+            } else {
+                hi = s
+            }
+            let mut next = if slope < 0.0 { s - along / slope } else { f64::NAN };
+            if !(next > lo && next < hi) {
+                next = 0.5 * (lo + hi);
+            }
+            let step = (next - s).abs();
+            s = next;
+            if step < 1e-12 {
+                break;
+            }
+        }
+        if hint.is_some() && ((s - lo0).abs() < 1e-9 || (s - hi0).abs() < 1e-9) {
+            return self.project_plan(x, y, None);
+        }
+        let (cx, cy, h) = self.plan(s);
+        (s, -(x - cx) * h.sin() + (y - cy) * h.cos())
     }
 
     pub fn horizontal(&self) -> &[HorizontalRow] {
@@ -502,7 +557,7 @@ impl Track {
         let s_guess = match hint {
             Some(s) => s,
             None => self
-                .coarse
+                .coarse()
                 .iter()
                 .min_by(|a, b| (a.1 - p).norm_squared().total_cmp(&(b.1 - p).norm_squared()))
                 .map(|c| c.0)
@@ -544,20 +599,25 @@ impl Track {
 }
 
 impl VerticalSection {
+    /// Before the section (only before the track's first vertex) the slope it is
+    /// entered with continues.
     fn elevation(&self, s: f64) -> f64 {
         let u = s - self.s0;
-        if u <= self.transition_length {
-            let k = if self.transition_length > 0.0 { 1.0 / self.radius } else { 0.0 };
-            self.z0 + self.slope_before * u + 0.5 * k * u * u
+        let l = self.transition_length;
+        if u <= 0.0 {
+            self.z0 + self.slope_before * u
+        } else if u <= l {
+            self.z0 + self.slope_before * u + 0.5 * u * u / self.radius
         } else {
-            let l = self.transition_length;
             let z_end = self.z0 + self.slope_before * l + if l > 0.0 { 0.5 * l * l / self.radius } else { 0.0 };
             z_end + self.slope_after * (u - l)
         }
     }
     fn slope(&self, s: f64) -> f64 {
         let u = s - self.s0;
-        if u < self.transition_length {
+        if u < 0.0 {
+            self.slope_before
+        } else if u < self.transition_length {
             self.slope_before + u / self.radius
         } else {
             self.slope_after
@@ -768,7 +828,24 @@ mod tests {
             let q = t.project(&p, None);
             assert!((q.s_m - s).abs() < 1e-9, "s {s} -> {}", q.s_m);
             assert!((q.local - off).norm() < 1e-9, "offset at {s}");
+            let pp = t.position(s) + Vector3::new(-t.heading(s).sin(), t.heading(s).cos(), 0.0) * off.y;
+            let (sp, lateral) = t.project_plan(pp.x, pp.y, Some(s + 0.1));
+            assert!((sp - s).abs() < 1e-9 && (lateral - off.y).abs() < 1e-9, "plan projection at {s}");
         }
+    }
+
+    #[test]
+    fn before_the_start_the_track_continues_straight_and_level() {
+        let t = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
+        assert_eq!(t.slope(-0.5), 0.0);
+        assert_eq!(t.elevation(-0.5), 0.0);
+        assert!((t.frame(-0.5) - Matrix3::identity()).norm() < 1e-15);
+        // a point just behind the start projects onto the extension, not into a pitched frame
+        let q = t.project(&Vector3::new(-0.2, 0.001, 0.0005), None);
+        assert!(
+            (q.s_m + 0.2).abs() < 1e-12 && (q.local - Vector3::new(0.0, 0.001, 0.0005)).norm() < 1e-12,
+            "{q:?}"
+        );
     }
 
     #[test]

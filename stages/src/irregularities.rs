@@ -1,0 +1,463 @@
+//! Stage `irregularities` (thesis 2.6, Eqs. 2.10-2.13 and 5.6; signs as DOMAIN.md 1
+//! and 4): measured minus ideal, in the track frame.
+//! - alignment and vertical profile: each centre-line point P projected onto the
+//!   optimised centre line, Q with (R_P - R_Q) . t_Q = 0, r = A_t(s_Q)^T (R_P - R_Q);
+//! - gauge: measured gauge minus the nominal gauge (a number, or the measured mean as
+//!   the thesis does);
+//! - cross level: measured minus ideal signed superelevation (> 0 with the left rail
+//!   higher than the ideal);
+//! - rail components (Eq. 5.6): y_left = alignment + gauge/2, y_right = alignment -
+//!   gauge/2, z_left = vertical + cross level/2, z_right = vertical - cross level/2,
+//!   on a uniform s grid for the simulation;
+//! - a track-quality summary in the manner of EN 13848: standard deviation per
+//!   wavelength band (defaults: D1 3-25 m and D2 25-70 m scaled 1:10) and the largest
+//!   isolated peaks.
+//! Wavelengths under 100 mm are not resolved by the 50 mm steps (thesis 2.4.1.1).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
+use crate::models::meter;
+use crate::models::rigid::{EulerZxy, RigidTransform};
+use crate::models::signal;
+use crate::models::track::{HorizontalRow, Track, VerticalRow};
+use crate::table::{self, f64s, i64s, strs};
+
+pub struct Irregularities;
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(rename_all = "snake_case")]
+pub enum NamedGauge {
+    MeasuredMean,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum NominalGauge {
+    Millimetres(f64),
+    Named(NamedGauge),
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Band {
+    pub name: String,
+    pub min_wavelength_m: f64,
+    pub max_wavelength_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// `measured_mean` (thesis 2.6: 127.9 mm) or a gauge in mm.
+    pub nominal_gauge_mm: NominalGauge,
+    pub grid_step_m: f64,
+    pub bands: Vec<Band>,
+    pub peak_count: usize,
+    pub peak_separation_m: f64,
+    /// The meter record may leave at most this much of the track uncovered.
+    pub max_meter_gap_m: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            nominal_gauge_mm: NominalGauge::Named(NamedGauge::MeasuredMean),
+            grid_step_m: 0.01,
+            bands: vec![
+                Band {
+                    name: "D1".into(),
+                    min_wavelength_m: 0.3,
+                    max_wavelength_m: 2.5,
+                },
+                Band {
+                    name: "D2".into(),
+                    min_wavelength_m: 2.5,
+                    max_wavelength_m: 7.0,
+                },
+            ],
+            peak_count: 5,
+            peak_separation_m: 1.0,
+            max_meter_gap_m: 1.0,
+        }
+    }
+}
+
+const POINT_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "order_index",
+        doc: "centre-line point",
+    },
+    ColumnDecl {
+        name: "s_m",
+        doc: "arc length of its closest point Q on the optimised centre line",
+    },
+    ColumnDecl {
+        name: "alignment_mm",
+        doc: "r_y of Eq. 2.13, > 0 shifted left",
+    },
+    ColumnDecl {
+        name: "vertical_mm",
+        doc: "r_z of Eq. 2.13, > 0 up",
+    },
+    ColumnDecl {
+        name: "gauge_mm",
+        doc: "gauge irregularity (meter, interpolated at s)",
+    },
+    ColumnDecl {
+        name: "cross_level_mm",
+        doc: "cross-level irregularity (meter, interpolated at s), > 0 left rail higher",
+    },
+];
+const RAIL_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "s_m",
+        doc: "uniform grid",
+    },
+    ColumnDecl {
+        name: "alignment_mm",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "vertical_mm",
+        doc: "",
+    },
+    ColumnDecl { name: "gauge_mm", doc: "" },
+    ColumnDecl {
+        name: "cross_level_mm",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "y_left_mm",
+        doc: "Eq. 5.6: alignment + gauge/2",
+    },
+    ColumnDecl {
+        name: "y_right_mm",
+        doc: "alignment - gauge/2",
+    },
+    ColumnDecl {
+        name: "z_left_mm",
+        doc: "vertical + cross level/2",
+    },
+    ColumnDecl {
+        name: "z_right_mm",
+        doc: "vertical - cross level/2",
+    },
+];
+const QUALITY_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl {
+        name: "channel",
+        doc: "alignment, vertical, gauge or cross_level",
+    },
+    ColumnDecl {
+        name: "band",
+        doc: "wavelength band",
+    },
+    ColumnDecl {
+        name: "min_wavelength_m",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "max_wavelength_m",
+        doc: "",
+    },
+    ColumnDecl {
+        name: "std_mm",
+        doc: "standard deviation of the band-passed channel",
+    },
+];
+const PEAK_COLUMNS: &[ColumnDecl] = &[
+    ColumnDecl { name: "channel", doc: "" },
+    ColumnDecl {
+        name: "rank",
+        doc: "1 for the largest",
+    },
+    ColumnDecl { name: "s_m", doc: "" },
+    ColumnDecl { name: "value_mm", doc: "" },
+];
+
+impl Stage for Irregularities {
+    const KIND: &'static str = "irregularities";
+    const DOC: &'static str = "track irregularities against the optimised geometry, rail components for the simulation, track quality";
+    const MODULE: &'static str = "irregularities.rs";
+    const SHARED: &'static [&'static str] = &[
+        "api.rs",
+        "table.rs",
+        "models/meter.rs",
+        "models/rigid.rs",
+        "models/signal.rs",
+        "models/track.rs",
+    ];
+    const INPUTS: &'static [InputDecl] = &[
+        InputDecl {
+            slot: "centre_line",
+            many: false,
+            doc: "station_sync.centre_line",
+        },
+        InputDecl {
+            slot: "horizontal",
+            many: false,
+            doc: "geometry_fit.horizontal",
+        },
+        InputDecl {
+            slot: "vertical",
+            many: false,
+            doc: "geometry_fit.vertical",
+        },
+        InputDecl {
+            slot: "placement",
+            many: false,
+            doc: "geometry_fit.placement",
+        },
+        InputDecl {
+            slot: "meter",
+            many: false,
+            doc: "gauge and cant meter readings",
+        },
+        InputDecl {
+            slot: "calliper",
+            many: false,
+            doc: "the calliper's first gauge",
+        },
+    ];
+    const OUTPUTS: &'static [OutputDecl] = &[
+        OutputDecl {
+            name: "at_points",
+            doc: "the four channels at the measured centre-line points",
+            columns: POINT_COLUMNS,
+        },
+        OutputDecl {
+            name: "rails",
+            doc: "channels and rail components on a uniform s grid (simulation input)",
+            columns: RAIL_COLUMNS,
+        },
+        OutputDecl {
+            name: "quality",
+            doc: "standard deviation per channel and wavelength band",
+            columns: QUALITY_COLUMNS,
+        },
+        OutputDecl {
+            name: "peaks",
+            doc: "largest isolated peaks per channel",
+            columns: PEAK_COLUMNS,
+        },
+    ];
+    type Params = Params;
+
+    fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
+        if params.grid_step_m.is_nan() || params.grid_step_m <= 0.0 {
+            return Err(StageError::Invalid {
+                artifact: "params of irregularities".into(),
+                message: "`grid_step_m` must be positive".into(),
+            });
+        }
+        let meter_table = inputs.one("meter")?;
+        let meter = meter::read(meter_table, inputs.one("calliper")?)?;
+        let gauge_m = meter.mean_gauge_mm() * 1e-3;
+        let track = read_track(inputs.one("horizontal")?, inputs.one("vertical")?, gauge_m)?;
+        let placement = read_placement(inputs.one("placement")?)?;
+        meter.require_cover(&meter_table.source, track.s_start(), track.s_end(), params.max_meter_gap_m)?;
+
+        // alignment and vertical at the centre-line points
+        let centre = inputs.one("centre_line")?;
+        table::require_rows(centre, 2)?;
+        let order = table::i64_column(centre, "order_index")?;
+        let (x, y, z) = (
+            table::f64_column(centre, "x_m")?,
+            table::f64_column(centre, "y_m")?,
+            table::f64_column(centre, "z_m")?,
+        );
+        let to_track = placement.inverse();
+        let mut hint = None;
+        let (mut s, mut alignment, mut vertical) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..x.len() {
+            let q = track.project(&to_track.apply(&Vector3::new(x[i], y[i], z[i])), hint);
+            hint = Some(q.s_m);
+            s.push(q.s_m);
+            alignment.push(q.local.y * 1e3);
+            vertical.push(q.local.z * 1e3);
+        }
+        if let Some(i) = s.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(table::bad(
+                centre,
+                "x_m, y_m, z_m",
+                i + 1,
+                "the point projects behind the one before it on the optimised centre line",
+            ));
+        }
+        // gauge and cross level at the meter readings
+        let nominal = match params.nominal_gauge_mm {
+            NominalGauge::Millimetres(v) => v,
+            NominalGauge::Named(NamedGauge::MeasuredMean) => meter.mean_gauge_mm(),
+        };
+        let gauge_irr: Vec<f64> = meter.gauge_mm.iter().map(|g| g - nominal).collect();
+        let cross: Vec<f64> = meter
+            .s_m
+            .iter()
+            .zip(&meter.superelevation_mm)
+            .map(|(s, h)| h - track.roll(*s).sin() * track.gauge_m() * 1e3)
+            .collect();
+
+        let gauge_at_points = signal::resample_linear(&meter.s_m, &gauge_irr, &s);
+        let cross_at_points = signal::resample_linear(&meter.s_m, &cross, &s);
+
+        // the uniform grid over what both records cover
+        let s0 = s[0].max(meter.s_m[0]);
+        let s1 = s[s.len() - 1].min(meter.s_m[meter.s_m.len() - 1]);
+        let grid = signal::grid(s0, s1, params.grid_step_m);
+        let ga = signal::resample_linear(&s, &alignment, &grid);
+        let gv = signal::resample_linear(&s, &vertical, &grid);
+        let gg = signal::resample_linear(&meter.s_m, &gauge_irr, &grid);
+        let gc = signal::resample_linear(&meter.s_m, &cross, &grid);
+        let half = |v: &[f64]| v.iter().map(|x| 0.5 * x).collect::<Vec<f64>>();
+        let (hg, hc) = (half(&gg), half(&gc));
+        let add = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x + y).collect::<Vec<f64>>();
+        let sub = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
+
+        let channels: [(&str, &Vec<f64>); 4] = [("alignment", &ga), ("vertical", &gv), ("gauge", &gg), ("cross_level", &gc)];
+        let mut q = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut pk = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut summary = vec![format!(
+            "{} points on s {:.2}..{:.2} m, grid of {} at {} m; nominal gauge {nominal:.3} mm",
+            s.len(),
+            s[0],
+            s[s.len() - 1],
+            grid.len(),
+            params.grid_step_m
+        )];
+        for (name, v) in channels {
+            let mut line = format!("{name:<12} std {:.3} mm", signal::std_dev(v));
+            for band in &params.bands {
+                let filtered = signal::band_pass(v, params.grid_step_m, band.min_wavelength_m, band.max_wavelength_m);
+                let sd = signal::std_dev(&filtered);
+                line.push_str(&format!(", {} {sd:.3} mm", band.name));
+                q.0.push(name.to_owned());
+                q.1.push(band.name.clone());
+                q.2.push(band.min_wavelength_m);
+                q.3.push(band.max_wavelength_m);
+                q.4.push(sd);
+            }
+            let peaks = signal::peaks(&grid, v, params.peak_count, params.peak_separation_m);
+            if let Some((ps, pv)) = peaks.first() {
+                line.push_str(&format!(", largest {pv:+.3} mm at s {ps:.2} m"));
+            }
+            for (rank, (ps, pv)) in peaks.into_iter().enumerate() {
+                pk.0.push(name.to_owned());
+                pk.1.push(rank as i64 + 1);
+                pk.2.push(ps);
+                pk.3.push(pv);
+            }
+            summary.push(line);
+        }
+
+        let mut out = StageOutput {
+            summary,
+            ..Default::default()
+        };
+        out.tables.insert(
+            "at_points".into(),
+            table::frame(vec![
+                i64s("order_index", order),
+                f64s("s_m", s),
+                f64s("alignment_mm", alignment),
+                f64s("vertical_mm", vertical),
+                f64s("gauge_mm", gauge_at_points),
+                f64s("cross_level_mm", cross_at_points),
+            ])?,
+        );
+        out.tables.insert(
+            "rails".into(),
+            table::frame(vec![
+                f64s("y_left_mm", add(&ga, &hg)),
+                f64s("y_right_mm", sub(&ga, &hg)),
+                f64s("z_left_mm", add(&gv, &hc)),
+                f64s("z_right_mm", sub(&gv, &hc)),
+                f64s("s_m", grid),
+                f64s("alignment_mm", ga),
+                f64s("vertical_mm", gv),
+                f64s("gauge_mm", gg),
+                f64s("cross_level_mm", gc),
+            ])?
+            .select([
+                "s_m",
+                "alignment_mm",
+                "vertical_mm",
+                "gauge_mm",
+                "cross_level_mm",
+                "y_left_mm",
+                "y_right_mm",
+                "z_left_mm",
+                "z_right_mm",
+            ])?,
+        );
+        out.tables.insert(
+            "quality".into(),
+            table::frame(vec![
+                strs("channel", q.0),
+                strs("band", q.1),
+                f64s("min_wavelength_m", q.2),
+                f64s("max_wavelength_m", q.3),
+                f64s("std_mm", q.4),
+            ])?,
+        );
+        out.tables.insert(
+            "peaks".into(),
+            table::frame(vec![
+                strs("channel", pk.0),
+                i64s("rank", pk.1),
+                f64s("s_m", pk.2),
+                f64s("value_mm", pk.3),
+            ])?,
+        );
+        Ok(out)
+    }
+}
+
+/// The optimised track from geometry_fit's tables.
+pub fn read_track(h: &Table, v: &Table, gauge_m: f64) -> Result<Track, StageError> {
+    table::require_rows(h, 2)?;
+    table::require_rows(v, 1)?;
+    let (hs, hk, hc) = (
+        table::f64_column(h, "s_m")?,
+        table::f64_column(h, "curvature_1_m")?,
+        table::f64_column(h, "cant_mm")?,
+    );
+    let (vs, vr, vp) = (
+        table::f64_column(v, "s_m")?,
+        table::f64_column(v, "radius_m")?,
+        table::f64_column(v, "slope_rad")?,
+    );
+    let horizontal: Vec<HorizontalRow> = (0..hs.len())
+        .map(|i| HorizontalRow {
+            s_m: hs[i],
+            curvature_1_m: hk[i],
+            cant_mm: hc[i],
+        })
+        .collect();
+    let vertical: Vec<VerticalRow> = (0..vs.len())
+        .map(|i| VerticalRow {
+            s_m: vs[i],
+            radius_m: vr[i],
+            slope_rad: vp[i],
+        })
+        .collect();
+    Track::new(&horizontal, &vertical, gauge_m).map_err(|e| StageError::Invalid {
+        artifact: format!("{} / {}", h.source, v.source),
+        message: e.to_string(),
+    })
+}
+
+pub fn read_placement(t: &Table) -> Result<RigidTransform, StageError> {
+    table::require_rows(t, 1)?;
+    let col = |n: &str| table::f64_column(t, n).map(|v| v[0]);
+    let angles = EulerZxy {
+        yaw: col("yaw_deg")?.to_radians(),
+        roll: col("roll_deg")?.to_radians(),
+        pitch: col("pitch_deg")?.to_radians(),
+    };
+    Ok(RigidTransform::from_euler(
+        angles,
+        Vector3::new(col("tx_m")?, col("ty_m")?, col("tz_m")?),
+    ))
+}

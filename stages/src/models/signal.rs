@@ -1,0 +1,168 @@
+//! Signal helpers for track channels on an s axis: linear resampling onto a uniform
+//! grid, a zero-phase FFT band-pass by wavelength, standard deviation, and the largest
+//! isolated peaks.
+
+/// Linear interpolation of (s, v), s increasing, at each of `at` (clamped at the ends).
+pub fn resample_linear(s: &[f64], v: &[f64], at: &[f64]) -> Vec<f64> {
+    let n = s.len();
+    at.iter()
+        .map(|&x| {
+            if n == 0 {
+                return f64::NAN;
+            }
+            if x <= s[0] {
+                return v[0];
+            }
+            if x >= s[n - 1] {
+                return v[n - 1];
+            }
+            let i = s.partition_point(|&si| si <= x) - 1;
+            let f = (x - s[i]) / (s[i + 1] - s[i]);
+            v[i] + f * (v[i + 1] - v[i])
+        })
+        .collect()
+}
+
+/// The uniform grid from the first multiple of `step` at or after `s0` to `s1`.
+pub fn grid(s0: f64, s1: f64, step: f64) -> Vec<f64> {
+    let first = (s0 / step - 1e-9).ceil() as i64;
+    let last = (s1 / step + 1e-9).floor() as i64;
+    (first..=last).map(|k| k as f64 * step).collect()
+}
+
+/// In-place radix-2 FFT; `re.len()` must be a power of two.
+fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
+    let n = re.len();
+    let mut j = 0;
+    for i in 1..n {
+        let mut bit = n >> 1;
+        while j & bit != 0 {
+            j ^= bit;
+            bit >>= 1;
+        }
+        j |= bit;
+        if i < j {
+            re.swap(i, j);
+            im.swap(i, j);
+        }
+    }
+    let mut len = 2;
+    while len <= n {
+        let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
+        for start in (0..n).step_by(len) {
+            for k in 0..len / 2 {
+                let (ws, wc) = (angle * k as f64).sin_cos();
+                let (a, b) = (start + k, start + k + len / 2);
+                let (tr, ti) = (re[b] * wc - im[b] * ws, re[b] * ws + im[b] * wc);
+                re[b] = re[a] - tr;
+                im[b] = im[a] - ti;
+                re[a] += tr;
+                im[a] += ti;
+            }
+        }
+        len <<= 1;
+    }
+    if inverse {
+        for k in 0..n {
+            re[k] /= n as f64;
+            im[k] /= n as f64;
+        }
+    }
+}
+
+/// Keeps the wavelengths in [min_wavelength_m, max_wavelength_m] of a signal sampled
+/// every `step_m`: mean removed, mirrored at both ends against wrap-around, brick-wall
+/// in the frequency domain (zero phase). `f64::INFINITY` as the maximum keeps the
+/// long waves (a low-pass by wavelength).
+pub fn band_pass(v: &[f64], step_m: f64, min_wavelength_m: f64, max_wavelength_m: f64) -> Vec<f64> {
+    let n = v.len();
+    if n < 2 {
+        return v.to_vec();
+    }
+    let mean = v.iter().sum::<f64>() / n as f64;
+    let mut mirrored: Vec<f64> = v.iter().map(|x| x - mean).collect();
+    mirrored.extend(v.iter().rev().map(|x| x - mean));
+    let size = mirrored.len().next_power_of_two();
+    let mut re = vec![0.0; size];
+    re[..mirrored.len()].copy_from_slice(&mirrored);
+    // pad with the mirrored signal continued periodically so the join is smooth
+    for k in mirrored.len()..size {
+        re[k] = mirrored[k % mirrored.len()];
+    }
+    let mut im = vec![0.0; size];
+    fft(&mut re, &mut im, false);
+    let length = size as f64 * step_m;
+    for k in 0..size {
+        let f = k.min(size - k) as f64 / length; // cycles per metre
+        let keep = f > 0.0 && f <= 1.0 / min_wavelength_m && f >= 1.0 / max_wavelength_m;
+        let keep = keep || (f == 0.0 && max_wavelength_m.is_infinite());
+        if !keep {
+            re[k] = 0.0;
+            im[k] = 0.0;
+        }
+    }
+    fft(&mut re, &mut im, true);
+    let dc = if max_wavelength_m.is_infinite() { mean } else { 0.0 };
+    re[..n].iter().map(|x| x + dc).collect()
+}
+
+pub fn std_dev(v: &[f64]) -> f64 {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+pub fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// The `count` largest |v|, each at least `separation_m` from a larger one: (s, v).
+pub fn peaks(s: &[f64], v: &[f64], count: usize, separation_m: f64) -> Vec<(f64, f64)> {
+    let mut order: Vec<usize> = (0..v.len()).collect();
+    order.sort_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()).then(a.cmp(&b)));
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    for i in order {
+        if out.len() == count {
+            break;
+        }
+        if out.iter().all(|(sp, _)| (sp - s[i]).abs() >= separation_m) {
+            out.push((s[i], v[i]));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn band_pass_keeps_the_band_and_removes_the_rest() {
+        let step = 0.01;
+        let s = grid(0.0, 60.0, step);
+        let wave = |l: f64, a: f64| s.iter().map(|x| a * (std::f64::consts::TAU * x / l).sin()).collect::<Vec<f64>>();
+        let (short, mid, long) = (wave(0.12, 1.0), wave(1.0, 2.0), wave(12.0, 3.0));
+        let sum: Vec<f64> = (0..s.len()).map(|i| short[i] + mid[i] + long[i]).collect();
+        let out = band_pass(&sum, step, 0.3, 2.5);
+        // compare away from the ends
+        let inner = 500..s.len() - 500;
+        let err = rms(&inner.clone().map(|i| out[i] - mid[i]).collect::<Vec<_>>());
+        assert!(err < 0.05, "band-pass error {err}");
+        let low = band_pass(&sum, step, 0.5, f64::INFINITY);
+        let err = rms(&inner.map(|i| low[i] - mid[i] - long[i]).collect::<Vec<_>>());
+        assert!(err < 0.05, "low-pass error {err}");
+    }
+
+    #[test]
+    fn resampling_and_peaks() {
+        let s = [0.0, 1.0, 2.0];
+        let v = [0.0, 10.0, 0.0];
+        assert_eq!(resample_linear(&s, &v, &[0.5, 1.5, -1.0, 3.0]), vec![5.0, 5.0, 0.0, 0.0]);
+        let s: Vec<f64> = (0..100).map(|i| i as f64 * 0.1).collect();
+        let mut v = vec![0.0; 100];
+        v[10] = 3.0;
+        v[11] = 2.9;
+        v[50] = -4.0;
+        assert_eq!(peaks(&s, &v, 2, 0.5), vec![(5.0, -4.0), (1.0, 3.0)]);
+    }
+}
