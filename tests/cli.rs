@@ -129,21 +129,30 @@ fn ran(stdout: &str) -> Vec<String> {
 fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     let p = Scratch::new("cold");
     let out = p.ok(&["run"]);
-    assert_eq!(ran(&out), ["survey_ingest", "station_sync"]);
+    assert_eq!(ran(&out), ["survey_ingest", "station_sync", "geometry_fit", "irregularities"]);
     for view in [
         "survey_ingest/points",
         "survey_ingest/samples",
         "station_sync/transforms",
         "station_sync/residuals",
         "station_sync/centre_line",
+        "geometry_fit/horizontal",
+        "geometry_fit/vertical",
+        "geometry_fit/placement",
+        "geometry_fit/residuals",
+        "geometry_fit/fit_stats",
+        "irregularities/at_points",
+        "irregularities/rails",
+        "irregularities/quality",
+        "irregularities/peaks",
     ] {
         let path = p.path(&format!("artifacts/{view}.parquet"));
         assert!(std::fs::metadata(&path).unwrap().len() > 0, "{view}");
     }
-    assert_eq!(p.output_hashes().len(), 5);
+    assert_eq!(p.output_hashes().len(), 14);
     let out = p.ok(&["run"]);
     assert!(ran(&out).is_empty(), "{out}");
-    assert!(out.contains("0 run, 2 fresh"), "{out}");
+    assert!(out.contains("0 run, 4 fresh"), "{out}");
     assert!(p.run(&["status"]).status.success());
 }
 
@@ -168,7 +177,9 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.contains("* params") && e.contains("duplicate_distance_mm 20.0 -> 15.0"), "{e}");
     let out = p.ok(&["run"]);
+    // the same stops are found, so the same bytes: early cutoff leaves the fit fresh
     assert_eq!(ran(&out), ["station_sync"]);
+    assert!(out.contains("fresh    geometry_fit"), "{out}");
     assert_eq!(p.key_of("survey_ingest"), ingest_key);
 }
 
@@ -196,13 +207,20 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     );
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
-    assert_eq!(ran(&p.ok(&["run"])), ["station_sync"]);
+    assert_eq!(ran(&p.ok(&["run"])), ["station_sync", "geometry_fit", "irregularities"]);
 
-    // a stream change reruns both, in order
+    // a stream change that moves the track's last stops reruns everything, in order
+    let station = p.read("data/survey/station3.csv");
+    let lines: Vec<&str> = station.lines().collect();
+    p.write("data/survey/station3.csv", &(lines[..lines.len() - 200].join("\n") + "\n"));
+    assert_eq!(
+        ran(&p.ok(&["run"])),
+        ["survey_ingest", "station_sync", "geometry_fit", "irregularities"]
+    );
+    // a change to a stop that the overlap cut drops ends at station_sync: early cutoff
     let station = p.read("data/survey/station2.csv");
-    let mut lines: Vec<&str> = station.lines().collect();
-    lines.pop();
-    p.write("data/survey/station2.csv", &(lines.join("\n") + "\n"));
+    let lines: Vec<&str> = station.lines().collect();
+    p.write("data/survey/station2.csv", &(lines[..lines.len() - 1].join("\n") + "\n"));
     assert_eq!(ran(&p.ok(&["run"])), ["survey_ingest", "station_sync"]);
 }
 
@@ -229,8 +247,15 @@ fn a_flipped_byte_fails_audit_naming_the_artifact_and_the_next_run_restores_it()
 fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
     let p = Scratch::new("kill");
     // kill times spread over the length of a cold run, measured here
+    // a pipeline of the survey stages only: short runs, so that trials are many and cheap
+    let spec = p.read("pipeline.yaml");
+    p.write(
+        "pipeline.yaml",
+        &spec[..spec.find("\n  # Thesis 2.5").expect("geometry stages in the pipeline")],
+    );
+    let target = ["run", "-q"];
     let started = std::time::Instant::now();
-    p.ok(&["run", "-q"]);
+    p.ok(&target);
     let cold_ms = started.elapsed().as_millis() as u64 + 1;
     let mut x: u64 = 0x2545F4914F6CDD1D;
     let mut interrupted = 0;
@@ -241,7 +266,7 @@ fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
         x ^= x >> 7;
         x ^= x << 17;
         let delay = Duration::from_millis(x % (cold_ms * 6 / 5));
-        let mut child = p.cmd(&["run", "-q"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let mut child = p.cmd(&target).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         std::thread::sleep(delay);
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
@@ -252,7 +277,7 @@ fn sigkill_at_random_moments_never_leaves_a_torn_artifact() {
         if !complete {
             interrupted += 1;
         }
-        p.ok(&["run", "-q"]);
+        p.ok(&target);
         let audit = p.ok(&["audit"]);
         assert!(audit.contains("audit passed"), "trial {trial} ({delay:?}):\n{audit}");
         let leftovers: Vec<_> = walk(&p.path("artifacts"))
@@ -306,7 +331,7 @@ fn a_second_concurrent_run_exits_at_once_with_a_clear_message_or_waits_if_asked(
     drop(held);
     let out = waiting.wait_with_output().unwrap();
     assert!(out.status.success());
-    assert_eq!(p.output_hashes().len(), 5);
+    assert_eq!(p.output_hashes().len(), 14);
 }
 
 #[test]
@@ -346,11 +371,11 @@ fn audit_reproduce_rederives_every_artifact_bit_for_bit() {
 /// the earlier lock and artifacts are intact.
 fn bad_input(name: &str, edit: impl FnOnce(&Scratch), expect: &[&str]) {
     let p = Scratch::new(&format!("bad-{name}"));
-    p.ok(&["run", "-q"]);
+    p.ok(&["run", "-q", "station_sync"]);
     let lock_before = p.read("pipeline.lock");
     let hashes = p.output_hashes();
     edit(&p);
-    let out = p.run(&["run"]);
+    let out = p.run(&["run", "station_sync"]);
     let err = text(&out.stderr);
     assert_eq!(
         out.status.code(),
@@ -525,6 +550,22 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
         },
         &["pipeline.yaml:", "stage `station_sync`", "has no output `point`"],
     );
+}
+
+#[test]
+fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
+    let p = Scratch::new("meter-cover");
+    p.ok(&["run", "-q"]);
+    let lock = p.read("pipeline.lock");
+    edit_csv(&p, "data/survey/gauge_cant_meter.csv", |l| l.truncate(900));
+    let out = p.run(&["run"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("data/survey/gauge_cant_meter.csv") && err.contains("the meter record covers s 0.00..44."),
+        "{err}"
+    );
+    assert_eq!(p.read("pipeline.lock"), lock);
 }
 
 #[test]
