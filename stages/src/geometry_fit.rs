@@ -8,6 +8,7 @@
 //! 2. vertical: vertex positions, slopes and transition radii, and the placement in
 //!    height (offset, and the tilt of F1 against the track's level); residual =
 //!    height difference at each point's s.
+//!
 //! The cant of each curve then follows from the inclinometer by linear least squares:
 //! the ideal superelevation is linear in the cant values.
 //!
@@ -654,6 +655,7 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     let mut layout = Vec::new();
     let mut start = vec![points.p[0].z, 0.0, 0.0];
     let mut typical = vec![0.01, 1e-4, 1e-4];
+    #[allow(clippy::needless_range_loop)] // i is the row and its predecessor i - 1
     for i in 1..n {
         if i == n - 1 && last_is_marker {
             continue;

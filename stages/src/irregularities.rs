@@ -12,6 +12,7 @@
 //! - a track-quality summary in the manner of EN 13848: standard deviation per
 //!   wavelength band (defaults: D1 3-25 m and D2 25-70 m scaled 1:10) and the largest
 //!   isolated peaks.
+//!
 //! Wavelengths under 100 mm are not resolved by the 50 mm steps (thesis 2.4.1.1).
 
 use nalgebra::Vector3;
