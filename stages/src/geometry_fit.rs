@@ -284,8 +284,12 @@ impl Stage for GeometryFit {
         };
         Track::new(&params.initial_horizontal, &params.initial_vertical, gauge_m).map_err(|e| invalid(format!("initial tables: {e}")))?;
 
+        // wall times go to the summary only, never into an artifact
+        let started = std::time::Instant::now();
         let h = fit_horizontal(&points, params, gauge_m)?;
+        let horizontal_s = started.elapsed().as_secs_f64();
         let v = fit_vertical(&points, &h, params, gauge_m)?;
+        let vertical_s = started.elapsed().as_secs_f64() - horizontal_s;
         let mut horizontal = h.table.clone();
         meter.require_cover(&meter_table.source, 0.0, h.s.iter().copied().fold(0.0, f64::max), 1.0)?;
         fit_cant(&mut horizontal, &v.table, gauge_m, &meter)?;
@@ -304,6 +308,12 @@ impl Stage for GeometryFit {
             v.report.iterations,
             v.report.stop.name()
         )];
+        summary.push(format!(
+            "{} points; time: horizontal {horizontal_s:.2} s ({} residual evaluations), vertical {vertical_s:.2} s ({})",
+            points.p.len(),
+            h.report.evaluations,
+            v.report.evaluations
+        ));
         summary.push("horizontal (fitted | thesis Table 2.5):".into());
         let thesis_h = crate::models::track::thesis_optimised_horizontal();
         for (i, row) in horizontal.iter().enumerate() {
@@ -418,6 +428,7 @@ fn rms_mm(cost: f64, n: usize) -> f64 {
     (2.0 * cost / n.max(1) as f64).sqrt() * 1e3
 }
 
+#[derive(Debug)]
 pub struct CentrePoints {
     pub order: Vec<i64>,
     pub p: Vec<Vector3<f64>>,
@@ -805,4 +816,162 @@ pub fn fit_cant(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::track::{thesis_optimised_horizontal, thesis_optimised_vertical};
+
+    const GAUGE_M: f64 = 0.1279;
+
+    /// The thesis track every 50 mm, placed in a survey frame by a known rigid
+    /// transform, with a 0.5 mm alignment wave and +-0.2 mm of deterministic noise.
+    fn survey(step_m: f64) -> (CentrePoints, RigidTransform) {
+        let track = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), GAUGE_M).unwrap();
+        let place = RigidTransform::from_euler(
+            EulerZxy {
+                yaw: 2.1,
+                roll: 1e-4,
+                pitch: -5e-5,
+            },
+            Vector3::new(-11.0, -18.5, -0.6),
+        );
+        let mut noise = 7u64;
+        let mut next = || {
+            noise = noise.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((noise >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 4e-4
+        };
+        let n = (89.95 / step_m) as usize;
+        let p = (0..=n)
+            .map(|k| {
+                let s = k as f64 * step_m;
+                let off = Vector3::new(0.0, 5e-4 * (s / 1.7).sin() + next(), next());
+                place.apply(&(track.position(s) + track.frame(s) * off))
+            })
+            .collect();
+        (
+            CentrePoints {
+                order: (0..=n as i64).collect(),
+                p,
+            },
+            place,
+        )
+    }
+
+    fn fit(points: &CentrePoints, params: &Params) -> (HorizontalFit, VerticalFit) {
+        let h = fit_horizontal(points, params, GAUGE_M).unwrap();
+        let v = fit_vertical(points, &h, params, GAUGE_M).unwrap();
+        (h, v)
+    }
+
+    #[test]
+    fn recovers_the_thesis_tables_and_the_placement_from_the_initial_estimates() {
+        let (points, place) = survey(0.05);
+        let (h, v) = fit(&points, &Params::default());
+        let truth = thesis_optimised_horizontal();
+        for i in 1..truth.len() - 1 {
+            if h.fitted[i] {
+                // the start of the 1.36 m clothoid into the first curve is the least
+                // determined: the alignment wave moves it by centimetres
+                assert!(
+                    (h.table[i].s_m - truth[i].s_m).abs() < 0.1,
+                    "row {i}: {} vs {}",
+                    h.table[i].s_m,
+                    truth[i].s_m
+                );
+            }
+            if truth[i].curvature_1_m != 0.0 {
+                assert!(
+                    (h.table[i].curvature_1_m / truth[i].curvature_1_m - 1.0).abs() < 2e-3,
+                    "row {i} curvature"
+                );
+            }
+        }
+        let tv = thesis_optimised_vertical();
+        for i in 1..tv.len() - 1 {
+            assert!(
+                (v.table[i].slope_rad - tv[i].slope_rad).abs() < 1e-3,
+                "vertical row {i}: {} vs {}",
+                v.table[i].slope_rad,
+                tv[i].slope_rad
+            );
+        }
+        assert!((v.placement.translation - place.translation).norm() < 2e-3);
+        assert!((v.placement.euler().yaw - 2.1).abs() < 1e-4);
+        assert!(rms_mm(v.report.cost, v.report.residual_count) < 0.5);
+    }
+
+    #[test]
+    fn converges_from_starts_perturbed_by_a_metre_and_ten_percent() {
+        let (points, _) = survey(0.05);
+        let base = fit(&points, &Params::default());
+        for (k, (ds, dk)) in [(1.0, 1.1), (-1.0, 0.9), (1.0, 0.9), (-1.0, 1.1)].into_iter().enumerate() {
+            let mut params = Params::default();
+            for (i, row) in params.initial_horizontal.iter_mut().enumerate() {
+                if i > 0 && i + 1 < default_horizontal().len() {
+                    row.s_m += if (i + k) % 2 == 0 { ds } else { -ds };
+                }
+                row.curvature_1_m *= dk;
+            }
+            let (h, v) = fit(&points, &params);
+            for i in 0..h.table.len() {
+                if h.fitted[i] {
+                    assert!(
+                        (h.table[i].s_m - base.0.table[i].s_m).abs() < 0.02,
+                        "start {k}, row {i}: {} vs {}",
+                        h.table[i].s_m,
+                        base.0.table[i].s_m
+                    );
+                }
+                assert!(
+                    (h.table[i].curvature_1_m - base.0.table[i].curvature_1_m).abs() < 1e-5,
+                    "start {k}, row {i} curvature"
+                );
+            }
+            assert!(
+                (v.report.cost - base.1.report.cost).abs() < 0.05 * base.1.report.cost,
+                "start {k}: vertical cost"
+            );
+        }
+    }
+
+    #[test]
+    fn too_few_points_a_gap_and_a_hopeless_start_are_errors() {
+        let (points, _) = survey(0.05);
+        let frame = |pts: &CentrePoints| {
+            let t = table::frame(vec![
+                i64s("order_index", pts.order.clone()),
+                f64s("x_m", pts.p.iter().map(|p| p.x).collect()),
+                f64s("y_m", pts.p.iter().map(|p| p.y).collect()),
+                f64s("z_m", pts.p.iter().map(|p| p.z).collect()),
+            ])
+            .unwrap();
+            Table {
+                source: "centre_line".into(),
+                frame: t,
+            }
+        };
+        let few = CentrePoints {
+            order: points.order[..20].to_vec(),
+            p: points.p[..20].to_vec(),
+        };
+        let e = read_centre_line(&frame(&few), &Params::default()).unwrap_err().to_string();
+        assert!(e.contains("20 rows, at least 50"), "{e}");
+        let mut gap = CentrePoints {
+            order: points.order.clone(),
+            p: points.p.clone(),
+        };
+        gap.p.drain(600..640);
+        gap.order.drain(600..640);
+        let e = read_centre_line(&frame(&gap), &Params::default()).unwrap_err().to_string();
+        assert!(e.contains("row 600") && e.contains("gap of 2.0"), "{e}");
+        let mut hopeless = Params::default();
+        for row in hopeless.initial_horizontal.iter_mut() {
+            row.curvature_1_m *= -1.0;
+        }
+        hopeless.max_iterations = 15;
+        let e = fit_horizontal(&points, &hopeless, GAUGE_M).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("did not converge"), "{e}");
+    }
 }

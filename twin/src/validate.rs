@@ -406,6 +406,10 @@ fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Chec
     let mut max_mm: f64 = 0.0;
     let mut previous_s: Option<f64> = None;
     let mut out_of_order = 0usize;
+    // the survey's pitch, from the truth: the median step between consecutive stops
+    let mut steps: Vec<f64> = s_true.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0).collect();
+    steps.sort_by(f64::total_cmp);
+    let pitch = steps.get(steps.len() / 2).copied().unwrap_or(0.05);
     for i in 0..st.len() {
         let Some((Some(r), _)) = m.by_step.get(&(st[i], step[i])) else {
             continue;
@@ -415,8 +419,8 @@ fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Chec
         max_mm = max_mm.max(e);
         n += 1;
         // a stop measured from two set-ups and kept twice shows as a step back or a
-        // step much shorter than the 50 mm pitch
-        if previous_s.is_some_and(|p| s_true[*r] - p < 0.025) {
+        // step much shorter than the pitch
+        if previous_s.is_some_and(|p| s_true[*r] - p < 0.5 * pitch) {
             out_of_order += 1;
         }
         previous_s = Some(s_true[*r]);

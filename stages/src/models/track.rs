@@ -180,6 +180,25 @@ const GL_W: [f64; 5] = [
     0.066_671_344_308_688_1,
 ];
 
+// 6-point Gauss-Legendre on [-1, 1]: exact to degree 11, enough within one node
+// piece (heading changes there by at most 0.1 rad: error below 1e-12 m).
+const GL6_X: [f64; 3] = [0.238_619_186_083_196_9, 0.661_209_386_466_264_5, 0.932_469_514_203_152];
+const GL6_W: [f64; 3] = [0.467_913_934_572_691, 0.360_761_573_048_138_6, 0.171_324_492_379_170_3];
+
+fn gauss_legendre6(a: f64, b: f64, f: impl Fn(f64) -> (f64, f64)) -> (f64, f64) {
+    let half = 0.5 * (b - a);
+    let mid = 0.5 * (a + b);
+    let (mut sx, mut sy) = (0.0, 0.0);
+    for (x, w) in GL6_X.iter().zip(GL6_W) {
+        for sign in [-1.0, 1.0] {
+            let (fx, fy) = f(mid + sign * half * x);
+            sx += w * fx;
+            sy += w * fy;
+        }
+    }
+    (sx * half, sy * half)
+}
+
 fn gauss_legendre(a: f64, b: f64, f: impl Fn(f64) -> (f64, f64)) -> (f64, f64) {
     let half = 0.5 * (b - a);
     let mid = 0.5 * (a + b);
@@ -400,12 +419,13 @@ impl Track {
                 hi = s
             }
             let mut next = if slope < 0.0 { s - along / slope } else { f64::NAN };
-            if !(next > lo && next < hi) {
+            // closed: a Newton step that lands on the root sits on the bracket end
+            if !(next >= lo && next <= hi) {
                 next = 0.5 * (lo + hi);
             }
             let step = (next - s).abs();
             s = next;
-            if step < 1e-12 {
+            if step < 1e-10 {
                 break;
             }
         }
@@ -474,9 +494,9 @@ impl Track {
         let u0 = node.s - sec.s0;
         let u1 = s - sec.s0;
         let h0 = node.heading - sec.heading_gain(u0);
-        let (dx, dy) = gauss_legendre(u0, u1, |u| {
-            let h = h0 + sec.heading_gain(u);
-            (h.cos(), h.sin())
+        let (dx, dy) = gauss_legendre6(u0, u1, |u| {
+            let (sin, cos) = (h0 + sec.heading_gain(u)).sin_cos();
+            (cos, sin)
         });
         (node.x + dx, node.y + dy, h0 + sec.heading_gain(u1))
     }
@@ -579,7 +599,8 @@ impl Track {
                 hi = s
             }
             let mut next = if df < 0.0 { s - f / df } else { f64::NAN };
-            if !(next > lo && next < hi) {
+            // closed: a Newton step that lands on the root sits on the bracket end
+            if !(next >= lo && next <= hi) {
                 next = 0.5 * (lo + hi);
             }
             let step = (next - s).abs();
