@@ -59,7 +59,7 @@ struct Executed {
 pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
     let store = Store::new(p.project.artifacts());
     let _guard = store.lock(opts.wait)?;
-    store.clean_tmp();
+    store.clean_tmp(&p.project.store_root);
     let mut lock_file = lock::read(&p.project.lock_path())?;
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
     let wanted = if opts.targets.is_empty() {

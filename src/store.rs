@@ -90,9 +90,14 @@ impl Store {
         Ok(StoreLock { _file: file })
     }
 
-    /// Removes temp files a killed run left behind. Call with the lock held.
-    pub fn clean_tmp(&self) {
-        for dir in [self.root.join("objects"), self.root.clone()] {
+    /// Removes temp files a killed run left behind: in the objects, in each view
+    /// directory, and beside the lock (`lock_dir`). Call with the store lock held.
+    pub fn clean_tmp(&self, lock_dir: &Path) {
+        let mut dirs = vec![self.root.clone(), lock_dir.to_path_buf()];
+        if let Ok(entries) = fs::read_dir(&self.root) {
+            dirs.extend(entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
+        }
+        for dir in dirs {
             if let Ok(entries) = fs::read_dir(&dir) {
                 for e in entries.flatten() {
                     let n = e.file_name().to_string_lossy().into_owned();
