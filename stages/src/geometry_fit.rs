@@ -819,6 +819,7 @@ pub fn fit_cant(
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)] // the tests walk fitted and true tables row by row
 mod tests {
     use super::*;
     use crate::models::track::{thesis_optimised_horizontal, thesis_optimised_vertical};

@@ -6,10 +6,33 @@
 //! - Jacobian: central differences with a per-parameter step h_j = eps^(1/3) *
 //!   max(|p_j|, typical_j); a residual function that fails (an infeasible table) makes
 //!   the step one-sided.
+//! - Step: the damped subproblem min |J d + r|^2 + lambda |D^1/2 d|^2 solved as the
+//!   augmented least-squares system [J; sqrt(lambda D)] d = [-r; 0] by QR (faer), not
+//!   through the normal equations, which would square J's condition number.
 //! - Stopping: gradient, step and relative cost-reduction tolerances, or the iteration
 //!   limit; the reason and final figures are reported, never hidden.
 
+use faer::linalg::solvers::SolveLstsq;
+use faer::Mat;
 use nalgebra::{DMatrix, DVector};
+
+/// The damped Gauss-Newton step: least squares on [J; sqrt(lambda D)] d = [-r; 0].
+fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
+    let (m, n) = jac.shape();
+    let a = Mat::<f64>::from_fn(m + n, n, |i, j| {
+        if i < m {
+            jac[(i, j)]
+        } else if i - m == j {
+            (lambda * diag[j]).sqrt()
+        } else {
+            0.0
+        }
+    });
+    let b = Mat::<f64>::from_fn(m + n, 1, |i, _| if i < m { -r[i] } else { 0.0 });
+    let x = a.qr().solve_lstsq(&b);
+    let step = DVector::from_fn(n, |j, _| x[(j, 0)]);
+    step.iter().all(|v| v.is_finite()).then_some(step)
+}
 
 #[derive(Debug, Clone)]
 pub struct Options {
@@ -144,17 +167,10 @@ where
         // inner loop: find an accepted step
         let mut accepted = false;
         for _ in 0..60 {
-            let mut a = jtj.clone();
-            for j in 0..n {
-                a[(j, j)] += lambda * diag[j];
-            }
-            let step = match a.cholesky() {
-                Some(c) => c.solve(&(-&g)),
-                None => {
-                    lambda *= nu;
-                    nu *= 2.0;
-                    continue;
-                }
+            let Some(step) = damped_step(&jac, &r, lambda, &diag) else {
+                lambda *= nu;
+                nu *= 2.0;
+                continue;
             };
             let trial: Vec<f64> = p.iter().zip(step.iter()).map(|(x, d)| x + d).collect();
             let small_step = (0..n).all(|j| step[j].abs() < opts.step_tolerance * (p[j].abs() + typical[j]));
