@@ -1,5 +1,6 @@
 //! Shared railway models: plain, tested libraries the stages (and the twin) use.
 
+pub mod forces;
 pub mod lsq;
 pub mod meter;
 pub mod rigid;
