@@ -435,7 +435,8 @@ pub struct CentrePoints {
 }
 
 pub fn read_centre_line(t: &Table, params: &Params) -> Result<CentrePoints, StageError> {
-    table::require_rows(t, params.min_points)?;
+    // whatever the param says, a fit needs more points than parameters
+    table::require_rows(t, params.min_points.max(30))?;
     let order = table::i64_column(t, "order_index")?;
     let x = table::f64_column(t, "x_m")?;
     let y = table::f64_column(t, "y_m")?;

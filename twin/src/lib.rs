@@ -48,7 +48,46 @@ pub fn load_config(path: &Path) -> Result<TwinConfig, TwinError> {
     serde_yaml_ng::from_str(&text).map_err(|e| TwinError::Config(path.display().to_string(), e.to_string()))
 }
 
+/// Refuses configs the simulation cannot honour, naming the key.
+pub fn check_config(cfg: &TwinConfig) -> Result<(), TwinError> {
+    let bad = |key: &str, why: &str| Err(TwinError::Config("twin config".into(), format!("`{key}`: {why}")));
+    let s = &cfg.survey;
+    if s.setup_ranges_m.is_empty() {
+        return bad("survey.setup_ranges_m", "at least one total-station set-up is needed");
+    }
+    for (k, r) in s.setup_ranges_m.iter().enumerate() {
+        if r[0].is_nan() || r[1].is_nan() || r[0] >= r[1] {
+            return bad("survey.setup_ranges_m", &format!("range {k} does not run forward: {r:?}"));
+        }
+        if k > 0 && r[0] >= s.setup_ranges_m[k - 1][1] {
+            return bad(
+                "survey.setup_ranges_m",
+                &format!("range {k} must overlap the one before, for the sync points"),
+            );
+        }
+    }
+    for (key, v) in [
+        ("survey.step_m", s.step_m),
+        ("survey.sample_rate_hz", s.sample_rate_hz),
+        ("meter.step_m", cfg.meter.step_m),
+        ("irregularities.grid_step_m", cfg.irregularities.grid_step_m),
+        ("irregularities.shortest_wavelength_m", cfg.irregularities.shortest_wavelength_m),
+        ("irregularities.joint_spacing_m", cfg.irregularities.joint_spacing_m),
+        ("irregularities.joint_width_m", cfg.irregularities.joint_width_m),
+        ("mean_gauge_mm", cfg.mean_gauge_mm),
+    ] {
+        if v.is_nan() || v <= 0.0 {
+            return bad(key, &format!("must be positive, got {v}"));
+        }
+    }
+    if s.bar_offsets_m.len() * s.bar_seat_heights_m.len() < 3 {
+        return bad("survey.bar_offsets_m", "at least three sync points per pair are needed");
+    }
+    Ok(())
+}
+
 pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
+    check_config(cfg)?;
     let track = Track::new(&cfg.horizontal, &cfg.vertical, cfg.mean_gauge_mm * 1e-3)
         .map_err(|e| TwinError::Config("twin config".into(), e.to_string()))?;
     let irr = Irregularities::generate(cfg.seed, &cfg.irregularities, track.s_start(), track.s_end());
@@ -290,4 +329,27 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
     files.push(path);
 
     Ok(Summary { files, lines })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn configs_the_twin_cannot_honour_are_refused_by_key() {
+        let mut cfg = TwinConfig::default();
+        assert!(check_config(&cfg).is_ok());
+        cfg.survey.setup_ranges_m.clear();
+        assert!(check_config(&cfg).unwrap_err().to_string().contains("survey.setup_ranges_m"));
+        let mut cfg = TwinConfig::default();
+        cfg.survey.setup_ranges_m[1] = [40.0, 61.0];
+        assert!(check_config(&cfg).unwrap_err().to_string().contains("overlap"));
+        let mut cfg = TwinConfig::default();
+        cfg.meter.step_m = 0.0;
+        assert!(check_config(&cfg).unwrap_err().to_string().contains("meter.step_m"));
+        let e = serde_yaml_ng::from_str::<TwinConfig>("survey: {stepm: 0.1}")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field `stepm`"), "{e}");
+    }
 }
