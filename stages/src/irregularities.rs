@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
 use crate::models::meter;
+use crate::models::rails;
 use crate::models::rigid::{EulerZxy, RigidTransform};
 use crate::models::signal;
 use crate::models::track::{HorizontalRow, Track, VerticalRow};
@@ -186,6 +187,7 @@ impl Stage for Irregularities {
         "api.rs",
         "table.rs",
         "models/meter.rs",
+        "models/rails.rs",
         "models/rigid.rs",
         "models/signal.rs",
         "models/track.rs",
@@ -311,10 +313,7 @@ impl Stage for Irregularities {
         let gv = signal::resample_linear(&s, &vertical, &grid);
         let gg = signal::resample_linear(&meter.s_m, &gauge_irr, &grid);
         let gc = signal::resample_linear(&meter.s_m, &cross, &grid);
-        let half = |v: &[f64]| v.iter().map(|x| 0.5 * x).collect::<Vec<f64>>();
-        let (hg, hc) = (half(&gg), half(&gc));
-        let add = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x + y).collect::<Vec<f64>>();
-        let sub = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
+        let rails = rails::rail_components(&ga, &gv, &gg, &gc);
 
         let channels: [(&str, &Vec<f64>); 4] = [("alignment", &ga), ("vertical", &gv), ("gauge", &gg), ("cross_level", &gc)];
         let mut q = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -370,10 +369,10 @@ impl Stage for Irregularities {
         out.tables.insert(
             "rails".into(),
             table::frame(vec![
-                f64s("y_left_mm", add(&ga, &hg)),
-                f64s("y_right_mm", sub(&ga, &hg)),
-                f64s("z_left_mm", add(&gv, &hc)),
-                f64s("z_right_mm", sub(&gv, &hc)),
+                f64s("y_left_mm", rails.y_left_mm),
+                f64s("y_right_mm", rails.y_right_mm),
+                f64s("z_left_mm", rails.z_left_mm),
+                f64s("z_right_mm", rails.z_right_mm),
                 f64s("s_m", grid),
                 f64s("alignment_mm", ga),
                 f64s("vertical_mm", gv),

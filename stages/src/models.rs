@@ -3,6 +3,7 @@
 pub mod forces;
 pub mod lsq;
 pub mod meter;
+pub mod rails;
 pub mod rigid;
 pub mod signal;
 pub mod track;

@@ -209,10 +209,7 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
 
     let path = truth.join("irregularities.parquet");
     let s: Vec<f64> = (0..irr.len()).map(|i| irr.s(i)).collect();
-    let half = |v: &[f64]| v.iter().map(|x| 0.5 * x).collect::<Vec<f64>>();
-    let add = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x + y).collect::<Vec<f64>>();
-    let sub = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
-    let (hg, hc) = (half(&irr.gauge_mm), half(&irr.cross_level_mm));
+    let rails = stages::models::rails::rail_components(&irr.alignment_mm, &irr.vertical_mm, &irr.gauge_mm, &irr.cross_level_mm);
     let df = frame(vec![
         f64s("s_m", s),
         f64s("alignment_mm", irr.alignment_mm.clone()),
@@ -220,10 +217,10 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
         f64s("gauge_mm", irr.gauge_mm.clone()),
         f64s("cross_level_mm", irr.cross_level_mm.clone()),
         // Eq. 5.6
-        f64s("y_left_mm", add(&irr.alignment_mm, &hg)),
-        f64s("y_right_mm", sub(&irr.alignment_mm, &hg)),
-        f64s("z_left_mm", add(&irr.vertical_mm, &hc)),
-        f64s("z_right_mm", sub(&irr.vertical_mm, &hc)),
+        f64s("y_left_mm", rails.y_left_mm),
+        f64s("y_right_mm", rails.y_right_mm),
+        f64s("z_left_mm", rails.z_left_mm),
+        f64s("z_right_mm", rails.z_right_mm),
     ])
     .map_err(|e| table_err(&path, e))?;
     write::parquet(&path, &df)?;
