@@ -7,7 +7,6 @@
 use std::fmt::Write as _;
 
 use crate::digest::{Content, Digest};
-use crate::key::KeyParts;
 use crate::lock::LockFile;
 use crate::pipeline::{Locations, Pipeline};
 use crate::progress::Progress;
@@ -36,18 +35,7 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
             problem(&mut text, format!("{name}: in the lock but not in the pipeline"));
             continue;
         };
-        let parts = KeyParts {
-            kind: &l.kind,
-            code: l.code,
-            params: l.params,
-            inputs: l
-                .inputs
-                .iter()
-                .zip(&s.inputs)
-                .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
-                .collect(),
-        };
-        if l.inputs.len() != s.inputs.len() || parts.key() != l.key {
+        if l.key_from_parts(&s.inputs) != Some(l.key) {
             problem(&mut text, format!("{name}: the lock's key does not follow from its recorded parts"));
         }
         if l.code != s.code {

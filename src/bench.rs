@@ -70,21 +70,24 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
     ));
 
     let scratch = std::env::temp_dir().join(format!("wheelrail-bench-{}", std::process::id()));
-    let mut cold = Vec::new();
-    let mut peak = 0.0f64;
-    for _ in 0..3 {
-        let _ = std::fs::remove_dir_all(&scratch);
-        let t = Instant::now();
-        let o = Command::new(&exe)
-            .arg("-C")
+    // `wheelrail run -q` on the campaign, into the scratch store
+    let run = || {
+        let mut c = Command::new(&exe);
+        c.arg("-C")
             .arg(&root)
             .arg("--data")
             .arg(&p.project.data_root)
             .arg("--store")
             .arg(&scratch)
-            .args(["run", "-q"])
-            .env("WHEELRAIL_REPORT_PEAK_RSS", "1")
-            .output()?;
+            .args(["run", "-q"]);
+        c
+    };
+    let mut cold = Vec::new();
+    let mut peak = 0.0f64;
+    for _ in 0..3 {
+        let _ = std::fs::remove_dir_all(&scratch);
+        let t = Instant::now();
+        let o = run().env("WHEELRAIL_REPORT_PEAK_RSS", "1").output()?;
         cold.push(t.elapsed().as_secs_f64() * 1e3);
         anyhow::ensure!(o.status.success(), "cold run failed: {}", String::from_utf8_lossy(&o.stderr));
         if let Some(mb) = String::from_utf8_lossy(&o.stderr)
@@ -101,15 +104,7 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
     let mut warm = Vec::new();
     for _ in 0..iterations {
         let t = Instant::now();
-        let o = Command::new(&exe)
-            .arg("-C")
-            .arg(&root)
-            .arg("--data")
-            .arg(&p.project.data_root)
-            .arg("--store")
-            .arg(&scratch)
-            .args(["run", "-q"])
-            .output()?;
+        let o = run().output()?;
         warm.push(t.elapsed().as_secs_f64() * 1e3);
         anyhow::ensure!(o.status.success(), "up-to-date run failed");
     }

@@ -5,7 +5,6 @@ use std::fmt::Write as _;
 use polars::prelude::*;
 
 use crate::digest::{Content, Digest};
-use crate::key::KeyParts;
 use crate::lock::LockFile;
 use crate::pipeline::Pipeline;
 use crate::spec::Reference;
@@ -117,18 +116,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
             };
             let _ = writeln!(out, "    {name:<14} {} {} rows {} bytes ({state})", o.hash, o.rows, o.bytes);
         }
-        let parts = KeyParts {
-            kind: &l.kind,
-            code: l.code,
-            params: l.params,
-            inputs: l
-                .inputs
-                .iter()
-                .zip(&s.inputs)
-                .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
-                .collect(),
-        };
-        if parts.key() != l.key {
+        if l.key_from_parts(&s.inputs) != Some(l.key) {
             let _ = writeln!(out, "  note: the lock's key does not follow from its parts");
         }
     }

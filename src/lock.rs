@@ -9,6 +9,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::digest::{Code, Content, Digest, Params, StageKey};
+use crate::key::KeyParts;
+use crate::pipeline::Binding;
 use crate::store::atomic_write;
 
 pub const VERSION: u32 = 1;
@@ -41,6 +43,29 @@ pub struct LockedStage {
     pub inputs: Vec<LockedInput>,
     pub outputs: BTreeMap<String, LockedOutput>,
     pub wall_time_s: f64,
+}
+
+impl LockedStage {
+    /// The key that follows from the entry's recorded parts, with the input indices
+    /// of the stage's current bindings; None when the recorded inputs no longer match
+    /// the bindings one to one.
+    pub fn key_from_parts(&self, bindings: &[Binding]) -> Option<Digest<StageKey>> {
+        if self.inputs.len() != bindings.len() {
+            return None;
+        }
+        let parts = KeyParts {
+            kind: &self.kind,
+            code: self.code,
+            params: self.params,
+            inputs: self
+                .inputs
+                .iter()
+                .zip(bindings)
+                .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
+                .collect(),
+        };
+        Some(parts.key())
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
