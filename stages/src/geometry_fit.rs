@@ -48,7 +48,7 @@ pub struct Params {
 /// Table 2.4, with the structure of the optimised Table 2.5 as DOMAIN.md gives it
 /// (the second curve two clothoids meeting at its apex row).
 pub fn default_horizontal() -> Vec<HorizontalRow> {
-    [
+    HorizontalRow::table(&[
         (0.0, 0.0, 0.0),
         (21.0, 0.0, 0.0),
         (24.0, -0.0385, 1.3),
@@ -59,20 +59,13 @@ pub fn default_horizontal() -> Vec<HorizontalRow> {
         (74.0, 0.0, 0.0),
         (77.0, 0.0, 0.0),
         (89.0, 0.0, 0.0),
-    ]
-    .into_iter()
-    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow {
-        s_m,
-        curvature_1_m,
-        cant_mm,
-    })
-    .collect()
+    ])
 }
 
 /// Table 2.6, plus the two rows of the slight early grade (s 21 and 36) that the
 /// optimised Table 2.7 has: this fit does not insert sections by itself.
 pub fn default_vertical() -> Vec<VerticalRow> {
-    [
+    VerticalRow::table(&[
         (0.0, 0.0, 0.0),
         (21.0, 10.0, 0.0005),
         (36.0, 0.0, 0.0),
@@ -81,10 +74,7 @@ pub fn default_vertical() -> Vec<VerticalRow> {
         (84.0, -200.0, -0.005),
         (87.0, 200.0, 0.0),
         (89.0, 0.0, 0.0),
-    ]
-    .into_iter()
-    .map(|(s_m, radius_m, slope_rad)| VerticalRow { s_m, radius_m, slope_rad })
-    .collect()
+    ])
 }
 
 impl Default for Params {

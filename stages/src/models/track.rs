@@ -31,9 +31,31 @@ pub struct VerticalRow {
     pub slope_rad: f64,
 }
 
+impl HorizontalRow {
+    /// Rows from (s_m, curvature_1_m, cant_mm), as the thesis's tables print them.
+    pub fn table(rows: &[(f64, f64, f64)]) -> Vec<HorizontalRow> {
+        rows.iter()
+            .map(|&(s_m, curvature_1_m, cant_mm)| HorizontalRow {
+                s_m,
+                curvature_1_m,
+                cant_mm,
+            })
+            .collect()
+    }
+}
+
+impl VerticalRow {
+    /// Rows from (s_m, radius_m, slope_rad), as the thesis's tables print them.
+    pub fn table(rows: &[(f64, f64, f64)]) -> Vec<VerticalRow> {
+        rows.iter()
+            .map(|&(s_m, radius_m, slope_rad)| VerticalRow { s_m, radius_m, slope_rad })
+            .collect()
+    }
+}
+
 /// Tables 2.5 and 2.7 of the thesis (optimised), as corrected in DOMAIN.md.
 pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
-    [
+    HorizontalRow::table(&[
         (0.0, 0.0, 0.0),
         (21.235, 0.0, 0.0),
         (22.593, -0.0419, 1.3),
@@ -44,18 +66,11 @@ pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
         (73.228, 0.0, 0.0),
         (75.397, 0.0, 0.0),
         (89.957, 0.0, 0.0),
-    ]
-    .into_iter()
-    .map(|(s_m, curvature_1_m, cant_mm)| HorizontalRow {
-        s_m,
-        curvature_1_m,
-        cant_mm,
-    })
-    .collect()
+    ])
 }
 
 pub fn thesis_optimised_vertical() -> Vec<VerticalRow> {
-    [
+    VerticalRow::table(&[
         (0.0, 0.0, 0.0),
         (20.9, 10.0, 0.00035),
         (36.1, 0.0, 0.0),
@@ -64,10 +79,7 @@ pub fn thesis_optimised_vertical() -> Vec<VerticalRow> {
         (83.7, -10.5, -0.047),
         (86.9, 10.0, 0.0),
         (87.5, 0.0, 0.0),
-    ]
-    .into_iter()
-    .map(|(s_m, radius_m, slope_rad)| VerticalRow { s_m, radius_m, slope_rad })
-    .collect()
+    ])
 }
 
 /// Design gauge of the 1:10 track (thesis 2.1).
@@ -389,51 +401,34 @@ impl Track {
     /// distance, > 0 left of the centre line). Newton on (P - C(s)) . t(s) = 0 with one
     /// heading evaluation per step; `hint` a nearby s.
     pub fn project_plan(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64) {
-        let s_guess = match hint {
-            Some(s) => s,
-            None => self
-                .coarse()
-                .iter()
-                .min_by(|a, b| ((a.1.x - x).powi(2) + (a.1.y - y).powi(2)).total_cmp(&((b.1.x - x).powi(2) + (b.1.y - y).powi(2))))
-                .map(|c| c.0)
-                .unwrap_or(self.s_start()),
-        };
-        let (lo0, hi0) = (s_guess - COARSE_SPACING_M * 1.5, s_guess + COARSE_SPACING_M * 1.5);
-        let (mut lo, mut hi) = (lo0, hi0);
-        let mut s = s_guess;
-        for _ in 0..60 {
+        let guess = hint.unwrap_or_else(|| self.nearest_sample(|q| (q.x - x).powi(2) + (q.y - y).powi(2)));
+        let along = |s: f64| {
             let (cx, cy, h) = self.plan(s);
             let (dx, dy) = (x - cx, y - cy);
             let (sh, ch) = h.sin_cos();
-            let along = dx * ch + dy * sh;
             let lateral = -dx * sh + dy * ch;
             let k = if s < self.s_start() || s > self.s_end() {
                 0.0
             } else {
                 self.curvature(s)
             };
-            let slope = -1.0 + lateral * k;
-            if along > 0.0 {
-                lo = s
-            } else {
-                hi = s
-            }
-            let mut next = if slope < 0.0 { s - along / slope } else { f64::NAN };
-            // closed: a Newton step that lands on the root sits on the bracket end
-            if !(next >= lo && next <= hi) {
-                next = 0.5 * (lo + hi);
-            }
-            let step = (next - s).abs();
-            s = next;
-            if step < 1e-10 {
-                break;
-            }
-        }
-        if hint.is_some() && ((s - lo0).abs() < 1e-9 || (s - hi0).abs() < 1e-9) {
+            (dx * ch + dy * sh, -1.0 + lateral * k)
+        };
+        let (s, at_edge) = bracketed_newton(guess, 1e-10, along);
+        if hint.is_some() && at_edge {
             return self.project_plan(x, y, None);
         }
         let (cx, cy, h) = self.plan(s);
         (s, -(x - cx) * h.sin() + (y - cy) * h.cos())
+    }
+
+    /// s of the coarse centre-line sample nearest by `distance2`.
+    fn nearest_sample(&self, distance2: impl Fn(&Vector3<f64>) -> f64) -> f64 {
+        self.coarse()
+            .iter()
+            .min_by(|a, b| distance2(&a.1).total_cmp(&distance2(&b.1)))
+            .map(|c| c.0)
+            .unwrap_or(self.s_start())
     }
 
     pub fn horizontal(&self) -> &[HorizontalRow] {
@@ -574,43 +569,15 @@ impl Track {
     /// The closest point Q on the centre line of P: (R_P - R_Q) . R'(s_Q) = 0, found by a
     /// coarse scan then safeguarded Newton. `hint` (a nearby s) skips the scan.
     pub fn project(&self, p: &Vector3<f64>, hint: Option<f64>) -> Projection {
-        let s_guess = match hint {
-            Some(s) => s,
-            None => self
-                .coarse()
-                .iter()
-                .min_by(|a, b| (a.1 - p).norm_squared().total_cmp(&(b.1 - p).norm_squared()))
-                .map(|c| c.0)
-                .unwrap_or(self.s_start()),
-        };
-        let (lo0, hi0) = (s_guess - COARSE_SPACING_M * 1.5, s_guess + COARSE_SPACING_M * 1.5);
-        let (mut lo, mut hi) = (lo0, hi0);
-        let g = |s: f64| {
+        let guess = hint.unwrap_or_else(|| self.nearest_sample(|q| (q - p).norm_squared()));
+        let along = |s: f64| {
             let (d1, d2) = self.derivatives(s);
             let r = p - self.position(s);
             (r.dot(&d1), -d1.norm_squared() + r.dot(&d2))
         };
-        let mut s = s_guess;
-        for _ in 0..60 {
-            let (f, df) = g(s);
-            if f > 0.0 {
-                lo = s
-            } else {
-                hi = s
-            }
-            let mut next = if df < 0.0 { s - f / df } else { f64::NAN };
-            // closed: a Newton step that lands on the root sits on the bracket end
-            if !(next >= lo && next <= hi) {
-                next = 0.5 * (lo + hi);
-            }
-            let step = (next - s).abs();
-            s = next;
-            if step < 1e-13 {
-                break;
-            }
-        }
+        let (s, at_edge) = bracketed_newton(guess, 1e-13, along);
         // a hint too far off leaves the root outside its bracket: scan instead
-        if hint.is_some() && ((s - lo0).abs() < 1e-9 || (s - hi0).abs() < 1e-9) {
+        if hint.is_some() && at_edge {
             return self.project(p, None);
         }
         let point = self.position(s);
@@ -652,6 +619,36 @@ impl VerticalSection {
             0.0
         }
     }
+}
+
+/// The root of f(s) = 0 near `guess` for a closest-point condition f (decreasing
+/// through its root, f > 0 before it), by Newton safeguarded with bisection inside
+/// guess +- 1.5 coarse spacings. `f_and_slope` returns (f, df/ds). Stops when a step
+/// is below `tolerance`; also says whether s ended on the bracket's edge (the root lies
+/// outside it).
+fn bracketed_newton(guess: f64, tolerance: f64, f_and_slope: impl Fn(f64) -> (f64, f64)) -> (f64, bool) {
+    let (lo0, hi0) = (guess - COARSE_SPACING_M * 1.5, guess + COARSE_SPACING_M * 1.5);
+    let (mut lo, mut hi) = (lo0, hi0);
+    let mut s = guess;
+    for _ in 0..60 {
+        let (f, slope) = f_and_slope(s);
+        if f > 0.0 {
+            lo = s
+        } else {
+            hi = s
+        }
+        let mut next = if slope < 0.0 { s - f / slope } else { f64::NAN };
+        // closed: a Newton step that lands on the root sits on the bracket end
+        if !(next >= lo && next <= hi) {
+            next = 0.5 * (lo + hi);
+        }
+        let step = (next - s).abs();
+        s = next;
+        if step < tolerance {
+            break;
+        }
+    }
+    (s, (s - lo0).abs() < 1e-9 || (s - hi0).abs() < 1e-9)
 }
 
 fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) -> Result<(), TrackError> {
