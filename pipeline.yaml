@@ -4,7 +4,7 @@
 # `wheelrail dag` draws the graph; `wheelrail explain STAGE` shows one stage's key.
 data: data
 
-# The six runs on the track (thesis 6.1.2, DOMAIN.md 6). Stages with
+# The six runs on the track (thesis 6.1.2; docs/conventions.md 4). Stages with
 # `foreach: experiments` run once per entry, as `<stage>@<id>`; adding an entry runs
 # only its own instances (and what aggregates over all, `<stage>@*`).
 experiments:
@@ -50,14 +50,18 @@ stages:
       meter: data/survey/gauge_cant_meter.csv
       calliper: data/survey/gauge_calliper.csv
     params:
-      # Table 2.4 (rows s_m, curvature_1_m, cant_mm)
+      # Table 2.4 (rows s_m, curvature_1_m, cant_mm). Each value is the one at its row,
+      # linear between rows (docs/conventions.md, section 2): the first curve's circle
+      # keeps its 1.3 mm to 50 m, where the thesis prints the 0 of its exit transition.
+      # The cants are only a start: the fit takes every curve row's cant from the
+      # inclinometer.
       initial_horizontal:
         - {s_m: 0.0, curvature_1_m: 0.0, cant_mm: 0.0}
         - {s_m: 21.0, curvature_1_m: 0.0, cant_mm: 0.0}
         - {s_m: 24.0, curvature_1_m: -0.0385, cant_mm: 1.3}
-        - {s_m: 50.0, curvature_1_m: -0.0385, cant_mm: 0.0}
+        - {s_m: 50.0, curvature_1_m: -0.0385, cant_mm: 1.3}
         - {s_m: 53.0, curvature_1_m: 0.0, cant_mm: 0.0}
-        - {s_m: 59.0, curvature_1_m: 0.0, cant_mm: 0.0}
+        - {s_m: 59.0, curvature_1_m: 0.167, cant_mm: 0.0}
         - {s_m: 62.0, curvature_1_m: 0.167, cant_mm: 5.18}
         - {s_m: 74.0, curvature_1_m: 0.0, cant_mm: 0.0}
         - {s_m: 77.0, curvature_1_m: 0.0, cant_mm: 0.0}

@@ -102,9 +102,9 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         {
             peak = peak.max(mb);
         }
-        // each stage's own time, as the cold run's lock records it
-        let lock = crate::lock::read(&scratch.join("pipeline.lock"))?;
-        for (name, stage) in &lock.stages {
+        // each stage's own time, as the cold run's record keeps it
+        let record = crate::run_record::RunRecord::load(crate::run_record::RunRecord::path_in(&scratch.join("artifacts")));
+        for (name, stage) in &record.stages {
             per_stage.entry(name.clone()).or_default().push(stage.wall_time_s * 1e3);
         }
     }

@@ -156,29 +156,6 @@ pub fn dag(p: &Pipeline, dot: bool) -> String {
     out
 }
 
-/// Unit of a column from the suffix of its name.
-pub fn unit_of(column: &str) -> &'static str {
-    const UNITS: &[(&str, &str)] = &[
-        ("_mm_s", "mm/s"),
-        ("_m_s", "m/s"),
-        ("_1_m", "1/m"),
-        ("_mm", "mm"),
-        ("_um", "um"),
-        ("_m", "m"),
-        ("_s", "s"),
-        ("_deg", "deg"),
-        ("_rad", "rad"),
-        ("_n", "N"),
-        ("_hz", "Hz"),
-        ("_pct", "%"),
-    ];
-    UNITS
-        .iter()
-        .find(|(suffix, _)| column.ends_with(suffix))
-        .map(|(_, u)| *u)
-        .unwrap_or("")
-}
-
 fn cell(c: &Column, row: usize) -> String {
     match c.dtype() {
         DataType::Float64 => c
@@ -212,7 +189,7 @@ fn cell(c: &Column, row: usize) -> String {
 /// Schema, units and head of an artifact (`stage.output`) or of a Parquet/CSV file.
 pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<String, String> {
     let mut out = String::new();
-    let mut docs: Vec<(&str, &str)> = Vec::new();
+    let mut decl_of_output: Option<&stages::api::OutputDecl> = None;
     let frame = if let Ok(Reference::Output { stage, output }) = crate::spec::parse_reference(what) {
         let l = lock
             .stages
@@ -225,7 +202,7 @@ pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<St
         if let Some(s) = p.get(&stage) {
             if let Some(decl) = s.kind.outputs.iter().find(|d| d.name == output) {
                 let _ = writeln!(out, "{what}: {}", decl.doc);
-                docs = decl.columns.iter().map(|c| (c.name, c.doc)).collect();
+                decl_of_output = Some(decl);
             }
         }
         let store = Store::new(p.project.artifacts());
@@ -242,8 +219,13 @@ pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<St
     let _ = writeln!(out, "{:<18} {:<8} {:<6} description", "column", "type", "unit");
     for c in frame.columns() {
         let name = c.name().as_str();
-        let doc = docs.iter().find(|(n, _)| *n == name).map(|(_, d)| *d).unwrap_or("");
-        let _ = writeln!(out, "{name:<18} {:<8} {:<6} {doc}", c.dtype().to_string(), unit_of(name));
+        let doc = decl_of_output.and_then(|d| d.doc_of(name)).unwrap_or("");
+        let _ = writeln!(
+            out,
+            "{name:<18} {:<8} {:<6} {doc}",
+            c.dtype().to_string(),
+            stages::api::unit_of(name)
+        );
     }
     let n = rows.min(frame.height());
     if n > 0 {

@@ -1,6 +1,7 @@
 //! `pipeline.lock`: per stage instance, the key and its parts, the inputs with their
-//! hashes, the outputs with hash, rows and bytes, and the wall time. YAML, committed,
-//! so a change of results shows in review. Written whole through a temp file, fsync
+//! hashes, the outputs with hash, rows and bytes. YAML, committed, so a change of
+//! results shows in review; nothing in it varies between runs that give the same
+//! results (timings go to the untracked run record, `run_record.rs`). Written whole through a temp file, fsync
 //! and rename: a crash leaves the old lock or the new one.
 
 use std::collections::BTreeMap;
@@ -42,7 +43,11 @@ pub struct LockedStage {
     pub params_value: serde_yaml_ng::Value,
     pub inputs: Vec<LockedInput>,
     pub outputs: BTreeMap<String, LockedOutput>,
-    pub wall_time_s: f64,
+    /// Locks written before timings moved to the run record carry one: accepted so
+    /// that such a lock still reads, never written again.
+    #[serde(default, rename = "wall_time_s", skip_serializing)]
+    #[allow(dead_code)]
+    pub legacy_wall_time_s: Option<serde::de::IgnoredAny>,
 }
 
 impl LockedStage {

@@ -15,6 +15,7 @@ mod pipeline;
 mod progress;
 mod registry;
 mod run;
+mod run_record;
 mod spec;
 mod state;
 mod store;

@@ -12,6 +12,7 @@ use crate::digest::{Content, Digest};
 use crate::lock::{self, LockFile, LockedOutput, LockedStage};
 use crate::pipeline::{Instance, Pipeline};
 use crate::progress::Progress;
+use crate::run_record::RunRecord;
 use crate::spec::Reference;
 use crate::state::{self, Current, InputError, Produced};
 use crate::store::{StatCache, Store, StoreError};
@@ -62,6 +63,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     store.clean_tmp(&p.project.store_root);
     let mut lock_file = lock::read(&p.project.lock_path())?;
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut record = RunRecord::load(RunRecord::path_in(store.root()));
     let wanted = if opts.targets.is_empty() {
         p.stages.iter().map(|s| s.name.clone()).collect()
     } else {
@@ -165,10 +167,11 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             params_value: inst.params.clone(),
                             inputs: cur.inputs,
                             outputs: done.outputs,
-                            wall_time_s: (done.wall_time_s * 1000.0).round() / 1000.0,
+                            legacy_wall_time_s: None,
                         },
                     );
                     lock::write(&p.project.lock_path(), &lock_file)?;
+                    record.finished(&inst.name, cur.key, done.wall_time_s);
                     outcome.executed.push(inst.name.clone());
                 }
                 Err(e) => {
@@ -220,7 +223,11 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<E
             output: decl.name.to_owned(),
             message,
         };
-        let bytes = stages::table::parquet_bytes(frame).map_err(|e| encode_err(e.to_string()))?;
+        let bytes = stages::table::parquet_bytes_with_metadata(
+            frame,
+            &decl.key_value_metadata(frame.get_column_names().into_iter().map(|n| n.as_str())),
+        )
+        .map_err(|e| encode_err(e.to_string()))?;
         let hash = store.put(&bytes)?;
         outputs.insert(
             decl.name.to_owned(),

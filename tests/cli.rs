@@ -194,6 +194,22 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     ] {
         let path = p.path(&format!("artifacts/{view}.parquet"));
         assert!(std::fs::metadata(&path).unwrap().len() > 0, "{view}");
+        // every column carries its doc and unit where any Parquet reader sees them
+        let bytes = std::fs::read(&path).unwrap();
+        let kv: std::collections::BTreeMap<String, String> = stages::table::parquet_key_value_metadata(bytes.clone())
+            .unwrap()
+            .into_iter()
+            .collect();
+        assert!(kv.contains_key("ARROW:schema") && kv.contains_key("wheelrail:table"), "{view}");
+        for column in stages::table::read_parquet(bytes).unwrap().get_column_names() {
+            let doc = kv.get(&format!("wheelrail:doc:{column}"));
+            assert!(doc.is_some_and(|d| !d.is_empty()), "{view}: column {column} has no doc");
+            assert!(
+                kv.contains_key(&format!("wheelrail:unit:{column}")),
+                "{view}: column {column} has no unit"
+            );
+        }
+        assert_eq!(kv.get("wheelrail:unit:s_m").map_or("m", |u| u.as_str()), "m", "{view}");
     }
     assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
     let out = p.ok(&["run"]);
@@ -395,8 +411,19 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     let out = b.cmd(&["run", "--jobs", "2"]).env("POLARS_MAX_THREADS", "2").output().unwrap();
     assert!(out.status.success());
     assert_eq!(a.output_hashes(), b.output_hashes());
-    // and the same as the committed lock of the bundled campaign
-    let committed: Value = serde_yaml_ng::from_str(&std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap()).unwrap();
+    // the locks are byte for byte the same, and the same as the committed one: no
+    // timing or other run-dependent line in them (timings live in the run record)
+    let committed_text = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    assert_eq!(a.read("pipeline.lock"), b.read("pipeline.lock"));
+    assert!(
+        a.read("pipeline.lock") == committed_text,
+        "the committed pipeline.lock is not what a cold run writes"
+    );
+    assert!(!committed_text.contains("wall_time"));
+    let record: serde_json::Value = serde_json::from_str(&a.read("artifacts/.run-record.json")).unwrap();
+    assert_eq!(record.as_object().unwrap().len(), ALL_STAGES.len(), "{record}");
+    assert!(record["geometry_fit"]["wall_time_s"].as_f64().unwrap() > 0.0);
+    let committed: Value = serde_yaml_ng::from_str(&committed_text).unwrap();
     for (stage, entry) in committed["stages"].as_mapping().unwrap() {
         for (name, o) in entry["outputs"].as_mapping().unwrap() {
             let line = format!(
@@ -676,6 +703,19 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     assert_eq!(sorted(ran(&p.ok(&["run"]))), ["simulation@exp7", "simulation_summary"]);
     let table = p.ok(&["show", "simulation_summary.table_6_2"]);
     assert!(table.contains("exp7"), "{table}");
+    // forward at 1.2 m/s is none of the thesis's runs: no thesis value, no nearest row;
+    // exp1 (forward, 1.7 m/s) is the thesis's experiment 1
+    let row = |id: &str| {
+        table
+            .lines()
+            .find(|l| l.starts_with(&format!("\"{id}\"")))
+            .unwrap_or_else(|| panic!("{id} in {table}"))
+            .split('\t')
+            .map(str::to_owned)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(row("exp7")[4..], ["null", "null", "null"], "{table}");
+    assert_eq!(row("exp1")[4..6], ["1", "24.160000"], "{table}");
     // another speed for one run: that run and the summary only
     p.write(
         "pipeline.yaml",
@@ -769,6 +809,50 @@ fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
         "{err}"
     );
     assert_eq!(p.read("pipeline.lock"), lock);
+}
+
+#[test]
+fn a_bad_experiment_speed_is_refused_in_the_yaml_s_own_terms() {
+    let p = Scratch::new("bad-speed");
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml").replace(
+            "id: exp1, direction: forward, mean_speed_m_s: 1.7",
+            "id: exp1, direction: forward, mean_speed_m_s: -1.7",
+        ),
+    );
+    let out = p.run(&["run", "-q", "simulation@exp1"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("entry `exp1`") && err.contains("`mean_speed_m_s: -1.7` must be a positive number"),
+        "{err}"
+    );
+    assert!(!err.contains("SpeedProfile") && !err.contains("{ "), "a Rust Debug dump: {err}");
+}
+
+#[test]
+fn survey_ingest_finds_the_stops_at_25_50_and_100_mm_steps_with_the_default_params() {
+    let p = Scratch::new("steps");
+    for step_m in ["0.025", "0.05", "0.1"] {
+        let campaign = p.path(&format!("step{step_m}"));
+        let config = p.path(&format!("step{step_m}.yaml"));
+        std::fs::write(&config, format!("survey:\n  step_m: {step_m}\nmeter:\n  step_m: {step_m}\n")).unwrap();
+        p.ok(&[
+            "twin",
+            "--out",
+            campaign.to_str().unwrap(),
+            "--seed",
+            "5",
+            "--config",
+            config.to_str().unwrap(),
+        ]);
+        let data = campaign.to_str().unwrap();
+        p.ok(&["--data", data, "run", "-q", "geometry_fit", "irregularities"]);
+        let out = p.run(&["--data", data, "validate"]);
+        assert!(out.status.success(), "{step_m} m steps:\n{}", text(&out.stdout));
+        assert!(text(&out.stdout).contains("true stops recovered"), "{}", text(&out.stdout));
+    }
 }
 
 #[test]

@@ -11,12 +11,12 @@ horizontal:
   cant_mm: 1.3
 - s_m: 47.732
   curvature_1_m: -0.0419
-  cant_mm: 0.0
+  cant_mm: 1.3
 - s_m: 54.99
   curvature_1_m: 0.0
   cant_mm: 0.0
 - s_m: 59.473
-  curvature_1_m: 0.0
+  curvature_1_m: 0.169
   cant_mm: 0.0
 - s_m: 62.239
   curvature_1_m: 0.169

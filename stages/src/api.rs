@@ -16,7 +16,8 @@ pub struct InputDecl {
     pub doc: &'static str,
 }
 
-/// One column of an output table: its name carries the unit (`x_m`, `scatter_mm`).
+/// One column of an output table: its name carries the unit (`x_m`, `scatter_mm`). A
+/// name with one `*` declares a family of columns (`*_normal_n` for every wheel's).
 #[derive(Debug, Clone, Copy)]
 pub struct ColumnDecl {
     pub name: &'static str,
@@ -36,6 +37,74 @@ pub struct OutputDecl {
     pub name: &'static str,
     pub doc: &'static str,
     pub columns: &'static [ColumnDecl],
+}
+
+impl ColumnDecl {
+    fn matches(&self, column: &str) -> bool {
+        match self.name.split_once('*') {
+            None => self.name == column,
+            Some((head, tail)) => column.len() > head.len() + tail.len() && column.starts_with(head) && column.ends_with(tail),
+        }
+    }
+}
+
+impl OutputDecl {
+    /// The doc of a column: its own declaration, else the first family it belongs to.
+    pub fn doc_of(&self, column: &str) -> Option<&'static str> {
+        let exact = self.columns.iter().find(|c| c.name == column);
+        exact.or_else(|| self.columns.iter().find(|c| c.matches(column))).map(|c| c.doc)
+    }
+
+    /// The declaration as Parquet key-value metadata for a table with these columns,
+    /// so that any reader sees it (pyarrow's `schema.metadata`, DuckDB's
+    /// `parquet_kv_metadata`): the table's doc under `wheelrail:table`, and each
+    /// column's doc and unit under `wheelrail:doc:<column>` and
+    /// `wheelrail:unit:<column>`, in column order so the bytes stay deterministic.
+    pub fn key_value_metadata<'a>(&self, columns: impl IntoIterator<Item = &'a str>) -> Vec<(String, String)> {
+        let mut kv = vec![("wheelrail:table".to_owned(), format!("{}: {}", self.name, self.doc))];
+        for c in columns {
+            kv.push((format!("wheelrail:doc:{c}"), self.doc_of(c).unwrap_or("").to_owned()));
+            kv.push((format!("wheelrail:unit:{c}"), unit_of(c).to_owned()));
+        }
+        kv
+    }
+}
+
+/// Unit of a column from the suffix of its name ("" for counts, flags and labels).
+pub fn unit_of(column: &str) -> &'static str {
+    // longest suffixes first; `shape_v` is the thesis's v(r), a shape normalised to 1
+    const UNITS: &[(&str, &str)] = &[
+        ("shape_v", ""),
+        ("_um_per_n", "um/N"),
+        ("_ue_per_n", "ue/N"),
+        ("_n_per_mm", "N/mm"),
+        ("_n_per_m", "N/m"),
+        ("_v_per_ue", "V/ue"),
+        ("_m_s2", "m/s^2"),
+        ("_rad_s", "rad/s"),
+        ("_mm_s", "mm/s"),
+        ("_m_s", "m/s"),
+        ("_1_m", "1/m"),
+        ("_mrad", "mrad"),
+        ("_urad", "urad"),
+        ("_mm", "mm"),
+        ("_um", "um"),
+        ("_ue", "ue"),
+        ("_m", "m"),
+        ("_s", "s"),
+        ("_deg", "deg"),
+        ("_rad", "rad"),
+        ("_n", "N"),
+        ("_hz", "Hz"),
+        ("_v", "V"),
+        ("_pct", "%"),
+        ("_percent", "%"),
+    ];
+    UNITS
+        .iter()
+        .find(|(suffix, _)| column.ends_with(suffix))
+        .map(|(_, u)| *u)
+        .unwrap_or("")
 }
 
 /// A table handed to a stage, with the label of where it came from (a data file

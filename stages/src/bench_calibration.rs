@@ -1,4 +1,4 @@
-//! Stage `bench_calibration` (thesis 3.3, 4.3, 4.4; DOMAIN.md 5): the instrumented
+//! Stage `bench_calibration` (thesis 3.3, 4.3, 4.4; docs/conventions.md): the instrumented
 //! wheelset on the static test bench, and its vertical lasers on the track.
 //! - zero offsets of the six bridges and three lateral lasers from the balance record;
 //! - bridge gains (V per ue) against the FEM under the bench's loads, so the six
@@ -79,19 +79,19 @@ const LASER_COLUMNS: &[ColumnDecl] = crate::columns![
 ];
 const FEM_BENCH_COLUMNS: &[ColumnDecl] = crate::columns![
     "test" => "gain sweep",
-    "bridge" => "",
+    "bridge" => "half-bridge 1-6 at beta_j = (j - 1) 60 deg",
     "wheel_angle_deg" => "alpha",
     "load_lateral_n" => "load cell",
     "strain_bench_ue" => "(volts - offset) / gain",
     "strain_fem_ue" => "FEM influence functions at the bench's loads",
 ];
 const VERTICAL_COLUMNS: &[ColumnDecl] = crate::columns![
-    "test" => "",
-    "step" => "",
+    "test" => "bench test number in its record",
+    "step" => "load step within the test",
     "load_vertical_n" => "load cell",
     "load_lateral_n" => "load cell",
-    "bridge" => "",
-    "strain_ue" => "",
+    "bridge" => "half-bridge 1-6 at beta_j = (j - 1) 60 deg",
+    "strain_ue" => "(volts - offset) / gain",
 ];
 const CONTACT_COLUMNS: &[ColumnDecl] = crate::columns![
     "contact_point" => "P1, P2, P3",
@@ -111,20 +111,20 @@ const LASER_DEFLECTION_COLUMNS: &[ColumnDecl] = crate::columns![
     "upper_minus_central_um" => "Fig. 4.8, magenta",
     "lower_minus_central_um" => "Fig. 4.8, green",
     "fem_upper_minus_central_um" => "FEM web deflection difference at the load",
-    "fem_lower_minus_central_um" => "",
+    "fem_lower_minus_central_um" => "FEM web deflection difference, lower laser",
     "deflection_p_um" => "p of Eq. 4.1",
 ];
 const ESTIMATE_COLUMNS: &[ColumnDecl] = crate::columns![
     "file" => "bench record",
-    "test" => "",
-    "step" => "",
-    "contact_point" => "",
-    "wheel_angle_deg" => "",
+    "test" => "bench test number in its record",
+    "step" => "load step within the test",
+    "contact_point" => "P1, P2 or P3",
+    "wheel_angle_deg" => "alpha, the wheel angle",
     "load_lateral_n" => "load cell",
     "load_vertical_n" => "load cell",
     "fy_gauges_n" => "first row of Eq. 3.43 with Fz from the vertical load cell",
     "fy_gauges_eq_3_43_n" => "the full 2x2 of Eq. 3.43",
-    "fz_gauges_eq_3_43_n" => "",
+    "fz_gauges_eq_3_43_n" => "Fz from the full 2x2 of Eq. 3.43 (A^Z is three orders smaller: not trusted)",
     "fy_lasers_n" => "Eqs. 4.1-4.3",
     "play_um" => "bearing play y",
     "roll_urad" => "bearing roll beta",
@@ -134,21 +134,21 @@ const SPRING_COLUMNS: &[ColumnDecl] = crate::columns![
     "side" => "left, right",
     "stiffness_per_spring_n_per_mm" => "from the weight test",
     "test_machine_n_per_mm" => "thesis 4.3",
-    "difference_percent" => "",
+    "difference_percent" => "weight-test stiffness against the test machine",
     "fit_rms_um" => "deflection residual of the linear fit",
 ];
 const SPRING_POINT_COLUMNS: &[ColumnDecl] = crate::columns![
-    "side" => "",
+    "side" => "left, right",
     "level" => "weight level in test order",
-    "added_weight_n" => "",
+    "added_weight_n" => "weight added on the frame",
     "box_force_n" => "share of the weight on the bearing box",
     "deflection_mm" => "suspension compression from the unloaded reading",
     "fitted_mm" => "box force over the fitted stiffness",
 ];
 const SUMMARY_COLUMNS: &[ColumnDecl] = crate::columns![
-    "quantity" => "",
-    "value" => "",
-    "unit" => "",
+    "quantity" => "what is measured",
+    "value" => "its value",
+    "unit" => "its unit",
 ];
 
 const RECORDS: [&str; 4] = ["gain_sweeps", "vertical_sweeps", "contact_point_sweeps", "validation_sweeps"];

@@ -1,4 +1,4 @@
-//! Stage `fem_import` (thesis 3.2.3-3.2.4, 4.2; DOMAIN.md 5): the wheel's FEM export
+//! Stage `fem_import` (thesis 3.2.3-3.2.4, 4.2; docs/conventions.md): the wheel's FEM export
 //! read into what the force estimators need.
 //! - strain influence functions per contact point, one row per degree of the angle to
 //!   the load line: Fourier coefficients A_k^Y, A_k^Z (cosine) and B_k^X (sine) for
@@ -64,7 +64,7 @@ const COEFFICIENT_COLUMNS: &[ColumnDecl] = &[
 const FIT_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "contact_point",
-        doc: "",
+        doc: "P1, P2 or P3 across the tread (thesis 3.2.4)",
     },
     ColumnDecl {
         name: "load",
@@ -86,7 +86,7 @@ const FIT_COLUMNS: &[ColumnDecl] = &[
 const SHAPE_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "contact_point",
-        doc: "",
+        doc: "P1, P2 or P3 across the tread (thesis 3.2.4)",
     },
     ColumnDecl {
         name: "position_m",
@@ -108,7 +108,7 @@ const SHAPE_COLUMNS: &[ColumnDecl] = &[
 const POINT_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "contact_point",
-        doc: "",
+        doc: "P1, P2 or P3 across the tread (thesis 3.2.4)",
     },
     ColumnDecl {
         name: "contact_position_m",

@@ -9,8 +9,8 @@
 //!    height (offset, and the tilt of F1 against the track's level); residual =
 //!    height difference at each point's s.
 //!
-//! The cant of each curve then follows from the inclinometer by linear least squares:
-//! the ideal superelevation is linear in the cant values.
+//! The cant at each row of every curve then follows from the inclinometer by linear
+//! least squares: the ideal superelevation is linear in the rows' cant values.
 //!
 //! Parameters that the data cannot determine stay as given and are marked unfitted:
 //! the first and last rows, a joint between two tangents, a final vertical row that
@@ -45,16 +45,16 @@ pub struct Params {
     pub max_rms_mm: f64,
 }
 
-/// Table 2.4, with the structure of the optimised Table 2.5 as DOMAIN.md gives it
-/// (the second curve two clothoids meeting at its apex row).
+/// Table 2.4 as the thesis prints it (`HorizontalRow::thesis_print`): the second curve
+/// a clothoid, a short circle from 59 m to 62 m and a clothoid, as in Table 2.5.
 pub fn default_horizontal() -> Vec<HorizontalRow> {
-    HorizontalRow::table(&[
+    HorizontalRow::thesis_print(&[
         (0.0, 0.0, 0.0),
         (21.0, 0.0, 0.0),
         (24.0, -0.0385, 1.3),
         (50.0, -0.0385, 0.0),
         (53.0, 0.0, 0.0),
-        (59.0, 0.0, 0.0),
+        (59.0, 0.167, 0.0),
         (62.0, 0.167, 5.18),
         (74.0, 0.0, 0.0),
         (77.0, 0.0, 0.0),
@@ -82,7 +82,10 @@ impl Default for Params {
         Params {
             initial_horizontal: default_horizontal(),
             initial_vertical: default_vertical(),
-            max_iterations: 200,
+            // the early grade's transition (R 10 m over a slope change of 0.00035) is
+            // 3.5 mm long, a nearly free parameter: on some campaigns the vertical phase
+            // needs about 260 iterations to meet its cost tolerance
+            max_iterations: 500,
             min_points: 50,
             max_gap_m: 0.5,
             max_rms_mm: 5.0,
@@ -101,11 +104,19 @@ const HORIZONTAL_COLUMNS: &[ColumnDecl] = &[
     },
     ColumnDecl {
         name: "cant_mm",
-        doc: "cant of the curve (on its circular or apex row), from the inclinometer",
+        doc: "cant at the row (linear between rows), from the inclinometer",
     },
     ColumnDecl {
         name: "fitted",
         doc: "false where the data cannot determine the row's s",
+    },
+    ColumnDecl {
+        name: "curvature_fitted",
+        doc: "the row's curvature is a fitted parameter (one per curve)",
+    },
+    ColumnDecl {
+        name: "cant_fitted",
+        doc: "the row's cant was fitted to the inclinometer",
     },
 ];
 const VERTICAL_COLUMNS: &[ColumnDecl] = &[
@@ -131,8 +142,14 @@ const PLACEMENT_COLUMNS: &[ColumnDecl] = &[
         name: "tx_m",
         doc: "track origin (s = 0) in F1",
     },
-    ColumnDecl { name: "ty_m", doc: "" },
-    ColumnDecl { name: "tz_m", doc: "" },
+    ColumnDecl {
+        name: "ty_m",
+        doc: "track origin in F1, y",
+    },
+    ColumnDecl {
+        name: "tz_m",
+        doc: "track origin in F1, z",
+    },
     ColumnDecl {
         name: "yaw_deg",
         doc: "initial heading of the track in F1",
@@ -169,7 +186,10 @@ const STATS_COLUMNS: &[ColumnDecl] = &[
         name: "phase",
         doc: "horizontal or vertical",
     },
-    ColumnDecl { name: "points", doc: "" },
+    ColumnDecl {
+        name: "points",
+        doc: "centre-line points in the fit",
+    },
     ColumnDecl {
         name: "parameters",
         doc: "free parameters",
@@ -196,11 +216,11 @@ const STATS_COLUMNS: &[ColumnDecl] = &[
     },
     ColumnDecl {
         name: "converged",
-        doc: "",
+        doc: "the phase stopped on a convergence test",
     },
     ColumnDecl {
         name: "stop_reason",
-        doc: "",
+        doc: "why Levenberg-Marquardt stopped",
     },
 ];
 
@@ -282,7 +302,8 @@ impl Stage for GeometryFit {
         let vertical_s = started.elapsed().as_secs_f64() - horizontal_s;
         let mut horizontal = h.table.clone();
         meter.require_cover(&meter_table.source, 0.0, h.s.iter().copied().fold(0.0, f64::max), 1.0)?;
-        fit_cant(&mut horizontal, &v.table, gauge_m, &meter)?;
+        let cant_fitted = fit_cant(&mut horizontal, &v.table, gauge_m, &meter)?;
+        let curvature_fitted: Vec<bool> = horizontal.iter().map(|r| r.curvature_1_m != 0.0).collect();
 
         let track = Track::new(&horizontal, &v.table, gauge_m).map_err(|e| StageError::Numerical(format!("fitted tables: {e}")))?;
         let placement = v.placement;
@@ -356,6 +377,8 @@ impl Stage for GeometryFit {
                 f64s("curvature_1_m", horizontal.iter().map(|r| r.curvature_1_m).collect()),
                 f64s("cant_mm", horizontal.iter().map(|r| r.cant_mm).collect()),
                 bools("fitted", h.fitted.clone()),
+                bools("curvature_fitted", curvature_fitted),
+                bools("cant_fitted", cant_fitted),
             ])?,
         );
         out.tables.insert(
@@ -763,50 +786,65 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     })
 }
 
-/// Cant of each curve by linear least squares on the measured superelevation: the
-/// ideal signed superelevation is the sum over curves of cant_c times the shape the
-/// track model gives to a unit cant on curve c.
+/// The cant at every row of non-zero curvature, by linear least squares on the
+/// measured superelevation. The cant runs linearly between rows, and the signed
+/// superelevation sin(roll) d is the cant with the side of the curve, so it is linear
+/// in the row values: column j of the design matrix is the superelevation of the track
+/// with 1 mm on row j alone. Cant is never negative (it raises the outer rail): a row
+/// that comes out negative is held at 0 and the rest solved again (active set). A row
+/// that no reading sees stays as given. Returns, per row, whether its cant was fitted.
 pub fn fit_cant(
     horizontal: &mut [HorizontalRow],
     vertical: &[VerticalRow],
     gauge_m: f64,
     meter: &meter::MeterPoints,
-) -> Result<(), StageError> {
-    let groups = curve_groups(horizontal);
-    for group in &groups {
+) -> Result<Vec<bool>, StageError> {
+    let candidates: Vec<usize> = (0..horizontal.len()).filter(|&i| horizontal[i].curvature_1_m != 0.0).collect();
+    let mut columns: Vec<Vec<f64>> = Vec::with_capacity(candidates.len());
+    for &j in &candidates {
         let mut unit: Vec<HorizontalRow> = horizontal.to_vec();
-        for r in unit.iter_mut() {
-            r.cant_mm = 0.0;
-        }
-        for &i in group {
-            unit[i].cant_mm = 1.0;
+        for (i, r) in unit.iter_mut().enumerate() {
+            r.cant_mm = if i == j { 1.0 } else { 0.0 };
         }
         let track = Track::new(&unit, vertical, gauge_m).map_err(|e| StageError::Numerical(e.to_string()))?;
-        let (mut sbh, mut sbb) = (0.0, 0.0);
-        for (s, h) in meter.s_m.iter().zip(&meter.superelevation_mm) {
-            let b = track.roll(*s).sin() * gauge_m * 1e3;
-            sbh += b * h;
-            sbb += b * b;
-        }
-        let cant = if sbb > 0.0 { (sbh / sbb).max(0.0) } else { 0.0 };
-        // written on the rows that carry a curve's cant: its circular start, or its apex
-        let kinds: Vec<bool> = (0..horizontal.len() - 1)
-            .map(|i| horizontal[i].curvature_1_m != 0.0 && horizontal[i].curvature_1_m == horizontal[i + 1].curvature_1_m)
-            .collect();
-        let circular: Vec<usize> = group.iter().copied().filter(|&i| kinds.get(i).copied().unwrap_or(false)).collect();
-        for &i in group {
-            horizontal[i].cant_mm = 0.0;
-        }
-        match circular.first() {
-            Some(&i) => horizontal[i].cant_mm = (cant * 1e3).round() / 1e3,
-            None => {
-                for &i in group {
-                    horizontal[i].cant_mm = (cant * 1e3).round() / 1e3;
-                }
+        columns.push(meter.s_m.iter().map(|s| track.roll(*s).sin() * gauge_m * 1e3).collect());
+    }
+    // rows that no reading sees (the meter ends before them) are left as given
+    let seen = |c: usize| columns[c].iter().map(|b| b * b).sum::<f64>() > 1e-9;
+    let mut active: Vec<usize> = (0..candidates.len()).filter(|&c| seen(c)).collect();
+    let solved = loop {
+        let n = active.len();
+        let mut ata = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut aty = nalgebra::DVector::<f64>::zeros(n);
+        for (a, &ca) in active.iter().enumerate() {
+            aty[a] = columns[ca].iter().zip(&meter.superelevation_mm).map(|(b, h)| b * h).sum();
+            for (b, &cb) in active.iter().enumerate() {
+                ata[(a, b)] = columns[ca].iter().zip(&columns[cb]).map(|(x, y)| x * y).sum();
             }
         }
+        let cant = ata
+            .cholesky()
+            .ok_or_else(|| StageError::Numerical("geometry_fit: the cant rows are not separable by the inclinometer readings".into()))?
+            .solve(&aty);
+        match (0..n).filter(|&a| cant[a] < 0.0).min_by(|&a, &b| cant[a].total_cmp(&cant[b])) {
+            Some(worst) => {
+                active.remove(worst);
+            }
+            None => break active.iter().copied().zip(cant.iter().copied()).collect::<Vec<_>>(),
+        }
+    };
+    // a seen row held at 0 by the active set is fitted too: 0 is its estimate
+    let mut fitted = vec![false; horizontal.len()];
+    for (c, &row) in candidates.iter().enumerate() {
+        if seen(c) {
+            horizontal[row].cant_mm = 0.0;
+            fitted[row] = true;
+        }
     }
-    Ok(())
+    for (c, cant) in solved {
+        horizontal[candidates[c]].cant_mm = (cant * 1e3).round() / 1e3;
+    }
+    Ok(fitted)
 }
 
 #[cfg(test)]
@@ -874,9 +912,13 @@ mod tests {
                 );
             }
             if truth[i].curvature_1_m != 0.0 {
+                // the alignment wave's own curvature, 0.5 mm / 1.7^2 m^2 = 1.7e-4 1/m, is
+                // 0.1 % of the second curve's, whose circle is only 2.77 m long
                 assert!(
-                    (h.table[i].curvature_1_m / truth[i].curvature_1_m - 1.0).abs() < 2e-3,
-                    "row {i} curvature"
+                    (h.table[i].curvature_1_m / truth[i].curvature_1_m - 1.0).abs() < 3e-3,
+                    "row {i} curvature {} vs {}",
+                    h.table[i].curvature_1_m,
+                    truth[i].curvature_1_m
                 );
             }
         }
@@ -926,6 +968,75 @@ mod tests {
                 "start {k}: vertical cost"
             );
         }
+    }
+
+    /// Meter readings of a track every 50 mm, with a deterministic +-0.05 mm ripple.
+    fn meter_of(track: &Track) -> meter::MeterPoints {
+        let n = (track.length_m() / 0.05) as usize;
+        let s_m: Vec<f64> = (0..=n).map(|k| k as f64 * 0.05).collect();
+        let superelevation_mm = s_m
+            .iter()
+            .map(|&s| track.roll(s).sin() * GAUGE_M * 1e3 + 0.05 * (s * 7.3).sin())
+            .collect();
+        meter::MeterPoints {
+            gauge_mm: vec![GAUGE_M * 1e3; s_m.len()],
+            s_m,
+            superelevation_mm,
+        }
+    }
+
+    #[test]
+    fn the_cant_is_fitted_row_by_row_whatever_the_rows_and_never_negative() {
+        let truth = thesis_optimised_horizontal();
+        let vertical = thesis_optimised_vertical();
+        let track = Track::new(&truth, &vertical, GAUGE_M).unwrap();
+        let meter = meter_of(&track);
+        let mut start = truth.clone();
+        for r in start.iter_mut() {
+            r.cant_mm = if r.curvature_1_m != 0.0 { 3.0 } else { 0.0 };
+        }
+        let fitted = fit_cant(&mut start, &vertical, GAUGE_M, &meter).unwrap();
+        for (i, row) in start.iter().enumerate() {
+            assert_eq!(fitted[i], truth[i].curvature_1_m != 0.0, "row {i}");
+            // the first curve's circle at 1.3 mm on both its rows; the second curve's
+            // short circle rising from 0 to 5.18 mm
+            assert!(
+                (row.cant_mm - truth[i].cant_mm).abs() < 0.02,
+                "row {i}: {} vs {}",
+                row.cant_mm,
+                truth[i].cant_mm
+            );
+        }
+        // a curve whose cant rises along the circle and another whose circle holds it:
+        // four curve rows, each its own value
+        let rows = HorizontalRow::table(&[
+            (0.0, 0.0, 0.0),
+            (5.0, 0.05, 1.0),
+            (15.0, 0.05, 3.0),
+            (20.0, 0.0, 0.0),
+            (30.0, -0.1, 2.0),
+            (40.0, -0.1, 2.0),
+            (45.0, 0.0, 0.0),
+            (50.0, 0.0, 0.0),
+        ]);
+        let flat = VerticalRow::table(&[(0.0, 0.0, 0.0)]);
+        let meter = meter_of(&Track::new(&rows, &flat, GAUGE_M).unwrap());
+        let mut guess = rows.clone();
+        for r in guess.iter_mut() {
+            r.cant_mm = 0.0;
+        }
+        fit_cant(&mut guess, &flat, GAUGE_M, &meter).unwrap();
+        for (g, t) in guess.iter().zip(&rows) {
+            assert!((g.cant_mm - t.cant_mm).abs() < 0.02, "{g:?} vs {t:?}");
+        }
+        // readings that lean the wrong way: the cant is held at 0, not made negative
+        let mut wrong = meter.clone();
+        for h in wrong.superelevation_mm.iter_mut() {
+            *h = -*h;
+        }
+        let mut held = rows.clone();
+        fit_cant(&mut held, &flat, GAUGE_M, &wrong).unwrap();
+        assert!(held.iter().all(|r| r.cant_mm == 0.0), "{held:?}");
     }
 
     #[test]

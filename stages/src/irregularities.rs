@@ -1,4 +1,4 @@
-//! Stage `irregularities` (thesis 2.6, Eqs. 2.10-2.13 and 5.6; signs as DOMAIN.md 1
+//! Stage `irregularities` (thesis 2.6, Eqs. 2.10-2.13 and 5.6; signs as docs/conventions.md 1
 //! and 4): measured minus ideal, in the track frame.
 //! - alignment and vertical profile: each centre-line point P projected onto the
 //!   optimised centre line, Q with (R_P - R_Q) . t_Q = 0, r = A_t(s_Q)^T (R_P - R_Q);
@@ -122,16 +122,19 @@ const RAIL_COLUMNS: &[ColumnDecl] = &[
     },
     ColumnDecl {
         name: "alignment_mm",
-        doc: "",
+        doc: "measured minus ideal, lateral in the track frame, > 0 left",
     },
     ColumnDecl {
         name: "vertical_mm",
-        doc: "",
+        doc: "measured minus ideal, vertical in the track frame, > 0 up",
     },
-    ColumnDecl { name: "gauge_mm", doc: "" },
+    ColumnDecl {
+        name: "gauge_mm",
+        doc: "measured gauge minus the nominal",
+    },
     ColumnDecl {
         name: "cross_level_mm",
-        doc: "",
+        doc: "measured minus ideal superelevation, > 0 left rail higher",
     },
     ColumnDecl {
         name: "y_left_mm",
@@ -161,11 +164,11 @@ const QUALITY_COLUMNS: &[ColumnDecl] = &[
     },
     ColumnDecl {
         name: "min_wavelength_m",
-        doc: "",
+        doc: "shortest wavelength of the band (EN 13848 scaled 1:10)",
     },
     ColumnDecl {
         name: "max_wavelength_m",
-        doc: "",
+        doc: "longest wavelength of the band",
     },
     ColumnDecl {
         name: "std_mm",
@@ -173,13 +176,22 @@ const QUALITY_COLUMNS: &[ColumnDecl] = &[
     },
 ];
 const PEAK_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "channel", doc: "" },
+    ColumnDecl {
+        name: "channel",
+        doc: "alignment, vertical, gauge or cross_level",
+    },
     ColumnDecl {
         name: "rank",
         doc: "1 for the largest",
     },
-    ColumnDecl { name: "s_m", doc: "" },
-    ColumnDecl { name: "value_mm", doc: "" },
+    ColumnDecl {
+        name: "s_m",
+        doc: "where the peak lies",
+    },
+    ColumnDecl {
+        name: "value_mm",
+        doc: "the peak, signed",
+    },
 ];
 
 impl Stage for Irregularities {

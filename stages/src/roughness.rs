@@ -1,4 +1,4 @@
-//! Stage `roughness` (thesis 4.4, Figs. 4.11-4.19; DOMAIN.md 5): the pattern each
+//! Stage `roughness` (thesis 4.4, Figs. 4.11-4.19; docs/conventions.md): the pattern each
 //! lateral laser reads off the spinning, unloaded web (machining marks, the wheel's
 //! wobble on its axle), identified per degree of wheel angle from many turns, averaged
 //! and smoothed, then checked on an independent spin: raw against corrected RMS.
@@ -46,16 +46,19 @@ const PATTERN_COLUMNS: &[ColumnDecl] = &[
         doc: "wheel angle (front encoder)",
     },
     ColumnDecl {
-        name: "average_upper_um",
-        doc: "per-degree average minus the laser's zero (Fig. 4.14, blue); also _central, _lower",
+        name: "average_*_um",
+        doc: "the laser's per-degree average minus its zero (Fig. 4.14, blue): upper, central, lower",
     },
     ColumnDecl {
-        name: "roughness_upper_um",
-        doc: "smoothed pattern rug(r, theta) subtracted by the force estimator (orange); also _central, _lower",
+        name: "roughness_*_um",
+        doc: "smoothed pattern rug(r, theta) that the force estimator subtracts (orange)",
     },
 ];
 const ZERO_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "laser", doc: "" },
+    ColumnDecl {
+        name: "laser",
+        doc: "upper, central or lower lateral laser",
+    },
     ColumnDecl {
         name: "zero_um",
         doc: "mean reading over the identification spin",
@@ -66,7 +69,10 @@ const ZERO_COLUMNS: &[ColumnDecl] = &[
     },
 ];
 const CHECK_COLUMNS: &[ColumnDecl] = &[
-    ColumnDecl { name: "laser", doc: "" },
+    ColumnDecl {
+        name: "laser",
+        doc: "upper, central or lower lateral laser",
+    },
     ColumnDecl {
         name: "raw_rms_um",
         doc: "validation spin about its mean, before correction",
@@ -87,15 +93,15 @@ const TRACE_COLUMNS: &[ColumnDecl] = &[
     },
     ColumnDecl {
         name: "angle_deg",
-        doc: "",
+        doc: "wheel angle from the encoder index",
     },
     ColumnDecl {
-        name: "raw_upper_um",
-        doc: "reading minus the zero (Figs. 4.17-4.19, blue); also _central, _lower",
+        name: "raw_*_um",
+        doc: "the laser's reading minus its zero (Figs. 4.17-4.19, blue): upper, central, lower",
     },
     ColumnDecl {
-        name: "corrected_upper_um",
-        doc: "minus the pattern too (orange); also _central, _lower",
+        name: "corrected_*_um",
+        doc: "minus the pattern too (orange)",
     },
 ];
 

@@ -1,4 +1,4 @@
-//! Stage `simulation` (thesis 5.2, 5.4; DOMAIN.md 6): the weakly coupled multibody model
+//! Stage `simulation` (thesis 5.2, 5.4; docs/conventions.md 4, 5): the weakly coupled multibody model
 //! of the scaled bogie run over the optimised track with its measured irregularities,
 //! once per experiment (`foreach: experiments` gives `simulation@<id>`).
 //!
@@ -19,7 +19,7 @@ use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput};
 use crate::models::ode::OdeError;
 use crate::models::run_track::{Direction, RailGrid, RunTrack};
 use crate::models::vehicle::{self, SpeedProfile, Vehicle, VehicleParams};
-use crate::table::{self, f64s, i64s, strs};
+use crate::table::{self, f64s, i64s, optional_f64s, optional_i64s, strs};
 
 pub struct Simulation;
 
@@ -97,52 +97,118 @@ const WHEELS: [(&str, usize, usize); 4] = [
     ("front_right", 1, 1),
 ];
 
-/// Table 6.2's simulation column (DOMAIN.md 6): (direction, speed, N).
-const TABLE_6_2: [(Direction, f64, f64); 6] = [
-    (Direction::Forward, 1.5, 24.16),
-    (Direction::Forward, 2.0, 23.92),
-    (Direction::Forward, 2.5, 22.06),
-    (Direction::Backward, 1.5, 32.29),
-    (Direction::Backward, 2.0, 34.03),
-    (Direction::Backward, 2.5, 35.73),
+/// One of the thesis's six runs (6.1.2) with its row of Table 6.2: the average lateral
+/// force on the instrumented wheel in the second curve, N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThesisRun {
+    pub experiment: u8,
+    pub direction: Direction,
+    pub mean_speed_m_s: f64,
+    pub simulation_n: f64,
+    pub lasers_n: f64,
+    pub strain_gauges_n: f64,
+}
+
+/// The runs as 6.1.2 gives their speeds. Table 6.2 labels experiment 1's row 1.5 m/s;
+/// 6.1.2 says experiment 1 ran at 1.7 m/s, and the row belongs to it.
+pub const THESIS_RUNS: [ThesisRun; 6] = [
+    ThesisRun {
+        experiment: 1,
+        direction: Direction::Forward,
+        mean_speed_m_s: 1.7,
+        simulation_n: 24.16,
+        lasers_n: 21.84,
+        strain_gauges_n: 21.66,
+    },
+    ThesisRun {
+        experiment: 2,
+        direction: Direction::Forward,
+        mean_speed_m_s: 2.0,
+        simulation_n: 23.92,
+        lasers_n: 20.56,
+        strain_gauges_n: 20.16,
+    },
+    ThesisRun {
+        experiment: 3,
+        direction: Direction::Forward,
+        mean_speed_m_s: 2.5,
+        simulation_n: 22.06,
+        lasers_n: 19.10,
+        strain_gauges_n: 18.60,
+    },
+    ThesisRun {
+        experiment: 4,
+        direction: Direction::Backward,
+        mean_speed_m_s: 1.5,
+        simulation_n: 32.29,
+        lasers_n: 33.44,
+        strain_gauges_n: 33.56,
+    },
+    ThesisRun {
+        experiment: 5,
+        direction: Direction::Backward,
+        mean_speed_m_s: 2.0,
+        simulation_n: 34.03,
+        lasers_n: 36.81,
+        strain_gauges_n: 37.02,
+    },
+    ThesisRun {
+        experiment: 6,
+        direction: Direction::Backward,
+        mean_speed_m_s: 2.5,
+        simulation_n: 35.73,
+        lasers_n: 37.23,
+        strain_gauges_n: 38.20,
+    },
 ];
 
+/// The thesis's run with this direction and mean speed (within 0.05 m/s), if any: an
+/// experiment that matches none has no thesis value to stand beside.
+pub fn thesis_run(direction: Direction, mean_speed_m_s: f64) -> Option<ThesisRun> {
+    THESIS_RUNS
+        .iter()
+        .find(|r| r.direction == direction && (r.mean_speed_m_s - mean_speed_m_s).abs() <= 0.05)
+        .copied()
+}
+
 const FORCE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
-    "time_s" => "",
+    "time_s" => "simulated time from the start",
     "s_front_m" => "track s of the front (instrumented) wheelset",
     "speed_m_s" => "imposed forward speed",
-    "front_left_normal_n" => "tread normal force; likewise for rear_left, rear_right, front_right",
-    "front_left_flange_n" => "flange normal force",
-    "front_left_lateral_n" => "along the axle, > 0 from the rail towards the track centre (DOMAIN.md 1): tread and flange",
-    "front_left_lateral_flange_n" => "the flange's part of it",
-    "front_left_longitudinal_n" => "creep and flange friction along the wheelset's x",
-    "front_left_tread_position_mm" => "contact coordinate on the tread (s of Eq. 5.15)",
+    "*_lateral_flange_n" => "the flange's part of the lateral force",
+    "*_normal_n" => "tread normal force of the wheel the prefix names (front_left is the instrumented wheel)",
+    "*_flange_n" => "flange normal force",
+    "*_lateral_n" => "along the axle, > 0 from the rail towards the track centre (docs/conventions.md 1): tread and flange",
+    "*_longitudinal_n" => "creep and flange friction along the wheelset's x",
+    "*_tread_position_mm" => "contact coordinate on the tread (s of Eq. 5.15)",
 ];
 const MOTION_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
-    "time_s" => "",
-    "s_front_m" => "",
-    "rear_y_mm" => "wheelset lateral displacement in its track frame; also front_",
-    "rear_yaw_mrad" => "wheelset yaw relative to the track; also front_",
-    "front_roll_mrad" => "from the contact constraints",
-    "frame_y_mm" => "frame lateral, vertical (from the reference geometry), roll, pitch, yaw",
-    "imu_box_ax_m_s2" => "front-left bearing box IMU: specific force x, y, z and angular velocity wx, wy, wz (rad/s)",
-    "imu_frame_ax_m_s2" => "frame-centre IMU, likewise",
+    "time_s" => "simulated time from the start",
+    "s_front_m" => "track s of the front (instrumented) wheelset",
+    "front_roll_mrad" => "front wheelset roll, from the contact constraints",
+    "*_y_mm" => "lateral displacement of the body (rear, front wheelset, frame) in its track frame",
+    "*_yaw_mrad" => "yaw of the body relative to its track frame",
+    "frame_z_mm" => "frame vertical displacement from the reference geometry",
+    "frame_roll_mrad" => "frame roll relative to the track",
+    "frame_pitch_mrad" => "frame pitch relative to the track",
+    "imu_box_*" => "front-left bearing box IMU: specific force a (m/s^2) and angular velocity w (rad/s), in the body's x, y, z",
+    "imu_frame_*" => "frame-centre IMU, likewise",
 ];
 const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
-    "experiment" => "",
-    "direction" => "",
-    "mean_speed_m_s" => "",
+    "experiment" => "id of the experiments: entry",
+    "direction" => "forward (from s = 0) or backward (from the far end)",
+    "mean_speed_m_s" => "cruise speed of the run",
     "simulated_s" => "duration of the run",
     "steps" => "accepted integrator steps",
-    "rejected_steps" => "",
-    "rhs_evaluations" => "",
-    "jacobians" => "",
+    "rejected_steps" => "steps the error control refused",
+    "rhs_evaluations" => "evaluations of the equations of motion",
+    "jacobians" => "Jacobians formed",
     "second_curve_from_m" => "where the average is taken (front wheelset's s)",
-    "second_curve_to_m" => "",
+    "second_curve_to_m" => "end of the averaging window",
     "mean_lateral_instrumented_n" => "average lateral force on the front-left wheel there",
-    "max_flange_instrumented_n" => "",
-    "thesis_speed_m_s" => "the Table 6.2 row compared (same direction, nearest speed)",
-    "thesis_simulation_n" => "Table 6.2, simulation column",
+    "max_flange_instrumented_n" => "largest flange normal force on the front-left wheel there",
+    "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
+    "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
 ];
 
 impl Stage for Simulation {
@@ -234,7 +300,7 @@ impl Stage for Simulation {
             ramp_down_m: e.ramp_down_m,
             distance_m: distance,
         };
-        speed.check().map_err(|m| invalid(format!("experiment {}: {m}", e.id)))?;
+        speed.check().map_err(|m| invalid(format!("experiments: entry `{}`: {m}", e.id)))?;
         let run = RunTrack::new(
             &track,
             params.with_irregularities.then_some(&rails),
@@ -323,11 +389,7 @@ impl Stage for Simulation {
             .iter()
             .map(|&i| samples[i].snapshot.wheels[1][0].flange_n)
             .fold(0.0f64, f64::max);
-        let thesis = TABLE_6_2
-            .iter()
-            .filter(|r| r.0 == e.direction)
-            .min_by(|a, b| (a.1 - e.mean_speed_m_s).abs().total_cmp(&(b.1 - e.mean_speed_m_s).abs()))
-            .copied();
+        let thesis = thesis_run(e.direction, e.mean_speed_m_s);
         let direction = match e.direction {
             Direction::Forward => "forward",
             Direction::Backward => "backward",
@@ -339,7 +401,10 @@ impl Stage for Simulation {
         ));
         out.summary.push(format!(
             "second curve s {from:.2}..{to:.2} m: mean lateral force on the instrumented wheel {mean_lateral:.2} N (Table 6.2 simulation {})",
-            thesis.map_or("-".into(), |t| format!("{:.2} N at {} m/s", t.2, t.1))
+            thesis.map_or("-: no run of the thesis at this direction and speed".into(), |t| format!(
+                "{:.2} N, experiment {}",
+                t.simulation_n, t.experiment
+            ))
         ));
         out.tables.insert("forces".into(), table::frame(force_cols)?);
         out.tables.insert("motion".into(), table::frame(motion_cols)?);
@@ -358,8 +423,8 @@ impl Stage for Simulation {
                 f64s("second_curve_to_m", vec![to]),
                 f64s("mean_lateral_instrumented_n", vec![mean_lateral]),
                 f64s("max_flange_instrumented_n", vec![max_flange]),
-                f64s("thesis_speed_m_s", vec![thesis.map_or(f64::NAN, |t| t.1)]),
-                f64s("thesis_simulation_n", vec![thesis.map_or(f64::NAN, |t| t.2)]),
+                optional_i64s("thesis_experiment", vec![thesis.map(|t| i64::from(t.experiment))]),
+                optional_f64s("thesis_simulation_n", vec![thesis.map(|t| t.simulation_n)]),
             ])?,
         );
         Ok(out)

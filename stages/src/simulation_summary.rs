@@ -1,26 +1,29 @@
-//! Stage `simulation_summary` (thesis 6, Table 6.2; DOMAIN.md 6): the runs' summaries in
+//! Stage `simulation_summary` (thesis 6, Table 6.2; docs/conventions.md 4, 5): the runs' summaries in
 //! one table beside the thesis's simulation column, and whether the table's shape
 //! holds: backward above forward, forward falling with speed, backward rising.
 
 use serde::{Deserialize, Serialize};
 
 use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput};
-use crate::table::{self, f64s, strs};
+use crate::table::{self, f64s, optional_f64s, optional_i64s, strs};
 
 pub struct SimulationSummary;
+
+/// (experiment, direction, mean speed, mean lateral force, thesis experiment, its value)
+type Row = (String, String, f64, f64, Option<i64>, Option<f64>);
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {}
 
 const TABLE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
-    "experiment" => "",
-    "direction" => "",
-    "mean_speed_m_s" => "",
+    "experiment" => "id of the experiments: entry",
+    "direction" => "forward or backward",
+    "mean_speed_m_s" => "cruise speed of the run",
     "mean_lateral_instrumented_n" => "this pipeline's simulation, second curve",
-    "thesis_speed_m_s" => "the Table 6.2 row compared",
-    "thesis_simulation_n" => "Table 6.2, simulation column",
-    "difference_n" => "this simulation minus the thesis's",
+    "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
+    "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
+    "difference_n" => "this simulation minus the thesis's; null where no run matches",
 ];
 
 impl Stage for SimulationSummary {
@@ -41,29 +44,27 @@ impl Stage for SimulationSummary {
     type Params = Params;
 
     fn run(_params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
-        let mut rows: Vec<(String, String, f64, f64, f64, f64)> = Vec::new();
+        let mut rows: Vec<Row> = Vec::new();
         for t in inputs.many("runs")? {
             table::require_rows(t, 1)?;
             let id = table::str_column(t, "experiment")?;
             let dir = table::str_column(t, "direction")?;
             let v = table::f64_column(t, "mean_speed_m_s")?;
             let lat = table::f64_column(t, "mean_lateral_instrumented_n")?;
-            let tv = table::f64_column(t, "thesis_speed_m_s")?;
-            let tn = table::f64_column(t, "thesis_simulation_n")?;
+            let tv = table::optional_i64_column(t, "thesis_experiment")?;
+            let tn = table::optional_f64_column(t, "thesis_simulation_n")?;
             for i in 0..id.len() {
                 rows.push((id[i].clone(), dir[i].clone(), v[i], lat[i], tv[i], tn[i]));
             }
         }
         let mut out = StageOutput::default();
         let by = |d: &str| {
-            let mut r: Vec<&(String, String, f64, f64, f64, f64)> = rows.iter().filter(|r| r.1 == d).collect();
+            let mut r: Vec<&Row> = rows.iter().filter(|r| r.1 == d).collect();
             r.sort_by(|a, b| a.2.total_cmp(&b.2));
             r
         };
         let (fwd, bwd) = (by("forward"), by("backward"));
-        let monotone = |r: &[&(String, String, f64, f64, f64, f64)], rising: bool| {
-            r.windows(2).all(|w| if rising { w[1].3 >= w[0].3 } else { w[1].3 <= w[0].3 })
-        };
+        let monotone = |r: &[&Row], rising: bool| r.windows(2).all(|w| if rising { w[1].3 >= w[0].3 } else { w[1].3 <= w[0].3 });
         if !fwd.is_empty() && !bwd.is_empty() {
             let (fmax, bmin) = (
                 fwd.iter().map(|r| r.3).fold(f64::MIN, f64::max),
@@ -77,16 +78,11 @@ impl Stage for SimulationSummary {
             ));
         }
         for r in &rows {
-            out.summary.push(format!(
-                "{} {} {} m/s: {:.2} N (thesis {:.2} N at {} m/s, {:+.2} N)",
-                r.0,
-                r.1,
-                r.2,
-                r.3,
-                r.5,
-                r.4,
-                r.3 - r.5
-            ));
+            let thesis = match (r.4, r.5) {
+                (Some(e), Some(n)) => format!("thesis experiment {e}: {n:.2} N, {:+.2} N", r.3 - n),
+                _ => "no run of the thesis at this direction and speed".into(),
+            };
+            out.summary.push(format!("{} {} {} m/s: {:.2} N ({thesis})", r.0, r.1, r.2, r.3));
         }
         out.tables.insert(
             "table_6_2".into(),
@@ -95,9 +91,9 @@ impl Stage for SimulationSummary {
                 strs("direction", rows.iter().map(|r| r.1.clone()).collect()),
                 f64s("mean_speed_m_s", rows.iter().map(|r| r.2).collect()),
                 f64s("mean_lateral_instrumented_n", rows.iter().map(|r| r.3).collect()),
-                f64s("thesis_speed_m_s", rows.iter().map(|r| r.4).collect()),
-                f64s("thesis_simulation_n", rows.iter().map(|r| r.5).collect()),
-                f64s("difference_n", rows.iter().map(|r| r.3 - r.5).collect()),
+                optional_i64s("thesis_experiment", rows.iter().map(|r| r.4).collect()),
+                optional_f64s("thesis_simulation_n", rows.iter().map(|r| r.5).collect()),
+                optional_f64s("difference_n", rows.iter().map(|r| r.5.map(|n| r.3 - n)).collect()),
             ])?,
         );
         Ok(out)

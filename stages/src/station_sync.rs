@@ -58,8 +58,14 @@ const TRANSFORM_COLUMNS: &[ColumnDecl] = &[
         name: "tx_m",
         doc: "origin of the from-frame in the to-frame (R_12 of Eq. 2.3)",
     },
-    ColumnDecl { name: "ty_m", doc: "" },
-    ColumnDecl { name: "tz_m", doc: "" },
+    ColumnDecl {
+        name: "ty_m",
+        doc: "translation, y",
+    },
+    ColumnDecl {
+        name: "tz_m",
+        doc: "translation, z",
+    },
     ColumnDecl {
         name: "yaw_deg",
         doc: "psi, about Z; A = A_psi A_phi A_theta",
@@ -85,11 +91,11 @@ const TRANSFORM_COLUMNS: &[ColumnDecl] = &[
 const RESIDUAL_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "from_station",
-        doc: "",
+        doc: "set-up whose frame is transformed",
     },
     ColumnDecl {
         name: "to_station",
-        doc: "",
+        doc: "set-up whose frame it is transformed into",
     },
     ColumnDecl {
         name: "point_id",
@@ -99,9 +105,18 @@ const RESIDUAL_COLUMNS: &[ColumnDecl] = &[
         name: "dx_mm",
         doc: "measured from to_station minus transformed from from_station, to-frame",
     },
-    ColumnDecl { name: "dy_mm", doc: "" },
-    ColumnDecl { name: "dz_mm", doc: "" },
-    ColumnDecl { name: "norm_mm", doc: "" },
+    ColumnDecl {
+        name: "dy_mm",
+        doc: "residual, y",
+    },
+    ColumnDecl {
+        name: "dz_mm",
+        doc: "residual, z",
+    },
+    ColumnDecl {
+        name: "norm_mm",
+        doc: "residual length",
+    },
 ];
 
 const CENTRE_COLUMNS: &[ColumnDecl] = &[

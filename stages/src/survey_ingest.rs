@@ -7,7 +7,8 @@
 //! 1. gross samples (a range error on one reading) are found with a Hampel filter:
 //!    farther than `gross_threshold_mm` from the median of their neighbours;
 //! 2. the speed of the remaining samples is a central difference over
-//!    `speed_half_window` samples; a sample is still below `still_speed_mm_s`;
+//!    `speed_half_window` samples; a sample is still below a threshold that the stream
+//!    gives itself (below), or below `still_speed_mm_s` when that is set;
 //! 3. runs of still samples with no time gap over `max_gap_s` (reflector lost) are
 //!    plateaus; neighbouring plateaus closer than `merge_distance_mm` are one stop
 //!    whose reading was interrupted;
@@ -15,6 +16,16 @@
 //!    (the plate rocks when set down, and starts to move before the stream shows it);
 //! 5. a plateau with fewer than `min_samples` left, or a scatter above
 //!    `max_scatter_mm`, is dropped with its reason.
+//!
+//! The stillness threshold. Most samples of a stream are still (the plate is held
+//! seconds and moved in about one), so the median speed is the speed that noise alone
+//! gives a still plate. For white noise of the same deviation on each coordinate, the
+//! difference of two readings has a chi distribution with 3 degrees of freedom, whose
+//! median is 1.538 and whose 99th percentile is 3.368 deviations: the threshold is
+//! 3.368 / 1.538 = 2.19 times the median speed, so that 1 % of still samples read as
+//! moving (the merge of step 3 joins the pieces again). It follows the stream's own
+//! noise, at any range and any step length; a fixed threshold does not: tuned for 50 mm
+//! steps it takes the slow ends of 25 mm moves for still plate and joins two stops.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -31,7 +42,10 @@ pub struct Params {
     pub hampel_half_window: usize,
     pub gross_threshold_mm: f64,
     pub speed_half_window: usize,
-    pub still_speed_mm_s: f64,
+    /// A fixed stillness threshold instead of the one each stream gives itself.
+    pub still_speed_mm_s: Option<f64>,
+    /// The derived threshold never falls below this (a noise-free stream).
+    pub min_still_speed_mm_s: f64,
     pub max_gap_s: f64,
     pub merge_distance_mm: f64,
     pub settle_trim_s: f64,
@@ -49,7 +63,8 @@ impl Default for Params {
             hampel_half_window: 3,
             gross_threshold_mm: 8.0,
             speed_half_window: 3,
-            still_speed_mm_s: 15.0,
+            still_speed_mm_s: None,
+            min_still_speed_mm_s: 0.5,
             max_gap_s: 0.3,
             merge_distance_mm: 8.0,
             settle_trim_s: 0.5,
@@ -175,10 +190,16 @@ impl Stage for SurveyIngest {
             let kept = result.plateaus.iter().filter(|p| p.drop_reason.is_empty()).count();
             let gross = result.roles.iter().filter(|r| **r == Role::Gross).count();
             summary.push(format!(
-                "station {station}: {} samples, {} plateaus, {kept} kept, {} dropped, {gross} gross samples",
+                "station {station}: {} samples, {} plateaus, {kept} kept, {} dropped, {gross} gross samples; still below {:.2} mm/s ({})",
                 s.t.len(),
                 result.plateaus.len(),
-                result.plateaus.len() - kept
+                result.plateaus.len() - kept,
+                result.still_speed_mm_s,
+                if params.still_speed_mm_s.is_some() {
+                    "fixed by the params"
+                } else {
+                    "from the stream's median speed"
+                }
             ));
             points.push(station, &result);
             samples.push(station, &s, &result);
@@ -196,7 +217,8 @@ impl Stage for SurveyIngest {
 fn check_params(p: &Params) -> Result<(), StageError> {
     let positive = [
         ("gross_threshold_mm", p.gross_threshold_mm),
-        ("still_speed_mm_s", p.still_speed_mm_s),
+        ("still_speed_mm_s", p.still_speed_mm_s.unwrap_or(1.0)),
+        ("min_still_speed_mm_s", p.min_still_speed_mm_s),
         ("max_gap_s", p.max_gap_s),
         ("merge_distance_mm", p.merge_distance_mm),
         ("max_scatter_mm", p.max_scatter_mm),
@@ -271,6 +293,8 @@ struct Plateau {
 }
 
 struct Detection {
+    /// The stillness threshold used.
+    still_speed_mm_s: f64,
     plateaus: Vec<Plateau>,
     roles: Vec<Role>,
     /// plateau of each sample, if any
@@ -286,6 +310,10 @@ fn median(mut v: Vec<f64>) -> f64 {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
+
+/// The 99th percentile of a chi distribution with 3 degrees of freedom over its median
+/// (see the module doc).
+const STILL_SPEED_PER_MEDIAN: f64 = 3.368 / 1.538;
 
 fn detect(s: &Stream, params: &Params) -> Detection {
     let n = s.t.len();
@@ -305,16 +333,26 @@ fn detect(s: &Stream, params: &Params) -> Detection {
             clean.push(i);
         }
     }
-    // 2. speed of the clean samples
+    // 2. speed of the clean samples, and the threshold of stillness
     let w = params.speed_half_window;
-    let still: Vec<bool> = (0..clean.len())
+    let speed_mm_s: Vec<f64> = (0..clean.len())
         .map(|k| {
             let a = clean[k.saturating_sub(w)];
             let b = clean[(k + w).min(clean.len() - 1)];
             let dt = s.t[b] - s.t[a];
-            dt > 0.0 && (s.p[b] - s.p[a]).norm() * 1e3 / dt < params.still_speed_mm_s
+            if dt > 0.0 {
+                (s.p[b] - s.p[a]).norm() * 1e3 / dt
+            } else {
+                f64::INFINITY
+            }
         })
         .collect();
+    let still_speed_mm_s = params.still_speed_mm_s.unwrap_or_else(|| {
+        let finite: Vec<f64> = speed_mm_s.iter().copied().filter(|v| v.is_finite()).collect();
+        let typical = if finite.is_empty() { 0.0 } else { median(finite) };
+        (STILL_SPEED_PER_MEDIAN * typical).max(params.min_still_speed_mm_s)
+    });
+    let still: Vec<bool> = speed_mm_s.iter().map(|v| *v < still_speed_mm_s).collect();
     // 3. runs of still samples without time gaps
     let mut runs: Vec<Vec<usize>> = Vec::new();
     let mut current: Vec<usize> = Vec::new();
@@ -385,7 +423,12 @@ fn detect(s: &Stream, params: &Params) -> Detection {
             drop_reason,
         });
     }
-    Detection { plateaus, roles, owner }
+    Detection {
+        still_speed_mm_s,
+        plateaus,
+        roles,
+        owner,
+    }
 }
 
 #[derive(Default)]

@@ -19,7 +19,7 @@ pub struct TwinConfig {
     pub wheel: WheelConfig,
 }
 
-/// The dynamometric wheelset (thesis 3, 4; DOMAIN.md 5): the web plate standing in for
+/// The dynamometric wheelset (thesis 3, 4; docs/conventions.md): the web plate standing in for
 /// the ANSYS model, the instruments, the static test bench, the spin tests and the
 /// on-track weight test of the vertical lasers.
 #[derive(Debug, Clone, Serialize, Deserialize)]

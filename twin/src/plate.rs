@@ -1,5 +1,5 @@
 //! The wheel web as an annular Kirchhoff plate: the twin's stand-in for the thesis's
-//! ANSYS model (thesis 3.2, Fig. 3.18; DOMAIN.md 5).
+//! ANSYS model (thesis 3.2, Fig. 3.18; docs/conventions.md).
 //!
 //! The web (thickness h, flexural rigidity D = E h^3 / 12 (1 - nu^2)) is clamped at
 //! the hub radius a and free at the rim radius b, where the tread loads enter:
@@ -22,7 +22,7 @@
 //! loads (Szilard, Theories and Applications of Plate Analysis, 2004, 2.8).
 //!
 //! Positive w is the direction of a positive lateral force (towards the track centre
-//! on the instrumented wheel, DOMAIN.md 1). The differential radial strain of a bridge
+//! on the instrumented wheel, docs/conventions.md 1). The differential radial strain of a bridge
 //! is that of the face the force points away from minus that of the other face:
 //! eps = h d2w/dr2 (the two faces at z = -+h/2 with eps_r = -z d2w/dr2).
 

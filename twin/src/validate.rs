@@ -165,6 +165,8 @@ fn csv_table(path: &Path) -> Result<Table, ValidateError> {
 fn geometry(h: &Table, v: &Table, th: &Table, tv: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
     let (s, k, cant) = (f64_column(h, "s_m")?, f64_column(h, "curvature_1_m")?, f64_column(h, "cant_mm")?);
     let fitted = bool_column(h, "fitted")?;
+    let curvature_fitted = bool_column(h, "curvature_fitted")?;
+    let cant_fitted = bool_column(h, "cant_fitted")?;
     let (ts, tk, tc) = (f64_column(th, "s_m")?, f64_column(th, "curvature_1_m")?, f64_column(th, "cant_mm")?);
     if s.len() != ts.len() {
         checks.push(Check::new(
@@ -186,7 +188,8 @@ fn geometry(h: &Table, v: &Table, th: &Table, tv: &Table, checks: &mut Vec<Check
                 "m",
             ));
         }
-        if tk[i] != 0.0 {
+        // every fitted curvature and cant, and any the truth has that the fit left out
+        if curvature_fitted[i] || tk[i] != 0.0 {
             checks.push(Check::new(
                 format!("horizontal row {i} curvature error (truth {} 1/m)", tk[i]),
                 100.0 * ((k[i] - tk[i]) / tk[i]).abs(),
@@ -195,7 +198,7 @@ fn geometry(h: &Table, v: &Table, th: &Table, tv: &Table, checks: &mut Vec<Check
                 "%",
             ));
         }
-        if tc[i] != 0.0 || cant[i] != 0.0 {
+        if cant_fitted[i] || tc[i] != 0.0 || cant[i] != 0.0 {
             checks.push(Check::new(
                 format!("horizontal row {i} cant error (truth {} mm)", tc[i]),
                 (cant[i] - tc[i]).abs(),
@@ -231,6 +234,8 @@ fn geometry(h: &Table, v: &Table, th: &Table, tv: &Table, checks: &mut Vec<Check
     Ok(())
 }
 
+const LAST_STRETCH_M: f64 = 15.0;
+
 /// Irregularity channels against truth for the wavelengths the 50 mm steps resolve:
 /// both low-passed at 0.2 m (twice the Nyquist wavelength), away from the track ends.
 fn irregularities(rails: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
@@ -253,7 +258,7 @@ fn irregularities(rails: &Table, truth: &Table, checks: &mut Vec<Check>) -> Resu
         let truth_on_grid = signal::resample_linear(&ts, &f64_column(truth, name)?, &s);
         let expected = signal::band_pass(&truth_on_grid, step, cutoff_m, f64::INFINITY);
         let inner = margin..s.len().saturating_sub(margin);
-        let diff: Vec<f64> = inner.map(|i| measured[i] - expected[i]).collect();
+        let diff: Vec<f64> = inner.clone().map(|i| measured[i] - expected[i]).collect();
         checks.push(Check::new(
             format!(
                 "{} irregularity RMS error (wavelengths > {cutoff_m} m)",
@@ -264,6 +269,22 @@ fn irregularities(rails: &Table, truth: &Table, checks: &mut Vec<Check>) -> Resu
             tol,
             "mm",
         ));
+        // the last straight, where backward runs start: a misfit of the track's end
+        // would gather there as a growing alignment error
+        if name == "alignment_mm" {
+            let end_s = s[inner.end.saturating_sub(1)];
+            let tail: Vec<f64> = inner
+                .filter(|&i| s[i] >= end_s - LAST_STRETCH_M)
+                .map(|i| measured[i] - expected[i])
+                .collect();
+            checks.push(Check::new(
+                format!("alignment irregularity RMS error over the last {LAST_STRETCH_M} m (wavelengths > {cutoff_m} m)"),
+                signal::rms(&tail),
+                Bound::AtMost,
+                tol,
+                "mm",
+            ));
+        }
     }
     Ok(())
 }

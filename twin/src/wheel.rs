@@ -1,4 +1,4 @@
-//! The dynamometric wheelset of the twin (thesis 3, 4; DOMAIN.md 5): the web plate
+//! The dynamometric wheelset of the twin (thesis 3, 4; docs/conventions.md): the web plate
 //! seen through its instruments. From the plate it writes what the thesis had:
 //! - the "FEM export" an ANSYS run would give (strain per unit load for every degree,
 //!   the web deflection along the laser line, the lateral stiffness);

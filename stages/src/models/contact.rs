@@ -1,4 +1,4 @@
-//! Wheel-rail contact mechanics for the vehicle model (thesis 5.2.11; DOMAIN.md 6):
+//! Wheel-rail contact mechanics for the vehicle model (thesis 5.2.11; docs/conventions.md 4, 5):
 //! - the Hertz contact ellipse of a conical tread on a rail head of radius R, by the
 //!   closed-form approximations of Hamrock & Brewe (ASME J. Lubr. Tech. 105, 1983),
 //!   within a few per cent of the elliptic-integral solution;

@@ -1,5 +1,5 @@
 //! The three wheel-rail force estimators of the dynamometric wheelset (thesis 3.2.3,
-//! 4.2, 4.3; DOMAIN.md 5):
+//! 4.2, 4.3; docs/conventions.md):
 //! - strain gauges: harmonic elimination over N equally spaced bridges (six in the
 //!   thesis, beta_j = (j - 1) 60 deg), Eqs. 3.29-3.30 and 3.37-3.38, then the 2x2
 //!   system of Eq. 3.43 for (Fy, Fz) with E'_S in its second row (the thesis prints E_A),
@@ -12,7 +12,7 @@
 //!
 //! Signs follow the influence coefficients they are given: the strain-gauge and laser
 //! estimators return the force whose unit load produced those coefficients, so the
-//! calibration fixes the convention (DOMAIN.md 1: lateral > 0 from the rail towards
+//! calibration fixes the convention (docs/conventions.md 1: lateral > 0 from the rail towards
 //! the track centre).
 //!
 //! Aliasing: with N bridges the first-harmonic sum also picks up harmonics N - 1 and
@@ -117,7 +117,7 @@ pub fn strain_gauge_forces(c: &HarmonicCoefficients, sums: &HarmonicSums) -> Res
 }
 
 /// Fy from the first row of Eq. 3.43, E_S = A1^Y Fy + A1^Z Fz, with the normal force
-/// Fz given by the suspension (DOMAIN.md 5: only Fy is trusted from the bridges).
+/// Fz given by the suspension (thesis 3.2.3: only Fy is trusted from the bridges).
 ///
 /// Why not the 2x2: its determinant is A1^Y A2^Z - A1^Z A2^Y, and for a web loaded at
 /// the rim the force and the moment Fz e give nearly proportional first and second

@@ -1,4 +1,4 @@
-//! The rail irregularity components from the four track channels (Eq. 5.6; DOMAIN.md
+//! The rail irregularity components from the four track channels (Eq. 5.6; docs/conventions.md
 //! 4, where Eq. 2.1's last line has a typo): the one place the project computes them,
 //! for the twin's truth and for the simulation's input alike.
 //!

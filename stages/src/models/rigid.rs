@@ -1,7 +1,7 @@
 //! Rigid transforms between survey frames (thesis 2.4.1.3, Eqs. 2.2-2.7): the
 //! least-squares fit of rotation and translation from matched points (Kabsch, by SVD
 //! of the cross-covariance, with the reflection case guarded), and the yaw-roll-pitch
-//! angles of A = A_psi A_phi A_theta (rotations about Z, X, Y; DOMAIN.md 3).
+//! angles of A = A_psi A_phi A_theta (rotations about Z, X, Y; docs/conventions.md 1).
 
 use nalgebra::{Matrix3, Vector3};
 

@@ -3,7 +3,7 @@
 //! irregularity components, all as functions of the distance sigma the vehicle has
 //! travelled, in the vehicle's own orientation.
 //!
-//! A backward run (DOMAIN.md 1, 6) turns the vehicle round: sigma runs towards
+//! A backward run (docs/conventions.md 1) turns the vehicle round: sigma runs towards
 //! decreasing track s, the vehicle's left is the track's right, so the frames are
 //! turned by 180 deg about z and the rails swap sides (lateral components change sign).
 //! Everything is sampled once on a uniform grid; positions and rails are interpolated

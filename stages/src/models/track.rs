@@ -1,4 +1,4 @@
-//! The ideal track (DOMAIN.md section 2, thesis 2.2 and 5.2.3): the centre line from a
+//! The ideal track (docs/conventions.md section 2, thesis 2.2 and 5.2.3): the centre line from a
 //! horizontal table (s_start, curvature, cant) and a vertical table (s_vertex,
 //! transition radius, slope); position, heading, curvature, cant and roll, slope,
 //! the track frame at any s, and the closest point on the centre line of any point.
@@ -10,8 +10,9 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-/// One row of the horizontal table: from `s_m` a section begins whose curvature runs
-/// linearly to the next row's. `cant_mm` is read only on circular sections.
+/// One row of the horizontal table: the curvature and the cant at `s_m`. From there a
+/// section begins whose curvature and cant run linearly to the next row's
+/// (docs/conventions.md, section 2). A row of zero curvature carries no cant.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HorizontalRow {
@@ -32,7 +33,7 @@ pub struct VerticalRow {
 }
 
 impl HorizontalRow {
-    /// Rows from (s_m, curvature_1_m, cant_mm), as the thesis's tables print them.
+    /// Rows from (s_m, curvature_1_m, cant_mm), each value the one at its s.
     pub fn table(rows: &[(f64, f64, f64)]) -> Vec<HorizontalRow> {
         rows.iter()
             .map(|&(s_m, curvature_1_m, cant_mm)| HorizontalRow {
@@ -41,6 +42,30 @@ impl HorizontalRow {
                 cant_mm,
             })
             .collect()
+    }
+
+    /// Rows as the thesis's Tables 2.2, 2.4 and 2.5 print them. Each printed value is
+    /// the one at its row, with one exception that the thesis's own example defines
+    /// (Table 2.2 and its text: "a 10 m long constant curvature section and 0.001 m
+    /// cant height, followed by a 10 m long transition"): a cant printed 0 on the row
+    /// that ends a circular section, where the exit transition begins, means that the
+    /// circle's cant holds to that row and the transition ramps it down from there.
+    /// Read literally, that 0 would make the cant fall along the whole circle, against
+    /// Table 5.1 (no twist on circular sections) and the measured mean of 0.5 deg in
+    /// the first curve (thesis 2.4.2). A non-zero printed cant is always the value at
+    /// its row: so the second curve of Table 2.5 has 0 at 59.473 m and 5.18 mm at
+    /// 62.239 m.
+    pub fn thesis_print(rows: &[(f64, f64, f64)]) -> Vec<HorizontalRow> {
+        let mut table = HorizontalRow::table(rows);
+        for i in 1..table.len() {
+            let (before, row) = (table[i - 1], table[i]);
+            let ends_circle = before.curvature_1_m != 0.0 && row.curvature_1_m == before.curvature_1_m;
+            let ramps_out = table.get(i + 1).is_some_and(|next| next.curvature_1_m != row.curvature_1_m);
+            if ends_circle && ramps_out && row.cant_mm == 0.0 {
+                table[i].cant_mm = before.cant_mm;
+            }
+        }
+        table
     }
 }
 
@@ -53,15 +78,16 @@ impl VerticalRow {
     }
 }
 
-/// Tables 2.5 and 2.7 of the thesis (optimised), as corrected in DOMAIN.md.
+/// Tables 2.5 and 2.7 of the thesis (optimised), as printed; the second curve is a
+/// clothoid, a short circle of R 5.9 m (59.473-62.239) and a clothoid.
 pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
-    HorizontalRow::table(&[
+    HorizontalRow::thesis_print(&[
         (0.0, 0.0, 0.0),
         (21.235, 0.0, 0.0),
         (22.593, -0.0419, 1.3),
         (47.732, -0.0419, 0.0),
         (54.990, 0.0, 0.0),
-        (59.473, 0.0, 0.0),
+        (59.473, 0.169, 0.0),
         (62.239, 0.169, 5.18),
         (73.228, 0.0, 0.0),
         (75.397, 0.0, 0.0),
@@ -260,43 +286,38 @@ impl Track {
                 }
             })
             .collect();
-        // Cant at each row's point: a circular section's own cant at both its ends;
-        // at the apex where two transitions meet (DOMAIN's second curve), the cant
-        // written on that row; 0 elsewhere. Transitions interpolate between the two.
-        let row_cant = |i: usize| -> f64 {
-            let circular = |k: Option<usize>| k.filter(|&k| k < kinds.len() && kinds[k] == SectionKind::Circular);
-            if let Some(k) = circular(Some(i)).or(circular(i.checked_sub(1))) {
-                horizontal[k].cant_mm
-            } else if horizontal[i].curvature_1_m != 0.0 {
-                horizontal[i].cant_mm
-            } else {
-                0.0
-            }
-        };
-        let mut sections = Vec::with_capacity(kinds.len());
-        for (i, kind) in kinds.iter().copied().enumerate() {
-            let (cant0_mm, cant1_mm) = match kind {
-                SectionKind::Tangent => (0.0, 0.0),
-                SectionKind::Circular => (horizontal[i].cant_mm, horizontal[i].cant_mm),
-                SectionKind::Transition => (row_cant(i), row_cant(i + 1)),
-            };
-            if cant0_mm < 0.0 || cant1_mm < 0.0 || cant0_mm.max(cant1_mm) * 1e-3 >= gauge_m {
+        for (i, row) in horizontal.iter().enumerate() {
+            if row.cant_mm != 0.0 && row.curvature_1_m == 0.0 {
                 return Err(TrackError::BadRow {
                     table: "horizontal",
                     row: i,
-                    message: format!("cant must lie in [0, gauge): got {cant0_mm} .. {cant1_mm} mm"),
+                    message: format!(
+                        "cant {} mm on a row of zero curvature: a straight carries no cant (the roll would change side there)",
+                        row.cant_mm
+                    ),
                 });
             }
-            sections.push(Section {
-                s0: horizontal[i].s_m,
-                length: horizontal[i + 1].s_m - horizontal[i].s_m,
-                k0: horizontal[i].curvature_1_m,
-                k1: horizontal[i + 1].curvature_1_m,
-                cant0_mm,
-                cant1_mm,
-                kind,
-            });
+            if row.cant_mm < 0.0 || row.cant_mm * 1e-3 >= gauge_m {
+                return Err(TrackError::BadRow {
+                    table: "horizontal",
+                    row: i,
+                    message: format!("cant must lie in [0, gauge): got {} mm", row.cant_mm),
+                });
+            }
         }
+        let sections: Vec<Section> = kinds
+            .iter()
+            .zip(horizontal.windows(2))
+            .map(|(&kind, w)| Section {
+                s0: w[0].s_m,
+                length: w[1].s_m - w[0].s_m,
+                k0: w[0].curvature_1_m,
+                k1: w[1].curvature_1_m,
+                cant0_mm: w[0].cant_mm,
+                cant1_mm: w[1].cant_mm,
+                kind,
+            })
+            .collect();
         let mut nodes = Vec::new();
         let (mut x, mut y, mut heading) = (0.0, 0.0, 0.0);
         for (i, sec) in sections.iter().enumerate() {
@@ -708,7 +729,7 @@ mod tests {
             HorizontalRow {
                 s_m: 25.0,
                 curvature_1_m: k,
-                cant_mm: 0.0,
+                cant_mm: 4.0,
             },
             HorizontalRow {
                 s_m: 30.0,
@@ -814,10 +835,18 @@ mod tests {
         let thesis = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
         assert!(thesis.roll(30.0) > 0.0, "right-hand first curve lifts the left rail");
         assert!(thesis.roll(65.0) < 0.0);
-        // DOMAIN's second curve: two clothoids meeting at 62.239 m, cant 5.18 mm there
+        // Table 2.5's second curve: clothoid, a circle from 59.473 m to 62.239 m along
+        // which the cant rises from 0 to 5.18 mm, clothoid back to 0 at 73.228 m
+        assert_eq!(thesis.section_kind(57.0), SectionKind::Transition);
+        assert_eq!(thesis.section_kind(60.0), SectionKind::Circular);
+        assert!((thesis.curvature(60.0) - 0.169).abs() < 1e-15);
+        assert_eq!(thesis.cant_mm(59.473), 0.0);
         assert!((thesis.cant_mm(62.239) - 5.18).abs() < 1e-9);
         assert!((thesis.cant_mm(59.473 + 0.5 * 2.766) - 2.59).abs() < 1e-9);
+        assert!((thesis.cant_mm(62.239 + 0.5 * 10.989) - 2.59).abs() < 1e-9);
+        // the first curve holds its 1.3 mm along the circle (Table 2.2's reading)
         assert!((thesis.cant_mm(35.0) - 1.3).abs() < 1e-12);
+        assert!((thesis.cant_mm(47.7) - 1.3).abs() < 1e-12);
         assert!((thesis.cant_mm(47.732 + 0.5 * 7.258) - 0.65).abs() < 1e-9);
         assert_eq!(thesis.section_kind(30.0), SectionKind::Circular);
         assert_eq!(thesis.section_kind(50.0), SectionKind::Transition);
@@ -884,5 +913,30 @@ mod tests {
                 ..
             })
         ));
+        let mut canted_straight = thesis_optimised_horizontal();
+        canted_straight[8].cant_mm = 1.0;
+        let e = Track::new(&canted_straight, &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap_err();
+        assert!(
+            matches!(e, TrackError::BadRow { row: 8, .. }) && e.to_string().contains("zero curvature"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_thesis_print_keeps_a_circle_s_cant_to_its_exit_transition() {
+        let rows = HorizontalRow::thesis_print(&[
+            (0.0, 0.0, 0.0),
+            (10.0, 0.0, 0.0),
+            (15.0, 0.1, 1.0),
+            (25.0, 0.1, 0.0),
+            (35.0, 0.0, 0.0),
+            (45.0, 0.0, 0.0),
+        ]);
+        // Table 2.2: the circle 15-25 carries 1 mm throughout
+        let cants: Vec<f64> = rows.iter().map(|r| r.cant_mm).collect();
+        assert_eq!(cants, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+        let t = thesis_optimised_horizontal();
+        let cants: Vec<f64> = t.iter().map(|r| r.cant_mm).collect();
+        assert_eq!(cants, [0.0, 0.0, 1.3, 1.3, 0.0, 0.0, 5.18, 0.0, 0.0, 0.0]);
     }
 }

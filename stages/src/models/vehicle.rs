@@ -1,5 +1,5 @@
 //! The scaled bogie as a multibody model with weakly coupled vertical and lateral
-//! dynamics (thesis 5.2, configuration of 5.4; DOMAIN.md 6).
+//! dynamics (thesis 5.2, configuration of 5.4; docs/conventions.md 4, 5).
 //!
 //! Bodies: rear wheelset (driven), front wheelset (instrumented), bogie frame. Each is
 //! described in its own track frame, which travels with it along the track (at
@@ -9,7 +9,7 @@
 //! y, z, roll, pitch and yaw for the frame: 9 degrees of freedom.
 //!
 //! Forces:
-//! - primary springs (two per bearing box) and dampers between the points of DOMAIN.md 6,
+//! - primary springs (two per bearing box) and dampers between the points of Table 5.5 (docs/conventions.md 4),
 //!   with axial stiffness k and shear stiffness `spring_shear_ratio` k; traction rods as
 //!   stiff point-to-point links, free at the reference geometry;
 //! - the tread normal forces from the wheelset's vertical and roll balance (Eqs. 5.58-5.60),
@@ -51,7 +51,7 @@ pub struct VehicleParams {
     pub wheelbase_m: f64,
     pub frame_cg_x_m: f64,
     pub frame_cg_z_m: f64,
-    /// DOMAIN.md 5: nominal rolling radius, tread conicity, flange angle.
+    /// Thesis 3.1: nominal rolling radius, tread conicity, flange angle.
     pub nominal_radius_m: f64,
     pub conicity: f64,
     pub flange_angle_deg: f64,
@@ -64,7 +64,7 @@ pub struct VehicleParams {
     /// Table 5.5.
     pub spring_damping_n_s_per_m: f64,
     pub spring_free_length_m: f64,
-    /// DOMAIN.md 6 (Table 5.5 corrected): wheelset points (x, y, z) from the wheelset
+    /// Table 5.5 as corrected in docs/conventions.md 4: wheelset points (x, y, z) from the wheelset
     /// centre, one spring at each sign combination of x and y.
     pub spring_wheelset_point_m: [f64; 3],
     /// Frame points from the frame's centre of gravity, x relative to the axle above.
@@ -161,13 +161,25 @@ impl SpeedProfile {
     }
 
     pub fn check(&self) -> Result<(), String> {
-        let ok = |v: f64| v.is_finite() && v > 0.0;
-        if !(ok(self.cruise_m_s) && ok(self.ramp_up_m) && ok(self.ramp_down_m) && ok(self.distance_m)) {
-            return Err(format!("speed profile needs positive speed and distances: {self:?}"));
+        // named as an experiment entry names them (`experiments:` in pipeline.yaml)
+        for (key, value) in [
+            ("mean_speed_m_s", self.cruise_m_s),
+            ("ramp_up_m", self.ramp_up_m),
+            ("ramp_down_m", self.ramp_down_m),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("`{key}: {value}` must be a positive number"));
+            }
+        }
+        if !(self.distance_m.is_finite() && self.distance_m > 0.0) {
+            return Err(format!(
+                "the run's distance comes out as {} m: check the run's start and stop s",
+                self.distance_m
+            ));
         }
         if self.ramp_up_m + self.ramp_down_m > self.distance_m {
             return Err(format!(
-                "ramps of {} m and {} m do not fit in a run of {} m",
+                "`ramp_up_m: {}` and `ramp_down_m: {}` do not fit in the run's {:.3} m",
                 self.ramp_up_m, self.ramp_down_m, self.distance_m
             ));
         }
@@ -314,7 +326,7 @@ pub fn knife_edge(y: f64, rails: &Rails, conicity: f64, r0: f64, half_gauge: f64
 pub struct WheelContact {
     pub normal_n: f64,
     pub flange_n: f64,
-    /// Along the wheelset axle, > 0 from the rail towards the track centre (DOMAIN.md 1).
+    /// Along the wheelset axle, > 0 from the rail towards the track centre (docs/conventions.md 1).
     pub lateral_n: f64,
     pub lateral_flange_n: f64,
     pub longitudinal_n: f64,
