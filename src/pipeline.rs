@@ -121,8 +121,18 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         ids.push(id);
     }
     let declared: BTreeMap<&str, &spec::RawStage> = raw.stages.0.iter().map(|(n, s)| (n.as_str(), s)).collect();
-    // a fanned-out stage's instances: `name@id`, one per experiment
+    // a fanned-out stage's instances: `name@id`, one per experiment (that has the key
+    // the stage `requires`, if it names one)
     let fanned = |name: &str| declared.get(name).is_some_and(|s| s.foreach.is_some());
+    let has_key = |entry: &serde_yaml_ng::Mapping, key: &str| entry.get(key).is_some_and(|v| !v.is_null());
+    let fan_ids = |stage: &spec::RawStage| -> Vec<&str> {
+        raw.experiments
+            .iter()
+            .zip(&ids)
+            .filter(|(entry, _)| stage.requires.as_deref().is_none_or(|k| has_key(entry, k)))
+            .map(|(_, id)| *id)
+            .collect()
+    };
     let mut instances: Vec<Instance> = Vec::new();
     for (name, stage) in &raw.stages.0 {
         if !spec::is_name(name) || name.contains('@') {
@@ -138,10 +148,18 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         })?;
         // (instance name, experiment id, params as written plus the experiment entry)
         let mut variants: Vec<(String, Option<&str>, serde_yaml_ng::Value)> = Vec::new();
+        if stage.requires.is_some() && stage.foreach.is_none() {
+            return Err(stage_err(
+                name,
+                "requires",
+                "`requires` filters a fan-out: use it with `foreach: experiments`".into(),
+            ));
+        }
         match &stage.foreach {
             None => variants.push((name.clone(), None, stage.params.clone())),
             Some(f) if f == "experiments" => {
-                for (entry, id) in raw.experiments.iter().zip(&ids) {
+                let wanted = fan_ids(stage);
+                for (entry, id) in raw.experiments.iter().zip(&ids).filter(|(_, id)| wanted.contains(id)) {
                     let mut params = match &stage.params {
                         serde_yaml_ng::Value::Null => serde_yaml_ng::Mapping::new(),
                         serde_yaml_ng::Value::Mapping(m) => m.clone(),
@@ -192,10 +210,16 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 }
                 let mut index = 0;
                 for text_ref in refs.refs() {
-                    // `{id}` in a fanned-out stage's references is its experiment's id
-                    let text_ref = match experiment {
-                        Some(id) => text_ref.replace("{id}", id),
-                        None => text_ref.to_owned(),
+                    // `{id}`, `{log}`, ... in a fanned-out stage's references: the
+                    // experiment entry's own values
+                    let entry = experiment
+                        .and_then(|id| raw.experiments.iter().zip(&ids).find(|(_, i)| **i == id))
+                        .map(|(e, _)| e);
+                    let text_ref = substitute(text_ref, entry).map_err(|m| stage_err(name, slot, m))?;
+                    // `?`: an optional reference, bound only where the run it names exists
+                    let (text_ref, optional) = match text_ref.strip_suffix('?') {
+                        Some(t) => (t.to_owned(), true),
+                        None => (text_ref, false),
                     };
                     let reference = spec::parse_reference(&text_ref).map_err(|m| stage_err(name, slot, m))?;
                     let expanded: Vec<Reference> = match &reference {
@@ -233,7 +257,8 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                     if !decl.many {
                                         return Err(stage_err(name, slot, format!("`{text_ref}` names every run; input `{slot}` takes one")));
                                     }
-                                    ids.iter()
+                                    fan_ids(upstream)
+                                        .iter()
                                         .map(|id| Reference::Output {
                                             stage: format!("{base}@{id}"),
                                             output: output.clone(),
@@ -244,9 +269,25 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                     if !ids.contains(&id) {
                                         return Err(stage_err(name, slot, format!("`{text_ref}`: no experiment `{id}`")));
                                     }
-                                    vec![reference.clone()]
+                                    match (fan_ids(upstream).contains(&id), optional) {
+                                        (true, _) => vec![reference.clone()],
+                                        (false, true) => Vec::new(),
+                                        (false, false) => {
+                                            return Err(stage_err(
+                                                name,
+                                                slot,
+                                                format!(
+                                                    "`{text_ref}`: `{base}` has no run for `{id}` (it requires `{}`); end the reference with `?` if it is optional",
+                                                    upstream.requires.as_deref().unwrap_or("")
+                                                ),
+                                            ))
+                                        }
+                                    }
                                 }
                             }
+                        }
+                        Reference::File(_) if optional => {
+                            return Err(stage_err(name, slot, format!("`{text_ref}?`: only a stage output can be optional")))
                         }
                         Reference::File(_) => vec![reference.clone()],
                     };
@@ -361,4 +402,32 @@ impl Pipeline {
     pub fn data_path(&self, relative: &str) -> PathBuf {
         self.project.data_root.join(relative)
     }
+}
+
+/// `{key}` in a reference replaced by the experiment entry's value for `key` (text or a
+/// number); outside a fan-out, or for a key the entry lacks, an error.
+fn substitute(text: &str, entry: Option<&serde_yaml_ng::Mapping>) -> Result<String, String> {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(open) = rest.find('{') {
+        let close = rest[open..]
+            .find('}')
+            .map(|c| open + c)
+            .ok_or_else(|| format!("`{text}`: an unclosed `{{`"))?;
+        let key = &rest[open + 1..close];
+        let value = entry
+            .ok_or_else(|| format!("`{text}`: `{{{key}}}` only means something in a stage with `foreach: experiments`"))?
+            .get(key)
+            .and_then(|v| match v {
+                serde_yaml_ng::Value::String(s) => Some(s.clone()),
+                serde_yaml_ng::Value::Number(n) => Some(n.to_string()),
+                _ => None,
+            })
+            .ok_or_else(|| format!("`{text}`: the experiment has no text field `{key}`"))?;
+        out.push_str(&rest[..open]);
+        out.push_str(&value);
+        rest = &rest[close + 1..];
+    }
+    out.push_str(rest);
+    Ok(out)
 }

@@ -16,10 +16,19 @@
 //!     uses: station_sync
 //!     inputs:
 //!       points: survey_ingest.points      # another stage's named output
+//!   track_run:
+//!     uses: track_run
+//!     foreach: experiments   # one instance per entry: track_run@exp1, ...; the entry
+//!                            # becomes its `experiment` param; `{id}`, `{log}` (any
+//!                            # text field of the entry) in references are its values
+//!     requires: log          # only the entries that have a `log`
+//!     inputs:
+//!       encoders: data/{log}/encoders.parquet
 //!   simulation:
 //!     uses: simulation
-//!     foreach: experiments   # one instance per entry: simulation@exp1, ...; the entry
-//!                            # becomes its `experiment` param, `{id}` in references
+//!     foreach: experiments
+//!     inputs:
+//!       odometry: track_run@{id}.odometry?   # `?`: bound only where that run exists
 //!   simulation_summary:
 //!     uses: simulation_summary
 //!     inputs:
@@ -75,6 +84,9 @@ pub struct RawStage {
     /// `experiments` fans the stage out, one instance per entry.
     #[serde(default)]
     pub foreach: Option<String>,
+    /// With `foreach`: only the entries that have this key (not null).
+    #[serde(default)]
+    pub requires: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -132,6 +132,19 @@ impl Inputs {
         }
     }
 
+    /// A slot bound to at most one table: None where its optional reference (`?`)
+    /// named a run that does not exist.
+    pub fn optional(&self, slot: &str) -> Result<Option<&Table>, StageError> {
+        match self.slots.get(slot).map(Vec::as_slice) {
+            None | Some([]) => Ok(None),
+            Some([table]) => Ok(Some(table)),
+            _ => Err(StageError::Invalid {
+                artifact: format!("input slot `{slot}`"),
+                message: "expected at most one table".into(),
+            }),
+        }
+    }
+
     pub fn many(&self, slot: &str) -> Result<&[Table], StageError> {
         self.slots.get(slot).map(Vec::as_slice).ok_or_else(|| StageError::Invalid {
             artifact: format!("input slot `{slot}`"),

@@ -207,6 +207,16 @@ pub fn optional_f64s(name: &str, values: Vec<Option<f64>>) -> Column {
     Column::new(name.into(), values)
 }
 
+/// Single precision, for bulky truth signals where 7 digits are plenty.
+pub fn f32s(name: &str, values: Vec<f64>) -> Column {
+    Column::new(name.into(), values.into_iter().map(|v| v as f32).collect::<Vec<f32>>())
+}
+
+/// Raw instrument counts: 32-bit integers, as a logger stores them.
+pub fn i32s(name: &str, values: Vec<i32>) -> Column {
+    Column::new(name.into(), values)
+}
+
 pub fn i64s(name: &str, values: Vec<i64>) -> Column {
     Column::new(name.into(), values)
 }

@@ -17,6 +17,8 @@ pub struct TwinConfig {
     pub survey: SurveyConfig,
     pub meter: MeterConfig,
     pub wheel: WheelConfig,
+    /// The runs of the instrumented bogie on the track (thesis 6.1).
+    pub runs: crate::runs::RunsConfig,
 }
 
 /// The dynamometric wheelset (thesis 3, 4; docs/conventions.md): the web plate standing in for
@@ -197,6 +199,7 @@ impl Default for TwinConfig {
             survey: SurveyConfig::default(),
             meter: MeterConfig::default(),
             wheel: WheelConfig::default(),
+            runs: crate::runs::RunsConfig::default(),
         }
     }
 }

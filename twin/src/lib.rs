@@ -14,6 +14,7 @@ pub mod irregularities;
 pub mod meter;
 pub mod plate;
 pub mod rng;
+pub mod runs;
 pub mod survey;
 pub mod validate;
 pub mod validate_wheel;
@@ -368,6 +369,10 @@ pub fn generate(cfg: &TwinConfig, out: &Path) -> Result<Summary, TwinError> {
     let wheel = wheel::write_campaign(cfg.seed, &cfg.wheel, out)?;
     files.extend(wheel.files);
     lines.extend(wheel.lines);
+
+    let runs = runs::write_runs(cfg.seed, &cfg.runs, &cfg.wheel, &track, &irr, out)?;
+    files.extend(runs.files);
+    lines.extend(runs.lines);
 
     Ok(Summary { files, lines })
 }

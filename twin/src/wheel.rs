@@ -30,7 +30,16 @@ pub struct Wheel {
     pub responses: Vec<UnitResponses>,
     /// [point][load x, y, z][k]: differential strain per N at the gauge circle.
     gauge_harmonics: Vec<[Vec<f64>; 3]>,
+    /// [point][laser]: web deflection per N of Fy and Fz at the three lasers.
+    laser_deflection: Vec<[[f64; 2]; 3]>,
+    /// [point]: strain per unit Fx, Fy, Fz every `STRAIN_TABLE_STEP_DEG`, for the runs'
+    /// hundreds of thousands of samples (built on first use).
+    strain_table: std::sync::OnceLock<Vec<Vec<[f64; 3]>>>,
 }
+
+/// Step of the strain table: the influence functions are smooth (the tread spreads a
+/// load over tens of degrees), so linear interpolation at 0.05 deg is exact to 1e-6.
+const STRAIN_TABLE_STEP_DEG: f64 = 0.05;
 
 impl Wheel {
     pub fn new(cfg: &WheelConfig) -> Wheel {
@@ -49,12 +58,45 @@ impl Wheel {
             .iter()
             .map(|u| [&u.longitudinal, &u.lateral, &u.vertical].map(|r| r.strain_harmonics(plate.thickness_m, gauge_radius_m)))
             .collect();
-        Wheel {
+        let mut wheel = Wheel {
             plate,
             gauge_radius_m,
             responses,
             gauge_harmonics,
-        }
+            laser_deflection: Vec::new(),
+            strain_table: std::sync::OnceLock::new(),
+        };
+        wheel.laser_deflection = (0..wheel.responses.len())
+            .map(|p| std::array::from_fn(|i| wheel.deflection_per_n(p, cfg.laser_positions_mm[i] * 1e-3)))
+            .collect();
+        wheel
+    }
+
+    /// `strain_per_n` from the table, linear between its steps.
+    pub fn strain_per_n_tabled(&self, point: usize, gamma_rad: f64) -> [f64; 3] {
+        let table = self.strain_table.get_or_init(|| {
+            let n = (360.0 / STRAIN_TABLE_STEP_DEG).round() as usize;
+            (0..self.responses.len())
+                .map(|p| {
+                    (0..=n)
+                        .map(|i| self.strain_per_n(p, (i as f64 * STRAIN_TABLE_STEP_DEG).to_radians()))
+                        .collect()
+                })
+                .collect()
+        });
+        let u = gamma_rad.to_degrees().rem_euclid(360.0) / STRAIN_TABLE_STEP_DEG;
+        let i = (u.floor() as usize).min(table[point].len() - 2);
+        let f = u - i as f64;
+        let (a, b) = (table[point][i], table[point][i + 1]);
+        std::array::from_fn(|k| a[k] * (1.0 - f) + b[k] * f)
+    }
+
+    /// The six bridges' strains (ue) from the table: `bridge_strains_ue` for the runs.
+    pub fn bridge_strains_ue_tabled(&self, point: usize, alpha_rad: f64, forces_n: [f64; 3]) -> [f64; BRIDGES] {
+        std::array::from_fn(|j| {
+            let s = self.strain_per_n_tabled(point, alpha_rad + j as f64 * std::f64::consts::TAU / BRIDGES as f64);
+            1e6 * (s[0] * forces_n[0] + s[1] * forces_n[1] + s[2] * forces_n[2])
+        })
     }
 
     /// Differential strain per unit Fx, Fy, Fz at angle gamma from the load line.
@@ -218,7 +260,7 @@ pub fn laser_readings_um(
     let roll_rad = cfg.bearing_roll_urad_per_n * 1e-6 * lateral_n;
     std::array::from_fn(|i| {
         let x = cfg.laser_positions_mm[i] * 1e-3;
-        let w = wheel.deflection_per_n(point, x);
+        let w = wheel.laser_deflection[point][i];
         inst.laser_zero_um[i]
             + play_um
             + x * roll_rad * 1e6

@@ -214,6 +214,103 @@ impl SpeedProfile {
     }
 }
 
+/// The forward motion imposed on the rear wheelset: a ramped profile, or a measured
+/// one (a run's odometry, or the twin's driven run).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Motion {
+    Ramped(SpeedProfile),
+    Measured(std::sync::Arc<MeasuredSpeed>),
+}
+
+impl From<SpeedProfile> for Motion {
+    fn from(p: SpeedProfile) -> Motion {
+        Motion::Ramped(p)
+    }
+}
+
+impl Motion {
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            Motion::Ramped(p) => p.duration_s(),
+            Motion::Measured(m) => m.duration_s(),
+        }
+    }
+
+    /// (sigma, speed, acceleration) at time t.
+    pub fn at(&self, t: f64) -> (f64, f64, f64) {
+        match self {
+            Motion::Ramped(p) => p.at(t),
+            Motion::Measured(m) => m.at(t),
+        }
+    }
+}
+
+/// A speed history on a uniform time grid from t = 0: the speed runs linearly between
+/// samples, so the acceleration is constant on each step and the distance is its exact
+/// integral (a continuous, consistent sigma, v, a for the integrator).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeasuredSpeed {
+    step_s: f64,
+    speed_m_s: Vec<f64>,
+    /// Distance at each sample, the integral of the speed.
+    sigma_m: Vec<f64>,
+}
+
+impl MeasuredSpeed {
+    /// From speeds (>= 0) every `step_s`; refuses a history that is too short, has a
+    /// bad step or a negative or non-finite speed, naming the sample.
+    pub fn new(step_s: f64, speed_m_s: Vec<f64>) -> Result<MeasuredSpeed, String> {
+        if !(step_s.is_finite() && step_s > 0.0) {
+            return Err(format!("time step {step_s} s must be positive"));
+        }
+        if speed_m_s.len() < 2 {
+            return Err("a speed history needs at least two samples".into());
+        }
+        if let Some(i) = speed_m_s.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!(
+                "speed sample {i} is {} m/s: it must be finite and not negative",
+                speed_m_s[i]
+            ));
+        }
+        let mut sigma_m = Vec::with_capacity(speed_m_s.len());
+        let mut sigma = 0.0;
+        sigma_m.push(0.0);
+        for w in speed_m_s.windows(2) {
+            sigma += 0.5 * (w[0] + w[1]) * step_s;
+            sigma_m.push(sigma);
+        }
+        Ok(MeasuredSpeed {
+            step_s,
+            speed_m_s,
+            sigma_m,
+        })
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        (self.speed_m_s.len() - 1) as f64 * self.step_s
+    }
+
+    pub fn distance_m(&self) -> f64 {
+        self.sigma_m[self.sigma_m.len() - 1]
+    }
+
+    pub fn at(&self, t: f64) -> (f64, f64, f64) {
+        let last = self.speed_m_s.len() - 1;
+        if t <= 0.0 {
+            return (0.0, self.speed_m_s[0], 0.0);
+        }
+        let u = t / self.step_s;
+        if u >= last as f64 {
+            return (self.sigma_m[last], self.speed_m_s[last], 0.0);
+        }
+        let i = u.floor() as usize;
+        let tau = t - i as f64 * self.step_s;
+        let (v0, v1) = (self.speed_m_s[i], self.speed_m_s[i + 1]);
+        let a = (v1 - v0) / self.step_s;
+        (self.sigma_m[i] + v0 * tau + 0.5 * a * tau * tau, v0 + a * tau, a)
+    }
+}
+
 /// Degrees of freedom: wheelset 1 and 2 (y, psi), frame (y, z, roll, pitch, yaw).
 pub const DOF: usize = 9;
 pub const STATE: usize = 2 * DOF;
@@ -413,7 +510,7 @@ pub struct Snapshot {
 pub struct Vehicle<'a> {
     pub params: VehicleParams,
     pub track: &'a RunTrack,
-    pub speed: SpeedProfile,
+    pub speed: Motion,
     half_gauge: f64,
     elements: Vec<Element>,
     creep: contact::CreepLaw,
@@ -427,7 +524,8 @@ fn offsets(p: &VehicleParams) -> [f64; 3] {
 }
 
 impl<'a> Vehicle<'a> {
-    pub fn new(params: VehicleParams, track: &'a RunTrack, speed: SpeedProfile, gauge_m: f64) -> Vehicle<'a> {
+    pub fn new(params: VehicleParams, track: &'a RunTrack, speed: impl Into<Motion>, gauge_m: f64) -> Vehicle<'a> {
+        let speed = speed.into();
         let p = &params;
         let mut elements = Vec::new();
         let x = offsets(p);
