@@ -6,14 +6,16 @@ data: data
 
 # The six runs on the track (thesis 6.1.2; docs/conventions.md 4). Stages with
 # `foreach: experiments` run once per entry, as `<stage>@<id>`; adding an entry runs
-# only its own instances (and what aggregates over all, `<stage>@*`).
+# only its own instances (and what aggregates over all, `<stage>@*`). An entry with a
+# `log` (its logger directory under the data root) is a measured run; one without is
+# simulated only.
 experiments:
-  - {id: exp1, direction: forward, mean_speed_m_s: 1.7, ramp_up_m: 3.0, ramp_down_m: 3.0}
-  - {id: exp2, direction: forward, mean_speed_m_s: 2.0, ramp_up_m: 3.0, ramp_down_m: 3.0}
-  - {id: exp3, direction: forward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0}
-  - {id: exp4, direction: backward, mean_speed_m_s: 1.5, ramp_up_m: 3.0, ramp_down_m: 3.0}
-  - {id: exp5, direction: backward, mean_speed_m_s: 2.0, ramp_up_m: 3.0, ramp_down_m: 3.0}
-  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0}
+  - {id: exp1, direction: forward, mean_speed_m_s: 1.7, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp1}
+  - {id: exp2, direction: forward, mean_speed_m_s: 2.0, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp2}
+  - {id: exp3, direction: forward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp3}
+  - {id: exp4, direction: backward, mean_speed_m_s: 1.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp4}
+  - {id: exp5, direction: backward, mean_speed_m_s: 2.0, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp5}
+  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}
 
 stages:
   # Thesis 2.4.1.1: still plateaus of the three total-station streams.
@@ -134,8 +136,34 @@ stages:
       design_contact_point: P2
       laser_positions_m: [-0.05, 0.0, 0.05]
 
+  # Thesis 6.1: each measured run from its logger: odometry from the encoders and the
+  # beacons, the instrumented wheel's forces by the strain gauges, the lasers and the
+  # suspension with this campaign's calibration, the IMUs, a summary per section.
+  track_run:
+    uses: track_run
+    foreach: experiments
+    requires: log
+    inputs:
+      encoders: data/{log}/encoders.parquet
+      beacons: data/{log}/beacons.parquet
+      bridges: data/{log}/bridges.parquet
+      lasers: data/{log}/lasers.parquet
+      imu_box: data/{log}/imu_box.parquet
+      imu_frame: data/{log}/imu_frame.parquet
+      magnets: data/runs/beacons.csv
+      horizontal: geometry_fit.horizontal
+      vertical: geometry_fit.vertical
+      coefficients: fem_import.coefficients
+      points: fem_import.points
+      bridge_calibration: bench_calibration.bridges
+      laser_calibration: bench_calibration.lasers
+      springs: bench_calibration.springs
+      roughness: roughness.pattern
+      laser_zero: roughness.zero
+
   # Thesis 5.2, 5.4: the weakly coupled multibody model of the bogie over the optimised
-  # track and its irregularities, once per experiment (simulation@exp1 .. @exp6).
+  # track and its irregularities, once per experiment (simulation@exp1 .. @exp6), at
+  # the run's measured speed where it has a log.
   simulation:
     uses: simulation
     foreach: experiments
@@ -143,6 +171,7 @@ stages:
       horizontal: geometry_fit.horizontal
       vertical: geometry_fit.vertical
       rails: irregularities.rails
+      odometry: track_run@{id}.odometry?
     params:
       output_rate_hz: 200
 

@@ -216,7 +216,15 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             let lock = run::read_lock(&p)?;
             let store = store::Store::new(p.project.artifacts());
             let lookup = |kind: &str, output: &str| -> Option<stages::api::Table> {
-                let s = p.stages.iter().find(|s| s.kind.name == kind)?;
+                // `kind@id` names one instance of a fanned-out stage
+                let (base, instance) = match kind.split_once('@') {
+                    Some((b, i)) => (b, Some(format!("@{i}"))),
+                    None => (kind, None),
+                };
+                let s = p
+                    .stages
+                    .iter()
+                    .find(|s| s.kind.name == base && instance.as_ref().is_none_or(|i| s.name.ends_with(i.as_str())))?;
                 let o = lock.stages.get(&s.name)?.outputs.get(output)?;
                 let label = format!("{}.{output}", s.name);
                 let frame = run::read_object(&store, &o.hash, &label).ok()?;

@@ -161,6 +161,7 @@ impl Stage for BenchCalibration {
         "api.rs",
         "table.rs",
         "roughness.rs",
+        "wheel_calibration.rs",
         "models/forces.rs",
         "models/fourier.rs",
         "models/signal.rs",
@@ -273,7 +274,7 @@ impl Stage for BenchCalibration {
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
         let fem = Fem::read(inputs)?;
-        let pattern = read_pattern(inputs.one("roughness")?)?;
+        let pattern = crate::wheel_calibration::read_pattern(inputs.one("roughness")?)?;
         let balance = read_plateaus(inputs.one("balance")?, params)?;
         let records: Vec<(&str, Vec<Plateau>)> = RECORDS
             .iter()
@@ -668,44 +669,12 @@ fn read_plateaus(t: &Table, params: &Params) -> Result<Vec<Plateau>, StageError>
     Ok(out)
 }
 
-/// The smoothed roughness per degree, for each laser.
-struct Pattern {
-    per_degree: [Vec<f64>; 3],
-}
-
-impl Pattern {
-    /// Linear between degrees, periodic.
-    fn at(&self, laser: usize, angle_deg: f64) -> f64 {
-        let a = angle_deg.rem_euclid(360.0);
-        let i = a.floor() as usize % 360;
-        let f = a - a.floor();
-        let p = &self.per_degree[laser];
-        p[i] * (1.0 - f) + p[(i + 1) % 360] * f
-    }
-}
-
-fn read_pattern(t: &Table) -> Result<Pattern, StageError> {
-    let angle = table::i64_column(t, "angle_deg")?;
-    if angle.len() != 360 || angle.iter().enumerate().any(|(i, a)| *a != i as i64) {
-        return Err(StageError::Invalid {
-            artifact: t.source.clone(),
-            message: "the roughness pattern must give every degree 0..359 in order".into(),
-        });
-    }
-    Ok(Pattern {
-        per_degree: [
-            table::f64_column(t, &format!("roughness_{}_um", LASERS[0]))?,
-            table::f64_column(t, &format!("roughness_{}_um", LASERS[1]))?,
-            table::f64_column(t, &format!("roughness_{}_um", LASERS[2]))?,
-        ],
-    })
-}
-
 /// What fem_import gave.
 struct Fem {
     source: String,
     /// (contact point, k, A^Y, A^Z, B^X)
     coefficients: Vec<(String, i64, f64, f64, f64)>,
+    coefficient_table: Table,
     shape: Table,
     k_fem_n_per_m: Vec<(String, f64)>,
 }
@@ -725,6 +694,7 @@ impl Fem {
         Ok(Fem {
             source: c.source.clone(),
             coefficients,
+            coefficient_table: c.clone(),
             shape: inputs.one("shape")?.clone(),
             k_fem_n_per_m: names.into_iter().zip(kf).collect(),
         })
@@ -747,21 +717,7 @@ impl Fem {
     }
 
     fn coefficients(&self, point: &str) -> Result<HarmonicCoefficients, StageError> {
-        let get = |k: i64| {
-            self.coefficients
-                .iter()
-                .find(|c| c.0 == point && c.1 == k)
-                .ok_or_else(|| self.missing(point))
-        };
-        let (c1, c2) = (get(1)?, get(2)?);
-        Ok(HarmonicCoefficients {
-            a1_y: c1.2,
-            a1_z: c1.3,
-            a2_y: c2.2,
-            a2_z: c2.3,
-            b1_x: c1.4,
-            b2_x: c2.4,
-        })
+        crate::wheel_calibration::harmonic_coefficients(&self.coefficient_table, point)
     }
 
     fn shape_rows(&self, point: &str) -> Result<ShapeRows, StageError> {

@@ -9,6 +9,7 @@ pub mod fingerprint;
 pub mod models;
 pub mod table;
 pub mod track_tables;
+pub mod wheel_calibration;
 
 pub mod bench_calibration;
 pub mod fem_import;
@@ -19,6 +20,7 @@ pub mod simulation;
 pub mod simulation_summary;
 pub mod station_sync;
 pub mod survey_ingest;
+pub mod track_run;
 
 /// Every stage kind a `pipeline.yaml` may name with `uses:`.
 pub fn registry() -> Vec<api::StageKind> {
@@ -30,6 +32,7 @@ pub fn registry() -> Vec<api::StageKind> {
         api::StageKind::of::<fem_import::FemImport>(),
         api::StageKind::of::<roughness::Roughness>(),
         api::StageKind::of::<bench_calibration::BenchCalibration>(),
+        api::StageKind::of::<track_run::TrackRun>(),
         api::StageKind::of::<simulation::Simulation>(),
         api::StageKind::of::<simulation_summary::SimulationSummary>(),
     ]

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput};
 use crate::models::ode::OdeError;
 use crate::models::run_track::{Direction, RailGrid, RunTrack};
-use crate::models::vehicle::{self, SpeedProfile, Vehicle, VehicleParams};
+use crate::models::vehicle::{self, MeasuredSpeed, Motion, SpeedProfile, Vehicle, VehicleParams};
 use crate::table::{self, f64s, i64s, optional_f64s, optional_i64s, strs};
 
 pub struct Simulation;
@@ -32,6 +32,9 @@ pub struct Experiment {
     pub mean_speed_m_s: f64,
     pub ramp_up_m: f64,
     pub ramp_down_m: f64,
+    /// The run's logger directory under the data root (`runs/exp1`): an experiment with
+    /// a log is a measured run (`track_run`), one without is simulation-only.
+    pub log: Option<String>,
 }
 
 impl Default for Experiment {
@@ -42,6 +45,7 @@ impl Default for Experiment {
             mean_speed_m_s: 0.0,
             ramp_up_m: 3.0,
             ramp_down_m: 3.0,
+            log: None,
         }
     }
 }
@@ -70,6 +74,9 @@ pub struct Params {
     /// The second curve, where Table 6.2 averages; by default where the left-hand
     /// curve's curvature exceeds half its largest value.
     pub second_curve_s_m: Option<[f64; 2]>,
+    /// A measured speed is averaged over this window first: the odometer's speed
+    /// carries the encoder's quantisation, which the model would take as jolts.
+    pub measured_speed_smoothing_s: f64,
 }
 
 impl Default for Params {
@@ -86,6 +93,7 @@ impl Default for Params {
             max_step_s: 5e-3,
             relative_tolerance: 1e-3,
             second_curve_s_m: None,
+            measured_speed_smoothing_s: 0.1,
         }
     }
 }
@@ -198,6 +206,7 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "experiment" => "id of the experiments: entry",
     "direction" => "forward (from s = 0) or backward (from the far end)",
     "mean_speed_m_s" => "cruise speed of the run",
+    "speed_source" => "measured (the run's odometry) or the entry's ramped profile",
     "simulated_s" => "duration of the run",
     "steps" => "accepted integrator steps",
     "rejected_steps" => "steps the error control refused",
@@ -242,6 +251,11 @@ impl Stage for Simulation {
             slot: "rails",
             many: false,
             doc: "irregularities.rails",
+        },
+        InputDecl {
+            slot: "odometry",
+            many: false,
+            doc: "track_run@{id}.odometry? (the run's measured speed, where it has a log)",
         },
     ];
     const OUTPUTS: &'static [OutputDecl] = &[
@@ -292,15 +306,35 @@ impl Stage for Simulation {
             Direction::Forward => (params.forward_run_s_m[0], params.forward_run_s_m[1], 1.0),
             Direction::Backward => (params.backward_run_s_m[0], params.backward_run_s_m[1], -1.0),
         };
-        // the front wheelset stops at `stop`: it runs the wheelbase ahead of the rear one
-        let distance = sign * (stop - start) - p.wheelbase_m;
-        let speed = SpeedProfile {
-            cruise_m_s: e.mean_speed_m_s,
-            ramp_up_m: e.ramp_up_m,
-            ramp_down_m: e.ramp_down_m,
-            distance_m: distance,
+        // a measured run is simulated as it was driven: from where its odometer starts,
+        // at its measured speed; otherwise the front wheelset stops at `stop`, running
+        // the wheelbase ahead of the rear one
+        let (start, speed, distance) = match inputs.optional("odometry")? {
+            Some(odometry) => {
+                let (front_start, measured) = measured_speed(odometry, params.measured_speed_smoothing_s)?;
+                let distance = measured.distance_m();
+                (
+                    front_start - sign * p.wheelbase_m,
+                    Motion::Measured(std::sync::Arc::new(measured)),
+                    distance,
+                )
+            }
+            None => {
+                let distance = sign * (stop - start) - p.wheelbase_m;
+                let ramped = SpeedProfile {
+                    cruise_m_s: e.mean_speed_m_s,
+                    ramp_up_m: e.ramp_up_m,
+                    ramp_down_m: e.ramp_down_m,
+                    distance_m: distance,
+                };
+                ramped.check().map_err(|m| invalid(format!("experiments: entry `{}`: {m}", e.id)))?;
+                (start, Motion::Ramped(ramped), distance)
+            }
         };
-        speed.check().map_err(|m| invalid(format!("experiments: entry `{}`: {m}", e.id)))?;
+        let speed_source = match speed {
+            Motion::Measured(_) => "measured",
+            Motion::Ramped(_) => "ramped profile of the entry",
+        };
         let run = RunTrack::new(
             &track,
             params.with_irregularities.then_some(&rails),
@@ -310,7 +344,7 @@ impl Stage for Simulation {
             distance + p.wheelbase_m + 0.05,
             params.track_step_m,
         );
-        let mut model = Vehicle::new(p.clone(), &run, speed, gauge_m);
+        let mut model = Vehicle::new(p.clone(), &run, speed.clone(), gauge_m);
         let x0 = model
             .equilibrium()
             .map_err(|m| StageError::Numerical(format!("experiment {}: {m}", e.id)))?;
@@ -380,7 +414,7 @@ impl Stage for Simulation {
         // the second curve and Table 6.2
         let (from, to) = match params.second_curve_s_m {
             Some([a, b]) => (a.min(b), a.max(b)),
-            None => second_curve(&track),
+            None => crate::track_tables::curve_core(&track, 1.0),
         };
         let inside: Vec<usize> = (0..samples.len()).filter(|&i| s_front[i] >= from && s_front[i] <= to).collect();
         let lateral: Vec<f64> = inside.iter().map(|&i| samples[i].snapshot.wheels[1][0].lateral_n).collect();
@@ -414,6 +448,7 @@ impl Stage for Simulation {
                 strs("experiment", vec![e.id.clone()]),
                 strs("direction", vec![direction.into()]),
                 f64s("mean_speed_m_s", vec![e.mean_speed_m_s]),
+                strs("speed_source", vec![speed_source.into()]),
                 f64s("simulated_s", vec![duration]),
                 i64s("steps", vec![stats.steps as i64]),
                 i64s("rejected_steps", vec![stats.rejected as i64]),
@@ -431,22 +466,30 @@ impl Stage for Simulation {
     }
 }
 
-/// The left-hand curve (kappa > 0) where its curvature exceeds half its largest value.
-fn second_curve(track: &crate::models::track::Track) -> (f64, f64) {
-    let n = ((track.s_end() - track.s_start()) / 0.01) as usize;
-    let s: Vec<f64> = (0..=n).map(|i| track.s_start() + 0.01 * i as f64).collect();
-    let k: Vec<f64> = s.iter().map(|&x| track.curvature(x)).collect();
-    let kmax = k.iter().fold(0.0f64, |m, v| m.max(*v));
-    let inside: Vec<f64> = s
-        .iter()
-        .zip(&k)
-        .filter(|(_, k)| **k >= 0.5 * kmax && kmax > 0.0)
-        .map(|(s, _)| *s)
+/// The front wheelset's s at the start and the speed history of a run's odometry,
+/// resampled on the logger's nominal period and averaged over `smoothing_s`.
+fn measured_speed(t: &crate::api::Table, smoothing_s: f64) -> Result<(f64, MeasuredSpeed), StageError> {
+    table::require_rows(t, 10)?;
+    let time = table::f64_column(t, "t_s")?;
+    table::require_increasing(t, "t_s", &time)?;
+    let s = table::f64_column(t, "s_m")?;
+    let v = table::f64_column(t, "speed_m_s")?;
+    let step = (time[time.len() - 1] - time[0]) / (time.len() - 1) as f64;
+    let grid: Vec<f64> = (0..time.len()).map(|i| time[0] + i as f64 * step).collect();
+    let on_grid = crate::models::signal::resample_linear(&time, &v, &grid);
+    let half = ((smoothing_s / step) / 2.0).round() as usize;
+    let n = on_grid.len();
+    let smooth: Vec<f64> = (0..n)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+            (on_grid[a..b].iter().sum::<f64>() / (b - a) as f64).max(0.0)
+        })
         .collect();
-    (
-        inside.first().copied().unwrap_or(f64::NAN),
-        inside.last().copied().unwrap_or(f64::NAN),
-    )
+    let measured = MeasuredSpeed::new(step, smooth).map_err(|m| StageError::Invalid {
+        artifact: t.source.clone(),
+        message: m,
+    })?;
+    Ok((s[0], measured))
 }
 
 fn read_rails(t: &crate::api::Table) -> Result<RailGrid, StageError> {

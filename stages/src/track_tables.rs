@@ -38,3 +38,46 @@ pub fn read_track(h: &Table, v: &Table, gauge_m: f64) -> Result<Track, StageErro
         message: e.to_string(),
     })
 }
+
+/// The core of the curve turning to `side` (+1 left, -1 right): where the curvature
+/// exceeds half its largest value on that side. The second curve (left, R 5.9 m) is
+/// where Table 6.2 averages. NaN where the track has no such curve.
+pub fn curve_core(track: &Track, side: f64) -> (f64, f64) {
+    let n = ((track.s_end() - track.s_start()) / 0.01) as usize;
+    let s: Vec<f64> = (0..=n).map(|i| track.s_start() + 0.01 * i as f64).collect();
+    let k: Vec<f64> = s.iter().map(|&x| side * track.curvature(x)).collect();
+    let kmax = k.iter().fold(0.0f64, |m, v| m.max(*v));
+    let inside: Vec<f64> = s
+        .iter()
+        .zip(&k)
+        .filter(|(_, k)| **k >= 0.5 * kmax && kmax > 0.0)
+        .map(|(s, _)| *s)
+        .collect();
+    (
+        inside.first().copied().unwrap_or(f64::NAN),
+        inside.last().copied().unwrap_or(f64::NAN),
+    )
+}
+
+/// The curves of the track as the sections a run's summary reports: from the start of
+/// each curve's entry transition to the end of its exit transition, with its side.
+pub fn curve_spans(track: &Track) -> Vec<(f64, f64, f64)> {
+    let rows = track.horizontal();
+    let mut spans: Vec<(f64, f64, f64)> = Vec::new();
+    let mut i = 0;
+    while i + 1 < rows.len() {
+        let curved = |r: &HorizontalRow| r.curvature_1_m != 0.0;
+        if curved(&rows[i + 1]) && !curved(&rows[i]) {
+            let side = rows[i + 1].curvature_1_m.signum();
+            let mut j = i + 1;
+            while j + 1 < rows.len() && curved(&rows[j]) && rows[j].curvature_1_m.signum() == side {
+                j += 1;
+            }
+            spans.push((rows[i].s_m, rows[j].s_m, side));
+            i = j;
+        } else {
+            i += 1;
+        }
+    }
+    spans
+}

@@ -44,6 +44,9 @@ pub struct WheelConfig {
     /// Lateral offset of the contact points P1, P2, P3 from the web mid-plane: the lever
     /// of the vertical and longitudinal forces. P2, the tread centre, is nearly on it.
     pub contact_offsets_mm: [f64; 3],
+    /// Where P1, P2, P3 lie across the 12 mm tread, from its centre, outwards > 0: a
+    /// running wheel's contact between them has the lever interpolated between theirs.
+    pub contact_points_tread_mm: [f64; 3],
     /// Spacing of the FEM export's deflection along the laser line.
     pub fem_deflection_step_mm: f64,
     // telemetry of the six bridges
@@ -272,6 +275,7 @@ impl Default for WheelConfig {
             harmonics: 1000,
             gauge_radius_mm: 32.0,
             contact_offsets_mm: [-0.96, 0.04, 1.04],
+            contact_points_tread_mm: [-5.0, 0.0, 5.0],
             fem_deflection_step_mm: 0.5,
             bridge_nominal_v_per_ue: 0.002,
             bridge_gain_error_sd: 0.04,

@@ -316,9 +316,10 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
     Drive { speed_m_s, traction_n }
 }
 
-/// Strain per newton at a contact offset between the plate's three points.
-fn bridge_strains(wheel: &Wheel, offsets_mm: &[f64; 3], offset_mm: f64, alpha: f64, f: [f64; 3]) -> [f64; BRIDGES] {
-    let (i, w) = between(offsets_mm, offset_mm);
+/// The bridges' strains for a contact at `tread_mm` across the tread, between the
+/// plate's three points at `points_mm`.
+fn bridge_strains(wheel: &Wheel, points_mm: &[f64; 3], tread_mm: f64, alpha: f64, f: [f64; 3]) -> [f64; BRIDGES] {
+    let (i, w) = between(points_mm, tread_mm);
     let a = wheel.bridge_strains_ue_tabled(i, alpha, f);
     let b = wheel.bridge_strains_ue_tabled(i + 1, alpha, f);
     std::array::from_fn(|j| a[j] * (1.0 - w) + b[j] * w)
@@ -514,11 +515,12 @@ pub fn write_runs(
             longitudinal.push(w.longitudinal_n);
             lateral_flange.push(w.lateral_flange_n);
             contact_mm.push(w.tread_position_m * 1e3);
-            let offset_mm = wheel_cfg.contact_offsets_mm[1] + w.tread_position_m * 1e3;
+            // the contact point across the tread, between the plate's points P1..P3
+            let tread_mm = w.tread_position_m * 1e3;
             let strains = bridge_strains(
                 &wheel,
-                &wheel_cfg.contact_offsets_mm,
-                offset_mm,
+                &wheel_cfg.contact_points_tread_mm,
+                tread_mm,
                 alpha,
                 [w.longitudinal_n, w.lateral_n, w.normal_n],
             );
@@ -531,7 +533,7 @@ pub fn write_runs(
                 ));
             }
             // lateral lasers: the laser geometry of the bench at the nearest contact point
-            let (pi, pw) = between(&wheel_cfg.contact_offsets_mm, offset_mm);
+            let (pi, pw) = between(&wheel_cfg.contact_points_tread_mm, tread_mm);
             let la = laser_readings_um(&wheel, &inst, wheel_cfg, pi, alpha, w.lateral_n, w.normal_n);
             let lb = laser_readings_um(&wheel, &inst, wheel_cfg, pi + 1, alpha, w.lateral_n, w.normal_n);
             for l in 0..3 {

@@ -139,6 +139,7 @@ pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, Validat
     ) {
         wheel::roughness(&check, &pattern, &truth, &mut checks)?;
     }
+    crate::validate_runs::runs(lookup, truth_dir, &mut checks)?;
     Ok(checks)
 }
 

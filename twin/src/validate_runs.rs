@@ -1,0 +1,197 @@
+//! The track runs against the twin's truth (issue: the six track runs): the odometer,
+//! the three force measurements of the instrumented wheel sample by sample, the
+//! second-curve means of Table 6.2, and the table's shape on the measured columns.
+
+use std::path::Path;
+
+use stages::api::Table;
+use stages::table::{f64_column, optional_f64_column, str_column};
+
+use crate::validate::{Bound, Check, Lookup, ValidateError};
+
+/// The runs whose truth the twin wrote, in file order of their ids.
+fn truth_runs(truth_dir: &Path) -> Result<Vec<(String, Table)>, ValidateError> {
+    let dir = truth_dir.join("runs");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(Vec::new());
+    };
+    let mut ids: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_suffix(".parquet")).map(str::to_owned))
+        .filter(|id| id != "vehicle")
+        .collect();
+    ids.sort();
+    let mut out = Vec::new();
+    for id in ids {
+        let path = dir.join(format!("{id}.parquet"));
+        let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+        let frame = stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+        out.push((
+            id,
+            Table {
+                source: path.display().to_string(),
+                frame,
+            },
+        ));
+    }
+    Ok(out)
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// Second-curve core means of one run: (true, gauges, lasers), over the samples where
+/// every method has a value and the vehicle moves.
+type CurveMeans = (f64, f64, f64);
+
+pub fn runs(lookup: &Lookup, truth_dir: &Path, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+    let mut table_6_2: Vec<(String, String, f64, CurveMeans)> = Vec::new();
+    for (id, truth) in truth_runs(truth_dir)? {
+        let kind = format!("track_run@{id}");
+        let (Some(odo), Some(forces), Some(sections), Some(summary)) = (
+            lookup(&kind, "odometry"),
+            lookup(&kind, "forces"),
+            lookup(&kind, "sections"),
+            lookup(&kind, "summary"),
+        ) else {
+            continue;
+        };
+        let s_true = f64_column(&truth, "s_front_m")?;
+        let v_true = f64_column(&truth, "speed_m_s")?;
+        let s = f64_column(&odo, "s_m")?;
+        let v = f64_column(&odo, "speed_m_s")?;
+        if s.len() != s_true.len() {
+            checks.push(Check::new(
+                format!("{id}: odometry has a row per logger sample"),
+                s.len() as f64,
+                Bound::AtLeast,
+                s_true.len() as f64,
+                "count",
+            ));
+            continue;
+        }
+        let moving: Vec<usize> = (0..s.len()).filter(|&i| v_true[i] > 0.05).collect();
+        let ds: Vec<f64> = moving.iter().map(|&i| (s[i] - s_true[i]) * 1e3).collect();
+        let dv: Vec<f64> = moving.iter().map(|&i| v[i] - v_true[i]).collect();
+        checks.push(Check::new(
+            format!("{id}: odometer s error RMS"),
+            rms(&ds),
+            Bound::AtMost,
+            10.0,
+            "mm",
+        ));
+        checks.push(Check::new(
+            format!("{id}: odometer s error max"),
+            ds.iter().fold(0.0f64, |m, x| m.max(x.abs())),
+            Bound::AtMost,
+            30.0,
+            "mm",
+        ));
+        checks.push(Check::new(
+            format!("{id}: odometer speed error RMS"),
+            rms(&dv),
+            Bound::AtMost,
+            0.02,
+            "m/s",
+        ));
+
+        let normal_true = f64_column(&truth, "normal_n")?;
+        let lateral_true = f64_column(&truth, "lateral_n")?;
+        let gauges = optional_f64_column(&forces, "lateral_gauges_n")?;
+        let lasers = optional_f64_column(&forces, "lateral_lasers_n")?;
+        let normal = f64_column(&forces, "normal_suspension_n")?;
+        let both: Vec<usize> = moving
+            .iter()
+            .copied()
+            .filter(|&i| gauges[i].is_some() && lasers[i].is_some())
+            .collect();
+        let err = |est: &[Option<f64>], rows: &[usize]| -> Vec<f64> {
+            rows.iter().map(|&i| est[i].unwrap_or(f64::NAN) - lateral_true[i]).collect()
+        };
+        checks.push(Check::new(
+            format!("{id}: lateral force from the strain gauges, RMS error"),
+            rms(&err(&gauges, &both)),
+            Bound::AtMost,
+            2.5,
+            "N",
+        ));
+        checks.push(Check::new(
+            format!("{id}: lateral force from the lasers, RMS error"),
+            rms(&err(&lasers, &both)),
+            Bound::AtMost,
+            2.5,
+            "N",
+        ));
+        let dn: Vec<f64> = moving.iter().map(|&i| normal[i] - normal_true[i]).collect();
+        checks.push(Check::new(
+            format!("{id}: normal force from the suspension, RMS error (spikes in the log)"),
+            rms(&dn),
+            Bound::AtMost,
+            3.0,
+            "N",
+        ));
+
+        // the second curve's core, as the run's own sections give it
+        let names = str_column(&sections, "section")?;
+        let from = f64_column(&sections, "from_m")?;
+        let to = f64_column(&sections, "to_m")?;
+        let Some(core) = names.iter().position(|n| n == "second_curve_core") else {
+            continue;
+        };
+        let rows: Vec<usize> = both.iter().copied().filter(|&i| s[i] >= from[core] && s[i] <= to[core]).collect();
+        let pick = |est: &[Option<f64>]| mean(&rows.iter().map(|&i| est[i].unwrap_or(f64::NAN)).collect::<Vec<_>>());
+        let truth_mean = mean(&rows.iter().map(|&i| lateral_true[i]).collect::<Vec<_>>());
+        let (g, l) = (pick(&gauges), pick(&lasers));
+        checks.push(Check::new(
+            format!("{id}: second-curve mean lateral force, strain gauges minus truth ({truth_mean:.2} N)"),
+            (g - truth_mean).abs(),
+            Bound::AtMost,
+            1.0,
+            "N",
+        ));
+        checks.push(Check::new(
+            format!("{id}: second-curve mean lateral force, lasers minus truth"),
+            (l - truth_mean).abs(),
+            Bound::AtMost,
+            1.5,
+            "N",
+        ));
+        let direction = str_column(&summary, "direction")?.first().cloned().unwrap_or_default();
+        let speed = f64_column(&summary, "mean_speed_m_s")?.first().copied().unwrap_or(f64::NAN);
+        table_6_2.push((direction, id.clone(), speed, (truth_mean, g, l)));
+    }
+    // Table 6.2's shape on each measured column: backward above forward, forward
+    // falling with speed, backward rising (reported as how many of the three hold)
+    for (column, pick) in [("strain gauges", 1usize), ("lasers", 2usize)] {
+        let value = |r: &(String, String, f64, CurveMeans)| match pick {
+            1 => r.3 .1,
+            _ => r.3 .2,
+        };
+        let mut fwd: Vec<&(String, String, f64, CurveMeans)> = table_6_2.iter().filter(|r| r.0 == "forward").collect();
+        let mut bwd: Vec<&(String, String, f64, CurveMeans)> = table_6_2.iter().filter(|r| r.0 == "backward").collect();
+        if fwd.len() < 2 || bwd.len() < 2 {
+            continue;
+        }
+        fwd.sort_by(|a, b| a.2.total_cmp(&b.2));
+        bwd.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let above =
+            bwd.iter().map(|r| value(r)).fold(f64::INFINITY, f64::min) > fwd.iter().map(|r| value(r)).fold(f64::NEG_INFINITY, f64::max);
+        let falling = fwd.windows(2).all(|w| value(w[1]) <= value(w[0]));
+        let rising = bwd.windows(2).all(|w| value(w[1]) >= value(w[0]));
+        checks.push(Check::new(
+            format!(
+                "Table 6.2's shape on the {column} column (backward above forward, forward falling, backward rising): conditions holding"
+            ),
+            [above, falling, rising].iter().filter(|b| **b).count() as f64,
+            Bound::AtLeast,
+            3.0,
+            "count",
+        ));
+    }
+    Ok(())
+}
