@@ -160,6 +160,7 @@ stages:
       springs: bench_calibration.springs
       roughness: roughness.pattern
       laser_zero: roughness.zero
+      weight_test: data/wheel/track/weight_test.csv
 
   # Thesis 5.2, 5.4: the weakly coupled multibody model of the bogie over the optimised
   # track and its irregularities, once per experiment (simulation@exp1 .. @exp6), at
@@ -175,8 +176,10 @@ stages:
     params:
       output_rate_hz: 200
 
-  # Thesis 6, Table 6.2: every run's second-curve lateral force beside the thesis's.
+  # Thesis 6, Table 6.2 whole: the simulation, the lasers and the strain gauges per
+  # experiment, beside the thesis's three columns.
   simulation_summary:
     uses: simulation_summary
     inputs:
       runs: simulation@*.summary
+      measured: track_run@*.summary

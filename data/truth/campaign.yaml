@@ -148,6 +148,10 @@ wheel:
   - -0.96
   - 0.04
   - 1.04
+  contact_points_tread_mm:
+  - -5.0
+  - 0.0
+  - 5.0
   fem_deflection_step_mm: 0.5
   bridge_nominal_v_per_ue: 0.002
   bridge_gain_error_sd: 0.04
@@ -222,3 +226,68 @@ wheel:
   weight_sample_rate_hz: 20.0
   vertical_laser_noise_um: 2.0
   vertical_laser_zero_mm: 45.0
+runs:
+  runs:
+  - id: exp1
+    direction: forward
+    setpoint_m_s: 1.7
+  - id: exp2
+    direction: forward
+    setpoint_m_s: 2.0
+  - id: exp3
+    direction: forward
+    setpoint_m_s: 2.5
+  - id: exp4
+    direction: backward
+    setpoint_m_s: 1.5
+  - id: exp5
+    direction: backward
+    setpoint_m_s: 2.0
+  - id: exp6
+    direction: backward
+    setpoint_m_s: 2.5
+  forward_s_m:
+  - 0.4
+  - 87.0
+  backward_s_m:
+  - 87.0
+  - 0.4
+  friction_coefficient: 0.33
+  flange_clearance_mm: 2.1
+  rolling_radius_mm: 63.38
+  vehicle_mass_kg: 24.0
+  motor_torque_limit_n_m: 1.2
+  pi_proportional_n_m_per_m_s: 1.5
+  pi_integral_n_m_per_m: 2.0
+  speed_window_s: 0.1
+  control_rate_hz: 50.0
+  rolling_resistance: 0.004
+  ramp_up_m: 3.0
+  brake_m: 2.5
+  drive_slip_per_n: 0.0004
+  sample_rate_hz: 500.0
+  imu_decimation: 2
+  timestamp_jitter_us: 40.0
+  front_encoder_ppr: 360
+  rear_encoder_cpr: 40
+  beacon_first_m: 2.5
+  beacon_spacing_m: 5.0
+  beacon_survey_error_mm: 1.5
+  beacon_zone_mm: 6.0
+  beacon_miss_probability: 0.04
+  beacon_double_probability: 0.04
+  bridge_adc_full_scale_v: 5.0
+  bridge_adc_bits: 16
+  bridge_telemetry_noise_ue: 1.5
+  vertical_laser_resolution_um: 1.0
+  vertical_laser_noise_um: 3.0
+  vertical_spike_rate_hz: 1.5
+  vertical_spike_mm:
+  - 0.3
+  - 2.0
+  accel_lsb_m_s2: 0.0012
+  gyro_lsb_rad_s: 0.00013
+  accel_noise_m_s2: 0.05
+  gyro_noise_rad_s: 0.004
+  accel_bias_m_s2: 0.08
+  gyro_bias_rad_s: 0.01

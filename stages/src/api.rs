@@ -145,6 +145,12 @@ impl Inputs {
         }
     }
 
+    /// Every table of a slot whose references may all be optional (`stage@*` over a
+    /// fan-out that `requires` a key no entry has): empty then.
+    pub fn many_or_none(&self, slot: &str) -> &[Table] {
+        self.slots.get(slot).map_or(&[], Vec::as_slice)
+    }
+
     pub fn many(&self, slot: &str) -> Result<&[Table], StageError> {
         self.slots.get(slot).map(Vec::as_slice).ok_or_else(|| StageError::Invalid {
             artifact: format!("input slot `{slot}`"),

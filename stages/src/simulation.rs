@@ -218,6 +218,8 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "max_flange_instrumented_n" => "largest flange normal force on the front-left wheel there",
     "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
     "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
+    "thesis_lasers_n" => "its Table 6.2 lasers value",
+    "thesis_strain_gauges_n" => "its Table 6.2 strain gauges value",
 ];
 
 impl Stage for Simulation {
@@ -460,6 +462,8 @@ impl Stage for Simulation {
                 f64s("max_flange_instrumented_n", vec![max_flange]),
                 optional_i64s("thesis_experiment", vec![thesis.map(|t| i64::from(t.experiment))]),
                 optional_f64s("thesis_simulation_n", vec![thesis.map(|t| t.simulation_n)]),
+                optional_f64s("thesis_lasers_n", vec![thesis.map(|t| t.lasers_n)]),
+                optional_f64s("thesis_strain_gauges_n", vec![thesis.map(|t| t.strain_gauges_n)]),
             ])?,
         );
         Ok(out)
@@ -565,6 +569,7 @@ mod tests {
                 mean_speed_m_s: 2.0,
                 ramp_up_m: 1.0,
                 ramp_down_m: 1.0,
+                log: None,
             },
             forward_run_s_m: [0.5, 25.0],
             backward_run_s_m: [25.0, 0.5],

@@ -1,16 +1,16 @@
-//! Stage `simulation_summary` (thesis 6, Table 6.2; docs/conventions.md 4, 5): the runs' summaries in
-//! one table beside the thesis's simulation column, and whether the table's shape
-//! holds: backward above forward, forward falling with speed, backward rising.
+//! Stage `simulation_summary` (thesis 6, Table 6.2; docs/conventions.md 4, 5): Table 6.2
+//! whole. For every experiment, the second-curve mean lateral force on the instrumented
+//! wheel by the simulation and, where the experiment is a measured run, by the lasers
+//! and the strain gauges (track_run), beside the thesis's three columns for the run of
+//! the thesis with the same direction and speed; and whether the table's shape holds on
+//! each column: backward above forward, forward falling with speed, backward rising.
 
 use serde::{Deserialize, Serialize};
 
-use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput};
+use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
 use crate::table::{self, f64s, optional_f64s, optional_i64s, strs};
 
 pub struct SimulationSummary;
-
-/// (experiment, direction, mean speed, mean lateral force, thesis experiment, its value)
-type Row = (String, String, f64, f64, Option<i64>, Option<f64>);
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -19,83 +19,174 @@ pub struct Params {}
 const TABLE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "experiment" => "id of the experiments: entry",
     "direction" => "forward or backward",
-    "mean_speed_m_s" => "cruise speed of the run",
-    "mean_lateral_instrumented_n" => "this pipeline's simulation, second curve",
+    "mean_speed_m_s" => "cruise speed of the entry",
+    "kind" => "measured (the entry has a log) or simulation only",
+    "simulation_n" => "this pipeline's simulation, second-curve mean lateral force",
+    "lasers_n" => "measured by the lasers (track_run); null for a simulation-only entry",
+    "strain_gauges_n" => "measured by the strain gauges (track_run); null for a simulation-only entry",
     "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
     "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
-    "difference_n" => "this simulation minus the thesis's; null where no run matches",
+    "thesis_lasers_n" => "its Table 6.2 lasers value",
+    "thesis_strain_gauges_n" => "its Table 6.2 strain gauges value",
 ];
 
 impl Stage for SimulationSummary {
     const KIND: &'static str = "simulation_summary";
-    const DOC: &'static str = "every run's second-curve lateral force beside Table 6.2";
+    const DOC: &'static str = "Table 6.2 whole: simulation, lasers and strain gauges per experiment beside the thesis's";
     const MODULE: &'static str = "simulation_summary.rs";
     const SHARED: &'static [&'static str] = &["api.rs", "table.rs"];
-    const INPUTS: &'static [InputDecl] = &[InputDecl {
-        slot: "runs",
-        many: true,
-        doc: "simulation@*.summary",
-    }];
+    const INPUTS: &'static [InputDecl] = &[
+        InputDecl {
+            slot: "runs",
+            many: true,
+            doc: "simulation@*.summary",
+        },
+        InputDecl {
+            slot: "measured",
+            many: true,
+            doc: "track_run@*.summary (the experiments with a log)",
+        },
+    ];
     const OUTPUTS: &'static [OutputDecl] = &[OutputDecl {
         name: "table_6_2",
-        doc: "one row per run",
+        doc: "one row per experiment",
         columns: TABLE_COLUMNS,
     }];
     type Params = Params;
 
     fn run(_params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
-        let mut rows: Vec<Row> = Vec::new();
-        for t in inputs.many("runs")? {
+        // the measured runs by experiment id: (lasers, strain gauges)
+        let mut measured: Vec<(String, Option<f64>, Option<f64>)> = Vec::new();
+        for t in inputs.many_or_none("measured") {
             table::require_rows(t, 1)?;
             let id = table::str_column(t, "experiment")?;
-            let dir = table::str_column(t, "direction")?;
-            let v = table::f64_column(t, "mean_speed_m_s")?;
-            let lat = table::f64_column(t, "mean_lateral_instrumented_n")?;
-            let tv = table::optional_i64_column(t, "thesis_experiment")?;
-            let tn = table::optional_f64_column(t, "thesis_simulation_n")?;
-            for i in 0..id.len() {
-                rows.push((id[i].clone(), dir[i].clone(), v[i], lat[i], tv[i], tn[i]));
-            }
+            let lasers = table::optional_f64_column(t, "table_6_2_lasers_n")?;
+            let gauges = table::optional_f64_column(t, "table_6_2_gauges_n")?;
+            measured.push((id[0].clone(), lasers[0], gauges[0]));
+        }
+        let mut rows: Vec<Row> = Vec::new();
+        for t in inputs.many("runs")? {
+            rows.push(Row::read(t, &measured)?);
         }
         let mut out = StageOutput::default();
-        let by = |d: &str| {
-            let mut r: Vec<&Row> = rows.iter().filter(|r| r.1 == d).collect();
-            r.sort_by(|a, b| a.2.total_cmp(&b.2));
-            r
-        };
-        let (fwd, bwd) = (by("forward"), by("backward"));
-        let monotone = |r: &[&Row], rising: bool| r.windows(2).all(|w| if rising { w[1].3 >= w[0].3 } else { w[1].3 <= w[0].3 });
-        if !fwd.is_empty() && !bwd.is_empty() {
-            let (fmax, bmin) = (
-                fwd.iter().map(|r| r.3).fold(f64::MIN, f64::max),
-                bwd.iter().map(|r| r.3).fold(f64::MAX, f64::min),
-            );
-            out.summary.push(format!(
-                "Table 6.2's shape: backward above forward {}, forward falling with speed {}, backward rising {}",
-                if bmin > fmax { "yes" } else { "NO" },
-                if monotone(&fwd, false) { "yes" } else { "NO" },
-                if monotone(&bwd, true) { "yes" } else { "NO" },
-            ));
+        for (column, pick) in [
+            ("simulation", (|r: &Row| Some(r.simulation_n)) as fn(&Row) -> Option<f64>),
+            ("lasers", |r: &Row| r.lasers_n),
+            ("strain gauges", |r: &Row| r.strain_gauges_n),
+        ] {
+            if let Some(line) = shape(&rows, pick) {
+                out.summary.push(format!("Table 6.2's shape, {column}: {line}"));
+            }
         }
+        let n = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
         for r in &rows {
-            let thesis = match (r.4, r.5) {
-                (Some(e), Some(n)) => format!("thesis experiment {e}: {n:.2} N, {:+.2} N", r.3 - n),
-                _ => "no run of the thesis at this direction and speed".into(),
+            let thesis = match r.thesis_experiment {
+                Some(e) => format!(
+                    "thesis experiment {e}: {} / {} / {} N",
+                    n(r.thesis[0]),
+                    n(r.thesis[1]),
+                    n(r.thesis[2])
+                ),
+                None => "no run of the thesis at this direction and speed".into(),
             };
-            out.summary.push(format!("{} {} {} m/s: {:.2} N ({thesis})", r.0, r.1, r.2, r.3));
+            out.summary.push(format!(
+                "{} {} {} m/s ({}): simulation {:.2} N, lasers {} N, strain gauges {} N ({thesis})",
+                r.experiment,
+                r.direction,
+                r.mean_speed_m_s,
+                r.kind(),
+                r.simulation_n,
+                n(r.lasers_n),
+                n(r.strain_gauges_n)
+            ));
         }
         out.tables.insert(
             "table_6_2".into(),
             table::frame(vec![
-                strs("experiment", rows.iter().map(|r| r.0.clone()).collect()),
-                strs("direction", rows.iter().map(|r| r.1.clone()).collect()),
-                f64s("mean_speed_m_s", rows.iter().map(|r| r.2).collect()),
-                f64s("mean_lateral_instrumented_n", rows.iter().map(|r| r.3).collect()),
-                optional_i64s("thesis_experiment", rows.iter().map(|r| r.4).collect()),
-                optional_f64s("thesis_simulation_n", rows.iter().map(|r| r.5).collect()),
-                optional_f64s("difference_n", rows.iter().map(|r| r.5.map(|n| r.3 - n)).collect()),
+                strs("experiment", rows.iter().map(|r| r.experiment.clone()).collect()),
+                strs("direction", rows.iter().map(|r| r.direction.clone()).collect()),
+                f64s("mean_speed_m_s", rows.iter().map(|r| r.mean_speed_m_s).collect()),
+                strs("kind", rows.iter().map(|r| r.kind().to_owned()).collect()),
+                f64s("simulation_n", rows.iter().map(|r| r.simulation_n).collect()),
+                optional_f64s("lasers_n", rows.iter().map(|r| r.lasers_n).collect()),
+                optional_f64s("strain_gauges_n", rows.iter().map(|r| r.strain_gauges_n).collect()),
+                optional_i64s("thesis_experiment", rows.iter().map(|r| r.thesis_experiment).collect()),
+                optional_f64s("thesis_simulation_n", rows.iter().map(|r| r.thesis[0]).collect()),
+                optional_f64s("thesis_lasers_n", rows.iter().map(|r| r.thesis[1]).collect()),
+                optional_f64s("thesis_strain_gauges_n", rows.iter().map(|r| r.thesis[2]).collect()),
             ])?,
         );
         Ok(out)
     }
+}
+
+struct Row {
+    experiment: String,
+    direction: String,
+    mean_speed_m_s: f64,
+    simulation_n: f64,
+    measured: bool,
+    lasers_n: Option<f64>,
+    strain_gauges_n: Option<f64>,
+    thesis_experiment: Option<i64>,
+    /// simulation, lasers, strain gauges
+    thesis: [Option<f64>; 3],
+}
+
+impl Row {
+    fn read(t: &Table, measured: &[(String, Option<f64>, Option<f64>)]) -> Result<Row, StageError> {
+        table::require_rows(t, 1)?;
+        let experiment = table::str_column(t, "experiment")?[0].clone();
+        let m = measured.iter().find(|m| m.0 == experiment);
+        Ok(Row {
+            direction: table::str_column(t, "direction")?[0].clone(),
+            mean_speed_m_s: table::f64_column(t, "mean_speed_m_s")?[0],
+            simulation_n: table::f64_column(t, "mean_lateral_instrumented_n")?[0],
+            measured: m.is_some(),
+            lasers_n: m.and_then(|m| m.1),
+            strain_gauges_n: m.and_then(|m| m.2),
+            thesis_experiment: table::optional_i64_column(t, "thesis_experiment")?[0],
+            thesis: [
+                table::optional_f64_column(t, "thesis_simulation_n")?[0],
+                table::optional_f64_column(t, "thesis_lasers_n")?[0],
+                table::optional_f64_column(t, "thesis_strain_gauges_n")?[0],
+            ],
+            experiment,
+        })
+    }
+
+    fn kind(&self) -> &'static str {
+        if self.measured {
+            "measured"
+        } else {
+            "simulation only"
+        }
+    }
+}
+
+/// Whether Table 6.2's shape holds on one column, over the rows that have it.
+fn shape(rows: &[Row], pick: fn(&Row) -> Option<f64>) -> Option<String> {
+    let by = |d: &str| {
+        let mut r: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.direction == d)
+            .filter_map(|r| pick(r).map(|v| (r.mean_speed_m_s, v)))
+            .collect();
+        r.sort_by(|a, b| a.0.total_cmp(&b.0));
+        r
+    };
+    let (fwd, bwd) = (by("forward"), by("backward"));
+    if fwd.is_empty() || bwd.is_empty() {
+        return None;
+    }
+    let above = bwd.iter().map(|r| r.1).fold(f64::MAX, f64::min) > fwd.iter().map(|r| r.1).fold(f64::MIN, f64::max);
+    let falling = fwd.windows(2).all(|w| w[1].1 <= w[0].1);
+    let rising = bwd.windows(2).all(|w| w[1].1 >= w[0].1);
+    let yes = |b: bool| if b { "yes" } else { "NO" };
+    Some(format!(
+        "backward above forward {}, forward falling with speed {}, backward rising {}",
+        yes(above),
+        yes(falling),
+        yes(rising)
+    ))
 }

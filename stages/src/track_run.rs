@@ -18,7 +18,8 @@
 //! - **Forces of the instrumented wheel** (front wheelset, vehicle left), with this
 //!   campaign's calibration:
 //!   - normal force from the suspension: the front-left box's springs (their bench
-//!     stiffness) compressed from the reading at rest, plus the wheel's static load;
+//!     stiffness) compressed from the weight test's unloaded reading, plus the wheel's
+//!     static load on level track;
 //!     the spikes of the lasers' vibrating targets (6.1.4) are rejected first by a
 //!     Hampel filter;
 //!   - lateral force from the strain gauges: the six bridges' strains, their harmonic
@@ -272,6 +273,11 @@ impl Stage for TrackRun {
             doc: "roughness.pattern",
         },
         InputDecl {
+            slot: "weight_test",
+            many: false,
+            doc: "the weight test's record (its unloaded readings zero the vertical lasers)",
+        },
+        InputDecl {
             slot: "laser_zero",
             many: false,
             doc: "roughness.zero (the lasers' zero from the unloaded spin)",
@@ -445,18 +451,17 @@ impl Stage for TrackRun {
         let vertical_left = table::i64_column(laser_table, "vertical_left_counts")?;
         require_alive(laser_table, "vertical_left_counts", &vertical_left)?;
         let cal = Calibration::read(inputs, params)?;
-        let rest = (0..n).take_while(|&i| t_s[i] <= params.rest_s).count().max(1);
         let vertical_mm: Vec<f64> = vertical_left
             .iter()
             .map(|c| *c as f64 * params.vertical_laser_resolution_um * 1e-3)
             .collect();
-        let (despiked_mm, spike) = hampel(
+        let (despiked_mm, spike) = despike(
             &vertical_mm,
             params.spike_half_window,
             params.spike_threshold_sigmas,
             params.spike_floor_mm,
         );
-        let rest_reading = median(despiked_mm[..rest].to_vec());
+        let rest_reading = cal.vertical_zero_mm;
         let normal: Vec<f64> = despiked_mm
             .iter()
             .map(|r| forces::suspension_normal_force(cal.spring_n_per_m, 2, (rest_reading - r) * 1e-3, cal.rest_normal_n))
@@ -869,10 +874,20 @@ fn match_pulses(pulses: &[Pulse], magnets: &[Magnet], sign: f64, metres_per_coun
             .map(|(k, m)| (k, sign * m.s_m - u))
             .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
     };
-    let mut best: Option<(usize, f64, f64)> = None; // (explained, -residual sum, offset)
+    // the run starts near the experiment's start: an assignment that puts the rear
+    // wheelset there is preferred (magnets missed at the start would otherwise leave a
+    // shift by two spacings as good as the right one)
+    let nominal = if sign > 0.0 {
+        params.forward_run_s_m[0]
+    } else {
+        params.backward_run_s_m[0]
+    };
+    let start_u = sign * (nominal - sign * VehicleParams::default().wheelbase_m);
+    let mut best: Option<(bool, usize, f64, f64)> = None; // (near the start, explained, -residual sum, offset)
     if let Some(first) = pulses.first() {
         for m in magnets.iter().filter(|m| m.side == track_side(first)) {
             let offset = sign * m.s_m - first.count * metres_per_count;
+            let near = (offset - start_u).abs() <= params.coverage_tolerance_m;
             let (mut explained, mut residual) = (0usize, 0.0f64);
             for p in pulses {
                 if let Some((_, r)) = nearest(p.count * metres_per_count + offset, track_side(p)) {
@@ -882,13 +897,13 @@ fn match_pulses(pulses: &[Pulse], magnets: &[Magnet], sign: f64, metres_per_coun
                     }
                 }
             }
-            let better = best.is_none_or(|(e, r, _)| explained > e || (explained == e && residual < -r));
+            let better = best.is_none_or(|(n, e, r, _)| (near, explained, -residual) > (n, e, r));
             if better {
-                best = Some((explained, -residual, offset));
+                best = Some((near, explained, -residual, offset));
             }
         }
     }
-    let offset = best.map_or(0.0, |b| b.2);
+    let offset = best.map_or(0.0, |b| b.3);
     let mut taken: Vec<usize> = Vec::new();
     pulses
         .iter()
@@ -937,25 +952,77 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Hampel filter: a sample farther than `sigmas` robust deviations (and `floor`) from
-/// its neighbours' median is replaced by that median. Returns the filtered signal and
-/// which samples were replaced.
-fn hampel(v: &[f64], half: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
+/// Spike rejection (a Hampel filter about the local trend): each sample is compared
+/// with a parabola fitted to its neighbours on either side, leaving out the `core`
+/// samples next to it so that a spike of a few samples cannot pull the fit; a sample
+/// farther from the parabola than `sigmas` robust deviations of the neighbours about it
+/// (and than `floor`) is replaced by the parabola. About the trend rather than a plain
+/// median, because the suspension's own fast motion over a rail joint is no spike.
+fn despike(v: &[f64], half: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
     let n = v.len();
+    let core = (half / 3).max(1);
     let mut out = v.to_vec();
     let mut flagged = vec![false; n];
     for i in 0..n {
-        let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
-        let window: Vec<f64> = v[a..b].to_vec();
-        let m = median(window.clone());
-        let mad = median(window.iter().map(|x| (x - m).abs()).collect());
-        let limit = (sigmas * 1.4826 * mad).max(floor);
-        if (v[i] - m).abs() > limit {
-            out[i] = m;
+        let neighbours: Vec<usize> = (i.saturating_sub(half)..(i + half + 1).min(n))
+            .filter(|&j| j.abs_diff(i) > core)
+            .collect();
+        // a parabola only interpolates: the first and last samples stay as read
+        let before = neighbours.iter().filter(|&&j| j < i).count();
+        if before < 2 || neighbours.len() - before < 2 {
+            continue;
+        }
+        // least squares a + b x + c x^2 in x = j - i, once over every neighbour and once
+        // more without those far off the first fit (another spike in the window)
+        let parabola = |rows: &[usize]| -> Option<nalgebra::Vector3<f64>> {
+            let mut m = nalgebra::Matrix3::<f64>::zeros();
+            let mut r = nalgebra::Vector3::<f64>::zeros();
+            for &j in rows {
+                let x = j as f64 - i as f64;
+                let phi = nalgebra::Vector3::new(1.0, x, x * x);
+                m += phi * phi.transpose();
+                r += phi * v[j];
+            }
+            m.lu().solve(&r)
+        };
+        let at = |c: &nalgebra::Vector3<f64>, j: usize| {
+            let x = j as f64 - i as f64;
+            c[0] + c[1] * x + c[2] * x * x
+        };
+        let Some(first) = parabola(&neighbours) else { continue };
+        let spread = 1.4826 * median(neighbours.iter().map(|&j| (v[j] - at(&first, j)).abs()).collect());
+        let kept: Vec<usize> = neighbours
+            .iter()
+            .copied()
+            .filter(|&j| (v[j] - at(&first, j)).abs() <= 3.0 * spread.max(floor / sigmas))
+            .collect();
+        let coef = if kept.len() >= 4 { parabola(&kept).unwrap_or(first) } else { first };
+        let deviations: Vec<f64> = kept.iter().map(|&j| (v[j] - at(&coef, j)).abs()).collect();
+        let limit = (sigmas * 1.4826 * median(deviations)).max(floor);
+        if (v[i] - coef[0]).abs() > limit {
+            out[i] = coef[0];
             flagged[i] = true;
         }
     }
     (out, flagged)
+}
+
+/// The left vertical laser's mean reading before any weight is added in the weight
+/// test (thesis 4.3): the springs' length under the bogie's own weight on level track.
+fn weight_test_zero(t: &Table) -> Result<f64, StageError> {
+    table::require_rows(t, 2)?;
+    let added = table::f64_column(t, "added_weight_n")?;
+    let left = table::f64_column(t, "laser_left_mm")?;
+    let unloaded: Vec<f64> = added.iter().zip(&left).take_while(|(w, _)| **w == 0.0).map(|(_, l)| *l).collect();
+    if unloaded.is_empty() {
+        return Err(table::bad(
+            t,
+            "added_weight_n",
+            0,
+            "the weight test must start unloaded: its first readings zero the vertical lasers",
+        ));
+    }
+    Ok(median(unloaded))
 }
 
 /// This campaign's calibration of the instrumented wheel.
@@ -968,6 +1035,8 @@ struct Calibration {
     pattern: crate::wheel_calibration::Pattern,
     spring_n_per_m: f64,
     rest_normal_n: f64,
+    /// The left vertical laser with the bogie on level track and no added weight.
+    vertical_zero_mm: f64,
 }
 
 impl Calibration {
@@ -1038,6 +1107,7 @@ impl Calibration {
             pattern: crate::wheel_calibration::read_pattern(inputs.one("roughness")?)?,
             spring_n_per_m: k[left] * 1e3,
             rest_normal_n,
+            vertical_zero_mm: weight_test_zero(inputs.one("weight_test")?)?,
         })
     }
 }
@@ -1047,17 +1117,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn hampel_rejects_short_spikes_and_keeps_steps() {
+    fn spikes_are_rejected_on_a_steady_signal_and_on_a_moving_one() {
         let mut v: Vec<f64> = (0..200)
             .map(|i| if i < 100 { 45.0 } else { 44.5 } + 0.001 * ((i * 7) % 5) as f64)
             .collect();
         v[40] += 1.5;
         v[41] += 1.4;
         v[150] -= 0.8;
-        let (out, flagged) = hampel(&v, 8, 5.0, 0.05);
+        let (out, flagged) = despike(&v, 8, 5.0, 0.05);
         assert!(flagged[40] && flagged[41] && flagged[150]);
-        assert_eq!(flagged.iter().filter(|f| **f).count(), 3, "the step at 100 is no spike");
         assert!((out[40] - 45.0).abs() < 0.01 && (out[150] - 44.5).abs() < 0.01);
+        // a suspension moving 0.2 mm a sample, as over a rail joint, with a spike of 2 mm
+        // for three samples on its way: the motion stays, the spike goes
+        let mut moving: Vec<f64> = (0..200)
+            .map(|i| 45.0 + 1.5 * (i as f64 * 0.13).sin() + 0.001 * ((i * 7) % 5) as f64)
+            .collect();
+        let clean = moving.clone();
+        for k in 120..123 {
+            moving[k] -= 2.0;
+        }
+        let (out, flagged) = despike(&moving, 8, 5.0, 0.05);
+        assert!((120..123).all(|k| flagged[k]), "{:?}", &flagged[115..128]);
+        assert!((120..123).all(|k| (out[k] - clean[k]).abs() < 0.05), "{:?}", &out[118..125]);
+        let wrongly: Vec<usize> = (0..200).filter(|&k| flagged[k] && !(120..123).contains(&k)).collect();
+        assert!(wrongly.len() <= 5, "the motion itself is no spike: {wrongly:?}");
     }
 
     #[test]

@@ -333,6 +333,25 @@ fn between(points: &[f64; 3], x: f64) -> (usize, f64) {
     (i, w)
 }
 
+/// The front wheels' normal forces with the bogie at rest on level, straight track, as
+/// in the weight test that zeroes the vertical lasers.
+fn level_rest_loads(params: &VehicleParams, gauge_m: f64) -> Result<[f64; 2], TwinError> {
+    let flat = Track::new(
+        &stages::models::track::HorizontalRow::table(&[(0.0, 0.0, 0.0), (5.0, 0.0, 0.0)]),
+        &stages::models::track::VerticalRow::table(&[(0.0, 0.0, 0.0)]),
+        gauge_m,
+    )
+    .map_err(|e| TwinError::Config("level track".into(), e.to_string()))?;
+    let rt = RunTrack::new(&flat, None, Direction::Forward, 1.0, -0.5, 2.0, 0.005);
+    let still = MeasuredSpeed::new(0.01, vec![0.0, 0.0]).map_err(|m| TwinError::Config("level track".into(), m))?;
+    let mut v = Vehicle::new(params.clone(), &rt, Motion::Measured(Arc::new(still)), gauge_m);
+    let x = v.equilibrium().map_err(|m| TwinError::Config("level track".into(), m))?;
+    let mut dx = [0.0; vehicle::STATE];
+    v.record = true;
+    stages::models::ode::System::rhs(&mut v, 0.0, &x, &mut dx).map_err(|m| TwinError::Config("level track".into(), m))?;
+    Ok([v.last.wheels[1][0].normal_n, v.last.wheels[1][1].normal_n])
+}
+
 fn quantise_counts(v: f64, lsb: f64) -> i32 {
     (v / lsb).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
 }
@@ -398,6 +417,7 @@ pub fn write_runs(
         ..VehicleParams::default()
     };
     let gauge_m = track.gauge_m();
+    let level_rest_normal_n = level_rest_loads(&params, gauge_m)?;
     let dt = 1.0 / cfg.sample_rate_hz;
     let radius = cfg.rolling_radius_mm * 1e-3;
     let lsb_v = 2.0 * cfg.bridge_adc_full_scale_v / (1u64 << cfg.bridge_adc_bits) as f64;
@@ -459,8 +479,9 @@ pub fn write_runs(
         let mut latched: i64 = -1;
         let mut spike_left = [0usize; 2];
         let mut spike_mm = [0.0f64; 2];
-        // the vertical lasers read the springs' compression from the bogie at rest
-        let rest_normal_n = [samples[0].snapshot.wheels[1][0].normal_n, samples[0].snapshot.wheels[1][1].normal_n];
+        // the vertical lasers read the springs' length: their zero (the weight test's
+        // unloaded reading) is the bogie standing on level, straight track
+        let rest_normal_n = level_rest_normal_n;
         for (i, smp) in samples.iter().enumerate() {
             let snap = &smp.snapshot;
             let t = i as f64 * dt;
