@@ -76,8 +76,10 @@ pub struct Params {
     pub beacon_match_m: f64,
     /// Speed: central difference of s over this window.
     pub speed_window_s: f64,
-    /// Spike rejection on the vertical lasers: Hampel half-window and threshold.
+    /// Spike rejection on the vertical lasers: the window of the signal's typical step,
+    /// the longest spike (samples), and the threshold over that step.
     pub spike_half_window: usize,
+    pub spike_max_samples: usize,
     pub spike_threshold_sigmas: f64,
     pub spike_floor_mm: f64,
     /// The bogie stands still this long at the start: the rest readings.
@@ -108,6 +110,7 @@ impl Default for Params {
             beacon_match_m: 0.6,
             speed_window_s: 0.04,
             spike_half_window: 8,
+            spike_max_samples: 3,
             spike_threshold_sigmas: 5.0,
             spike_floor_mm: 0.05,
             rest_s: 0.2,
@@ -458,6 +461,7 @@ impl Stage for TrackRun {
         let (despiked_mm, spike) = despike(
             &vertical_mm,
             params.spike_half_window,
+            params.spike_max_samples,
             params.spike_threshold_sigmas,
             params.spike_floor_mm,
         );
@@ -952,56 +956,49 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Spike rejection (a Hampel filter about the local trend): each sample is compared
-/// with a parabola fitted to its neighbours on either side, leaving out the `core`
-/// samples next to it so that a spike of a few samples cannot pull the fit; a sample
-/// farther from the parabola than `sigmas` robust deviations of the neighbours about it
-/// (and than `floor`) is replaced by the parabola. About the trend rather than a plain
-/// median, because the suspension's own fast motion over a rail joint is no spike.
-fn despike(v: &[f64], half: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
+/// Spike rejection: a spike of the vertical lasers (their targets vibrating, thesis
+/// 6.1.4) is a jump away from the signal and back within a few samples. A run of one to
+/// `longest` samples is one when every sample of it lies off the line between the
+/// samples just before and just after it by more than `floor` and more than `sigmas`
+/// times the typical step of the signal around it (the median absolute difference of
+/// neighbouring samples, which spikes hardly move), while those two samples agree with
+/// each other within that step. The suspension's own motion, however fast, moves
+/// step by step and is kept; a spike is replaced by the line.
+fn despike(v: &[f64], half: usize, longest: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
     let n = v.len();
-    let core = (half / 3).max(1);
     let mut out = v.to_vec();
     let mut flagged = vec![false; n];
-    for i in 0..n {
-        let neighbours: Vec<usize> = (i.saturating_sub(half)..(i + half + 1).min(n))
-            .filter(|&j| j.abs_diff(i) > core)
-            .collect();
-        // a parabola only interpolates: the first and last samples stay as read
-        let before = neighbours.iter().filter(|&&j| j < i).count();
-        if before < 2 || neighbours.len() - before < 2 {
-            continue;
-        }
-        // least squares a + b x + c x^2 in x = j - i, once over every neighbour and once
-        // more without those far off the first fit (another spike in the window)
-        let parabola = |rows: &[usize]| -> Option<nalgebra::Vector3<f64>> {
-            let mut m = nalgebra::Matrix3::<f64>::zeros();
-            let mut r = nalgebra::Vector3::<f64>::zeros();
-            for &j in rows {
-                let x = j as f64 - i as f64;
-                let phi = nalgebra::Vector3::new(1.0, x, x * x);
-                m += phi * phi.transpose();
-                r += phi * v[j];
+    let steps: Vec<f64> = v.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+    let mut i = 1;
+    while i + 1 < n {
+        let (a, b) = (i.saturating_sub(half), (i + half).min(steps.len()));
+        let typical = 1.4826 * median(steps[a..b].to_vec());
+        let limit = (sigmas * typical).max(floor);
+        let mut found = None;
+        for k in 1..=longest {
+            let after = i + k;
+            if after >= n {
+                break;
             }
-            m.lu().solve(&r)
-        };
-        let at = |c: &nalgebra::Vector3<f64>, j: usize| {
-            let x = j as f64 - i as f64;
-            c[0] + c[1] * x + c[2] * x * x
-        };
-        let Some(first) = parabola(&neighbours) else { continue };
-        let spread = 1.4826 * median(neighbours.iter().map(|&j| (v[j] - at(&first, j)).abs()).collect());
-        let kept: Vec<usize> = neighbours
-            .iter()
-            .copied()
-            .filter(|&j| (v[j] - at(&first, j)).abs() <= 3.0 * spread.max(floor / sigmas))
-            .collect();
-        let coef = if kept.len() >= 4 { parabola(&kept).unwrap_or(first) } else { first };
-        let deviations: Vec<f64> = kept.iter().map(|&j| (v[j] - at(&coef, j)).abs()).collect();
-        let limit = (sigmas * 1.4826 * median(deviations)).max(floor);
-        if (v[i] - coef[0]).abs() > limit {
-            out[i] = coef[0];
-            flagged[i] = true;
+            let (before_v, after_v) = (out[i - 1], v[after]);
+            if (after_v - before_v).abs() > limit {
+                continue;
+            }
+            let line = |j: usize| before_v + (after_v - before_v) * (j - (i - 1)) as f64 / (k + 1) as f64;
+            if (i..after).all(|j| (v[j] - line(j)).abs() > limit) {
+                found = Some((k, line(i), (after_v - before_v) / (k + 1) as f64));
+                break;
+            }
+        }
+        match found {
+            Some((k, start, slope)) => {
+                for (m, j) in (i..i + k).enumerate() {
+                    out[j] = start + slope * m as f64;
+                    flagged[j] = true;
+                }
+                i += k;
+            }
+            None => i += 1,
         }
     }
     (out, flagged)
@@ -1124,7 +1121,7 @@ mod tests {
         v[40] += 1.5;
         v[41] += 1.4;
         v[150] -= 0.8;
-        let (out, flagged) = despike(&v, 8, 5.0, 0.05);
+        let (out, flagged) = despike(&v, 8, 3, 5.0, 0.05);
         assert!(flagged[40] && flagged[41] && flagged[150]);
         assert!((out[40] - 45.0).abs() < 0.01 && (out[150] - 44.5).abs() < 0.01);
         // a suspension moving 0.2 mm a sample, as over a rail joint, with a spike of 2 mm
@@ -1136,7 +1133,7 @@ mod tests {
         for k in 120..123 {
             moving[k] -= 2.0;
         }
-        let (out, flagged) = despike(&moving, 8, 5.0, 0.05);
+        let (out, flagged) = despike(&moving, 8, 3, 5.0, 0.05);
         assert!((120..123).all(|k| flagged[k]), "{:?}", &flagged[115..128]);
         assert!((120..123).all(|k| (out[k] - clean[k]).abs() < 0.05), "{:?}", &out[118..125]);
         let wrongly: Vec<usize> = (0..200).filter(|&k| flagged[k] && !(120..123).contains(&k)).collect();
