@@ -126,7 +126,7 @@ fn ran(stdout: &str) -> Vec<String> {
 }
 
 /// Every stage of the bundled pipeline, sorted.
-const ALL_STAGES: [&str; 14] = [
+const ALL_STAGES: [&str; 20] = [
     "bench_calibration",
     "fem_import",
     "geometry_fit",
@@ -141,8 +141,14 @@ const ALL_STAGES: [&str; 14] = [
     "simulation_summary",
     "station_sync",
     "survey_ingest",
+    "track_run@exp1",
+    "track_run@exp2",
+    "track_run@exp3",
+    "track_run@exp4",
+    "track_run@exp5",
+    "track_run@exp6",
 ];
-const ALL_OUTPUTS: usize = 51;
+const ALL_OUTPUTS: usize = 87;
 
 fn sorted(mut v: Vec<String>) -> Vec<String> {
     v.sort();
@@ -191,6 +197,12 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
         "simulation@exp4/motion",
         "simulation@exp6/summary",
         "simulation_summary/table_6_2",
+        "track_run@exp1/odometry",
+        "track_run@exp2/forces",
+        "track_run@exp3/imu",
+        "track_run@exp4/sections",
+        "track_run@exp5/beacons",
+        "track_run@exp6/summary",
     ] {
         let path = p.path(&format!("artifacts/{view}.parquet"));
         assert!(std::fs::metadata(&path).unwrap().len() > 0, "{view}");
@@ -214,7 +226,7 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
     let out = p.ok(&["run"]);
     assert!(ran(&out).is_empty(), "{out}");
-    assert!(out.contains("0 run, 14 fresh"), "{out}");
+    assert!(out.contains("0 run, 20 fresh"), "{out}");
     assert!(p.run(&["status"]).status.success());
 }
 
@@ -269,9 +281,14 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     );
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
-    // the track and everything that runs on it: the six simulations and their summary
+    // the track and everything that runs on it: the six runs' sections, the six
+    // simulations and their summary
     let mut downstream = vec!["geometry_fit", "irregularities", "station_sync", "simulation_summary"];
-    downstream.extend(ALL_STAGES.iter().filter(|s| s.starts_with("simulation@")));
+    downstream.extend(
+        ALL_STAGES
+            .iter()
+            .filter(|s| s.starts_with("simulation@") || s.starts_with("track_run@")),
+    );
     downstream.sort();
     assert_eq!(sorted(ran(&p.ok(&["run"]))), downstream);
 
@@ -688,13 +705,174 @@ fn bad_wheelset_records_are_refused_naming_the_file_the_column_and_the_row() {
     );
 }
 
+/// Reads a Parquet file of the scratch campaign, lets `f` change it, writes it back.
+fn edit_parquet(p: &Scratch, rel: &str, f: impl FnOnce(&mut polars::prelude::DataFrame)) {
+    let mut frame = stages::table::read_parquet(std::fs::read(p.path(rel)).unwrap()).unwrap();
+    f(&mut frame);
+    std::fs::write(p.path(rel), stages::table::parquet_bytes(&frame).unwrap()).unwrap();
+}
+
+fn i64_values(frame: &polars::prelude::DataFrame, name: &str) -> Vec<i64> {
+    let c = frame.column(name).unwrap().cast(&polars::prelude::DataType::Int64).unwrap();
+    c.i64().unwrap().into_no_null_iter().collect()
+}
+
+fn set_i64s(frame: &mut polars::prelude::DataFrame, name: &str, values: Vec<i64>) {
+    frame.with_column(polars::prelude::Column::new(name.into(), values)).unwrap();
+}
+
+const LOG_FILES: [&str; 6] = [
+    "encoders.parquet",
+    "beacons.parquet",
+    "bridges.parquet",
+    "lasers.parquet",
+    "imu_box.parquet",
+    "imu_frame.parquet",
+];
+
+#[test]
+fn bad_run_logs_are_refused_naming_the_file_the_channel_and_the_row() {
+    let target = "track_run@exp1";
+    bad_input_for(
+        target,
+        "log-channel-missing",
+        |p| {
+            edit_parquet(p, "data/runs/exp1/bridges.parquet", |f| {
+                drop(f.drop_in_place("bridge_3_counts").unwrap())
+            })
+        },
+        &["data/runs/exp1/bridges.parquet", "missing column `bridge_3_counts`"],
+    );
+    bad_input_for(
+        target,
+        "log-channel-stuck",
+        |p| {
+            edit_parquet(p, "data/runs/exp1/lasers.parquet", |f| {
+                let n = f.height();
+                set_i64s(f, "lower_counts", vec![1400; n])
+            })
+        },
+        &["data/runs/exp1/lasers.parquet", "column `lower_counts`", "stuck or unplugged"],
+    );
+    bad_input_for(
+        target,
+        "log-time-gap",
+        |p| {
+            edit_parquet(p, "data/runs/exp1/encoders.parquet", |f| {
+                let t: Vec<i64> = i64_values(f, "t_us")
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, t)| if i >= 1000 { t + 50_000 } else { t })
+                    .collect();
+                set_i64s(f, "t_us", t)
+            })
+        },
+        &["data/runs/exp1/encoders.parquet", "column `t_us`, row 1000", "a gap of 52.0 ms"],
+    );
+    bad_input_for(
+        target,
+        "log-time-back",
+        |p| {
+            edit_parquet(p, "data/runs/exp1/encoders.parquet", |f| {
+                let mut t = i64_values(f, "t_us");
+                t[500] = t[498];
+                set_i64s(f, "t_us", t)
+            })
+        },
+        &["data/runs/exp1/encoders.parquet", "column `t_us`, row 500", "time goes back"],
+    );
+    bad_input_for(
+        target,
+        "encoder-backwards",
+        |p| {
+            edit_parquet(p, "data/runs/exp1/encoders.parquet", |f| {
+                let c = i64_values(f, "front_count").into_iter().map(|c| -c).collect();
+                set_i64s(f, "front_count", c)
+            })
+        },
+        &[
+            "data/runs/exp1/encoders.parquet",
+            "column `front_count`",
+            "counts against the run's direction",
+        ],
+    );
+    bad_input_for(
+        target,
+        "log-shorter",
+        |p| {
+            for file in LOG_FILES {
+                edit_parquet(p, &format!("data/runs/exp1/{file}"), |f| {
+                    let keep = f.height() * 2 / 5;
+                    *f = f.slice(0, keep);
+                })
+            }
+        },
+        &["data/runs/exp1/encoders.parquet", "the log is shorter than its experiment"],
+    );
+}
+
+#[test]
+fn a_saturated_channel_is_left_out_and_a_missed_beacon_is_bridged_by_the_encoder() {
+    let p = Scratch::new("log-tolerated");
+    p.ok(&["run", "-q", "track_run@exp1"]);
+    let summary = |p: &Scratch| {
+        let table = p.ok(&["show", "track_run@exp1.summary"]);
+        let header: Vec<String> = table.lines().rev().nth(1).unwrap().split('\t').map(str::to_owned).collect();
+        let values: Vec<String> = table.lines().last().unwrap().split('\t').map(str::to_owned).collect();
+        move |name: &str| values[header.iter().position(|h| h == name).unwrap()].clone()
+    };
+    let before = summary(&p);
+    assert_eq!(before("saturated_samples"), "0");
+    // the telemetry's ADC at full scale for 101 samples, and the first magnet unread
+    edit_parquet(&p, "data/runs/exp1/bridges.parquet", |f| {
+        let c = i64_values(f, "bridge_2_counts")
+            .into_iter()
+            .enumerate()
+            .map(|(i, c)| if (8000..=8100).contains(&i) { 32767 } else { c })
+            .collect();
+        set_i64s(f, "bridge_2_counts", c)
+    });
+    edit_parquet(&p, "data/runs/exp1/beacons.parquet", |f| {
+        let left = i64_values(f, "left");
+        let first = left.iter().position(|v| *v == 1).unwrap();
+        let end = first + left[first..].iter().position(|v| *v == 0).unwrap();
+        let c = left
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| if (first..end).contains(&i) { 0 } else { v })
+            .collect();
+        set_i64s(f, "left", c)
+    });
+    let out = p.ok(&["run", "track_run@exp1"]);
+    let after = summary(&p);
+    assert_eq!(after("saturated_samples"), "101", "{out}");
+    let missed: i64 = after("magnets_missed").parse().unwrap();
+    assert_eq!(missed, before("magnets_missed").parse::<i64>().unwrap() + 1, "{out}");
+    assert!(out.contains("missed (bridged by the encoder)"), "{out}");
+    let forces = stages::table::read_parquet(std::fs::read(p.path("artifacts/track_run@exp1/forces.parquet")).unwrap()).unwrap();
+    let gauges = forces.column("lateral_gauges_n").unwrap().f64().unwrap().clone();
+    assert!((8000..=8100).all(|i| gauges.get(i).is_none()), "saturated samples must be left out");
+    assert!(gauges.get(7990).is_some() && gauges.get(8110).is_some());
+    // the validation still passes: the odometer is as good without that magnet
+    let v = p.run(&["validate"]);
+    let report = text(&v.stdout);
+    assert!(
+        report
+            .lines()
+            .filter(|l| l.starts_with("exp1: odometer"))
+            .all(|l| l.ends_with("pass")),
+        "{report}"
+    );
+}
+
 #[test]
 fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     let p = Scratch::new("experiments");
     p.ok(&["run", "-q"]);
     let spec = p.read("pipeline.yaml");
-    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0}\n";
+    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
     assert!(spec.contains(exp6));
+    // an entry without a log is simulated only: its simulation and the summary run
     let added = spec.replace(
         exp6,
         &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2, ramp_up_m: 2.0, ramp_down_m: 2.0}}\n"),
@@ -714,8 +892,11 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
             .map(str::to_owned)
             .collect::<Vec<_>>()
     };
-    assert_eq!(row("exp7")[4..], ["null", "null", "null"], "{table}");
-    assert_eq!(row("exp1")[4..6], ["1", "24.160000"], "{table}");
+    // experiment, direction, speed, kind, simulation, lasers, gauges, thesis run and values
+    assert_eq!(row("exp7")[3], "\"simulation only\"", "{table}");
+    assert_eq!(row("exp7")[5..], ["null", "null", "null", "null", "null", "null"], "{table}");
+    assert_eq!(row("exp1")[3], "\"measured\"", "{table}");
+    assert_eq!(row("exp1")[7..], ["1", "24.160000", "21.840000", "21.660000"], "{table}");
     // another speed for one run: that run and the summary only
     p.write(
         "pipeline.yaml",
@@ -728,6 +909,44 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     // one run by name, or all of a fanned-out stage by its base name
     assert!(p.ok(&["run", "simulation@exp3"]).contains("fresh    simulation@exp3"));
     assert!(p.ok(&["run", "simulation"]).contains("fresh    simulation@exp7"));
+}
+
+#[test]
+fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_summary() {
+    let p = Scratch::new("experiment-log");
+    p.ok(&["run", "-q"]);
+    let spec = p.read("pipeline.yaml");
+    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
+    // a seventh run with a log of its own (a copy of the third run's logger directory)
+    copy_dir(&p.path("data/runs/exp3"), &p.path("data/runs/exp7"));
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(
+            exp6,
+            &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp7}}\n"),
+        ),
+    );
+    let out = p.ok(&["run"]);
+    assert_eq!(
+        sorted(ran(&out)),
+        ["simulation@exp7", "simulation_summary", "track_run@exp7"],
+        "{out}"
+    );
+    // the same log gives the same measurement, and the simulation runs at its speed
+    let hashes = p.output_hashes();
+    let of = |view: &str| {
+        hashes
+            .iter()
+            .find(|h| h.starts_with(&format!("{view} ")))
+            .unwrap()
+            .split_once(' ')
+            .unwrap()
+            .1
+            .to_owned()
+    };
+    assert_eq!(of("track_run@exp7.forces"), of("track_run@exp3.forces"));
+    let summary = p.ok(&["show", "simulation@exp7.summary"]);
+    assert!(summary.contains("\"measured\""), "{summary}");
 }
 
 #[test]

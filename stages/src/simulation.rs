@@ -311,6 +311,15 @@ impl Stage for Simulation {
         // a measured run is simulated as it was driven: from where its odometer starts,
         // at its measured speed; otherwise the front wheelset stops at `stop`, running
         // the wheelbase ahead of the rear one
+        // the entry's own profile is checked either way: a measured run's entry is
+        // still an entry of the YAML
+        let ramped = SpeedProfile {
+            cruise_m_s: e.mean_speed_m_s,
+            ramp_up_m: e.ramp_up_m,
+            ramp_down_m: e.ramp_down_m,
+            distance_m: sign * (stop - start) - p.wheelbase_m,
+        };
+        ramped.check().map_err(|m| invalid(format!("experiments: entry `{}`: {m}", e.id)))?;
         let (start, speed, distance) = match inputs.optional("odometry")? {
             Some(odometry) => {
                 let (front_start, measured) = measured_speed(odometry, params.measured_speed_smoothing_s)?;
@@ -321,17 +330,7 @@ impl Stage for Simulation {
                     distance,
                 )
             }
-            None => {
-                let distance = sign * (stop - start) - p.wheelbase_m;
-                let ramped = SpeedProfile {
-                    cruise_m_s: e.mean_speed_m_s,
-                    ramp_up_m: e.ramp_up_m,
-                    ramp_down_m: e.ramp_down_m,
-                    distance_m: distance,
-                };
-                ramped.check().map_err(|m| invalid(format!("experiments: entry `{}`: {m}", e.id)))?;
-                (start, Motion::Ramped(ramped), distance)
-            }
+            None => (start, Motion::Ramped(ramped), ramped.distance_m),
         };
         let speed_source = match speed {
             Motion::Measured(_) => "measured",

@@ -39,16 +39,37 @@ use crate::models::forces::{self, LaserGeometry};
 use crate::models::run_track::Direction;
 use crate::models::vehicle::{VehicleParams, GRAVITY_M_S2};
 use crate::roughness::LASERS;
-use crate::simulation::Experiment;
 use crate::table::{self, bools, f64s, i64s, optional_f64s, strs};
 
 pub struct TrackRun;
+
+/// What a run's measurement needs of its experiment entry. The entry's other fields
+/// (its simulated speed profile) are left out of this stage's params, so that changing
+/// them reruns the simulation but not the measurement; the simulation checks the entry
+/// whole.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct RunEntry {
+    pub id: String,
+    pub direction: Direction,
+    pub log: Option<String>,
+}
+
+impl Default for RunEntry {
+    fn default() -> Self {
+        RunEntry {
+            id: String::new(),
+            direction: Direction::Forward,
+            log: None,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Filled in by the fan-out from the experiment entry.
-    pub experiment: Experiment,
+    pub experiment: RunEntry,
     /// Front encoder pulses per revolution, read in quadrature (4 counts a pulse).
     pub front_encoder_ppr: i64,
     pub rear_encoder_cpr: i64,
@@ -91,7 +112,7 @@ pub struct Params {
 impl Default for Params {
     fn default() -> Self {
         Params {
-            experiment: Experiment::default(),
+            experiment: RunEntry::default(),
             front_encoder_ppr: 360,
             rear_encoder_cpr: 40,
             nominal_radius_m: 0.0635,
@@ -188,7 +209,6 @@ impl Stage for TrackRun {
         "track_tables.rs",
         "wheel_calibration.rs",
         "roughness.rs",
-        "simulation.rs",
         "models/forces.rs",
         "models/fourier.rs",
         "models/signal.rs",
