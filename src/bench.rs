@@ -4,6 +4,7 @@
 //! - a cold run into a scratch store (wall time, peak resident memory, each stage's
 //!   own time from the lock);
 //! - an up-to-date `run` end to end as a process;
+//! - the twin writing a whole campaign (survey, wheelset, six runs) as a process;
 //! - the vehicle simulation in this process on one thread, over the whole track at
 //!   2.5 m/s, against real time, with its steps, and how the cost moves with the
 //!   output rate and with the irregularities switched off.
@@ -122,6 +123,25 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         anyhow::ensure!(o.status.success(), "up-to-date run failed");
     }
     out.push_str(&format!("up-to-date run (as a process): {}\n", stats_ms(warm)));
+    // the twin writing a whole campaign, its six runs included, as a process
+    let twin_out = scratch.join("twin");
+    let mut twin = Vec::new();
+    for _ in 0..3 {
+        let _ = std::fs::remove_dir_all(&twin_out);
+        let t = Instant::now();
+        let o = Command::new(&exe)
+            .arg("twin")
+            .arg("--out")
+            .arg(&twin_out)
+            .args(["--seed", "2019"])
+            .output()?;
+        twin.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(o.status.success(), "twin failed: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    out.push_str(&format!(
+        "twin, a whole campaign with its six runs (as a process): {}\n",
+        stats_ms(twin)
+    ));
     out.push_str(&simulation(&scratch.join("artifacts"))?);
     let _ = std::fs::remove_dir_all(&scratch);
     Ok(out)

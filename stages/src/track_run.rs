@@ -27,6 +27,7 @@
 //!     normal force (models/forces.rs);
 //!   - lateral force from the lasers: Eqs. 4.1-4.3 with the roughness at the wheel's
 //!     angle subtracted.
+//!
 //!   A bridge or laser at the end of its ADC's range is flagged and left out (null).
 //! - The IMUs in units, their rest bias removed, on the same s axis.
 //! - A summary per track section: the straights, the first and the second curve, and
@@ -1150,8 +1151,8 @@ mod tests {
             .map(|i| 45.0 + 1.5 * (i as f64 * 0.13).sin() + 0.001 * ((i * 7) % 5) as f64)
             .collect();
         let clean = moving.clone();
-        for k in 120..123 {
-            moving[k] -= 2.0;
+        for v in moving.iter_mut().take(123).skip(120) {
+            *v -= 2.0;
         }
         let (out, flagged) = despike(&moving, 8, 3, 5.0, 0.05);
         assert!((120..123).all(|k| flagged[k]), "{:?}", &flagged[115..128]);

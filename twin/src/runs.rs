@@ -261,7 +261,7 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
         } else {
             run.setpoint_m_s
         };
-        if k % control_every == 0 {
+        if k.is_multiple_of(control_every) {
             let n = counts.len();
             let back = window.min(n - 1);
             let measured = if back == 0 {
@@ -581,7 +581,7 @@ pub fn write_runs(
                 vertical[side].push(quantise_counts(mm * 1e3, cfg.vertical_laser_resolution_um));
             }
             // IMUs at their own rate
-            if i % cfg.imu_decimation == 0 {
+            if i.is_multiple_of(cfg.imu_decimation) {
                 imu_t_us.push(t_us[i]);
                 for (u, values) in [snap.imu_box, snap.imu_frame].iter().enumerate() {
                     for k in 0..6 {
