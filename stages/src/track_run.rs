@@ -411,18 +411,7 @@ impl Stage for TrackRun {
                 }
             })
             .collect();
-        let rear_per_front = counts_per_rev / params.rear_encoder_cpr as f64;
-        let slip: Vec<f64> = (0..n)
-            .map(|i| {
-                let (a, b) = (i.saturating_sub(50 * half), (i + 50 * half).min(n - 1));
-                let df = (front[b] - front[a]) as f64;
-                if df > 10.0 * counts_per_rev / 360.0 {
-                    100.0 * ((rear[b] - rear[a]) as f64 * rear_per_front / df - 1.0)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let slip = rear_slip_pct(&front, &rear, counts_per_rev, params.rear_encoder_cpr as f64, 50 * half);
         let alpha_deg: Vec<Option<f64>> = front
             .iter()
             .zip(&index)
@@ -950,6 +939,24 @@ fn match_pulses(pulses: &[Pulse], magnets: &[Magnet], sign: f64, metres_per_coun
         .collect()
 }
 
+/// The driven rear axle's slip against the free front one (%): the distance each
+/// rolled over `half` samples either side, from their counts (same wheels, so the same
+/// radius), 0 where the vehicle barely moves.
+fn rear_slip_pct(front: &[i64], rear: &[i64], front_per_rev: f64, rear_per_rev: f64, half: usize) -> Vec<f64> {
+    let n = front.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half).min(n - 1));
+            let df = (front[b] - front[a]) as f64 / front_per_rev;
+            if df > 10.0 / 360.0 {
+                100.0 * ((rear[b] - rear[a]) as f64 / rear_per_rev / df - 1.0)
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
 /// Track s at an encoder count: linear between the matched magnets, extended past the
 /// first and the last with the nearest interval's scale.
 fn interpolate_anchors(anchors: &[(f64, f64)], count: f64) -> f64 {
@@ -1162,7 +1169,26 @@ mod tests {
     }
 
     #[test]
-    fn the_odometer_recovers_s_from_counts_with_known_radius_slip_and_a_missed_beacon() {
+    fn the_rear_axle_s_slip_is_read_against_the_front_one() {
+        // 3 % slip under traction for the first half, none after; 40 counts a turn are
+        // coarse, so the window spans some 600 of them
+        let front: Vec<i64> = (0..40_000).map(|i| (i as f64 * 3.0) as i64).collect();
+        let mut rolled = 0.0f64;
+        let rear: Vec<i64> = (0..40_000)
+            .map(|i| {
+                if i > 0 {
+                    rolled += 3.0 / 1440.0 * 40.0 * if i < 20_000 { 1.03 } else { 1.0 };
+                }
+                rolled.floor() as i64
+            })
+            .collect();
+        let slip = rear_slip_pct(&front, &rear, 1440.0, 40.0, 4000);
+        assert!((slip[10_000] - 3.0).abs() < 0.3, "{}", slip[10_000]);
+        assert!(slip[30_000].abs() < 0.3, "{}", slip[30_000]);
+    }
+
+    #[test]
+    fn the_odometer_recovers_s_from_counts_with_a_known_radius_both_ways_and_a_missed_beacon() {
         // a synthetic run: true radius 63.3 mm, magnets every 5 m alternately left and
         // right, one missed, one read twice; the rear axle slips 1 %
         let radius = 0.0633;

@@ -699,3 +699,60 @@ pub fn write_runs(
     files.push(path);
     Ok(RunsOutput { files, lines })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stages::models::forces::{self, HarmonicCoefficients, LaserGeometry};
+
+    /// The pipeline's estimators on the twin's own wheel signals, with the contact point
+    /// moving across the tread as it does on a run: exact at the design point P2, within
+    /// the thesis's +-2.5 N (3.3.3, 4.2) between P1 and P3.
+    #[test]
+    fn the_estimators_read_the_twin_s_wheel_within_the_thesis_s_band_as_the_contact_moves() {
+        let cfg = WheelConfig::default();
+        let wheel = Wheel::new(&cfg);
+        let inst = Instruments::draw(7, &cfg);
+        let c = wheel.strain_coefficients(1, 2);
+        let ue = |v: f64| v * 1e6;
+        let coefficients = HarmonicCoefficients {
+            a1_y: ue(c[1][0]),
+            a1_z: ue(c[1][1]),
+            a2_y: ue(c[2][0]),
+            a2_z: ue(c[2][1]),
+            b1_x: ue(c[1][2]),
+            b2_x: ue(c[2][2]),
+        };
+        let rim = wheel.plate.rim_radius_m;
+        let positions: [f64; 3] = std::array::from_fn(|i| cfg.laser_positions_mm[i] * 1e-3);
+        let geometry = LaserGeometry {
+            radius_m: positions,
+            shape: positions.map(|x| wheel.deflection_per_n(1, x)[0] / wheel.deflection_per_n(1, rim)[0]),
+            k_fem_n_per_m: wheel.lateral_stiffness_n_per_m(),
+        };
+        let (fx, fy, fz) = (4.0, 30.0, 60.0);
+        for tread_mm in [-5.0, -3.0, -1.0, 0.0, 1.5, 3.0, 5.0] {
+            for alpha_deg in [0.0, 37.0, 151.0, 290.0] {
+                let alpha = f64::to_radians(alpha_deg);
+                let strains = bridge_strains(&wheel, &cfg.contact_points_tread_mm, tread_mm, alpha, [fx, fy, fz]);
+                let sums = forces::harmonic_sums(&strains, alpha).unwrap();
+                let gauges = forces::strain_gauge_lateral_force(&coefficients, &sums, fz).unwrap();
+                let (p, w) = between(&cfg.contact_points_tread_mm, tread_mm);
+                let a = laser_readings_um(&wheel, &inst, &cfg, p, alpha, fy, fz);
+                let b = laser_readings_um(&wheel, &inst, &cfg, p + 1, alpha, fy, fz);
+                let readings: [f64; 3] = std::array::from_fn(|l| (a[l] * (1.0 - w) + b[l] * w) * 1e-6);
+                let rough: [f64; 3] = std::array::from_fn(|l| (inst.laser_zero_um[l] + inst.roughness_um(l, alpha)) * 1e-6);
+                let lasers = forces::laser_force(&geometry, readings, rough).unwrap().fy_n;
+                let band = if tread_mm == 0.0 { 0.5 } else { 2.5 };
+                assert!(
+                    (gauges - fy).abs() < band,
+                    "gauges at {tread_mm} mm, {alpha_deg} deg: {gauges:.3} N"
+                );
+                assert!(
+                    (lasers - fy).abs() < band,
+                    "lasers at {tread_mm} mm, {alpha_deg} deg: {lasers:.3} N"
+                );
+            }
+        }
+    }
+}
