@@ -256,14 +256,14 @@ runs:
   flange_clearance_mm: 2.1
   rolling_radius_mm: 63.38
   vehicle_mass_kg: 24.0
-  motor_torque_limit_n_m: 1.2
+  motor_torque_limit_n_m: 2.0
   pi_proportional_n_m_per_m_s: 1.5
   pi_integral_n_m_per_m: 2.0
   speed_window_s: 0.1
   control_rate_hz: 50.0
   rolling_resistance: 0.004
   ramp_up_m: 3.0
-  brake_m: 2.5
+  brake_deceleration_m_s2: 0.4
   drive_slip_per_n: 0.0004
   sample_rate_hz: 500.0
   imu_decimation: 2

@@ -71,7 +71,9 @@ pub struct RunsConfig {
     pub control_rate_hz: f64,
     pub rolling_resistance: f64,
     pub ramp_up_m: f64,
-    pub brake_m: f64,
+    /// The controller brings the setpoint down along the curve of this deceleration
+    /// (within what the motor's torque limit can brake), to stop at the run's end.
+    pub brake_deceleration_m_s2: f64,
     /// Longitudinal slip of the driven axle per newton of traction.
     pub drive_slip_per_n: f64,
     // the logger
@@ -129,14 +131,14 @@ impl Default for RunsConfig {
             flange_clearance_mm: 2.1,
             rolling_radius_mm: 63.38,
             vehicle_mass_kg: 24.0,
-            motor_torque_limit_n_m: 1.2,
+            motor_torque_limit_n_m: 2.0,
             pi_proportional_n_m_per_m_s: 1.5,
             pi_integral_n_m_per_m: 2.0,
             speed_window_s: 0.1,
             control_rate_hz: 50.0,
             rolling_resistance: 0.004,
             ramp_up_m: 3.0,
-            brake_m: 2.5,
+            brake_deceleration_m_s2: 0.4,
             drive_slip_per_n: 4e-4,
             sample_rate_hz: 500.0,
             imu_decimation: 2,
@@ -177,7 +179,7 @@ impl RunsConfig {
             ("rolling_radius_mm", self.rolling_radius_mm),
             ("beacon_spacing_m", self.beacon_spacing_m),
             ("beacon_zone_mm", self.beacon_zone_mm),
-            ("brake_m", self.brake_m),
+            ("brake_deceleration_m_s2", self.brake_deceleration_m_s2),
             ("ramp_up_m", self.ramp_up_m),
         ];
         for (key, v) in positive {
@@ -256,11 +258,8 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
     loop {
         let left = distance_m - sigma;
         // setpoint: the run's speed, brought down along the braking distance
-        let setpoint = if left < cfg.brake_m {
-            run.setpoint_m_s * (left.max(0.0) / cfg.brake_m).sqrt()
-        } else {
-            run.setpoint_m_s
-        };
+        let braking = (2.0 * cfg.brake_deceleration_m_s2 * left.max(0.0)).sqrt();
+        let setpoint = run.setpoint_m_s.min(braking);
         if k.is_multiple_of(control_every) {
             let n = counts.len();
             let back = window.min(n - 1);
@@ -272,7 +271,7 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
             let error = setpoint - measured;
             // ramp up gently: the setpoint the loop follows rises over the first metres
             let ramp = (sigma / cfg.ramp_up_m).clamp(0.05, 1.0).sqrt();
-            let error = if left >= cfg.brake_m {
+            let error = if braking >= run.setpoint_m_s {
                 (ramp * setpoint - measured).min(error)
             } else {
                 error
@@ -303,8 +302,10 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
         counts.push(counts[counts.len() - 1] + v * dt * counts_per_m * slip);
         speed_m_s.push(v);
         traction_n.push(traction);
+        // a run ends when the bogie stands still (past its end, the setpoint is 0 and
+        // the loop brakes), never by stopping it dead
         let stopped = sigma > 0.5 * distance_m && v < 1e-3;
-        if stopped || sigma >= distance_m || k as f64 * dt > 600.0 {
+        if stopped || k as f64 * dt > 600.0 {
             break;
         }
     }
