@@ -31,6 +31,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
+use crate::models::signal::median;
 use crate::table::{self, f64s, i64s, strs};
 
 pub struct SurveyIngest;
@@ -158,7 +159,7 @@ impl Stage for SurveyIngest {
     const KIND: &'static str = "survey_ingest";
     const DOC: &'static str = "still plateaus of the total-station streams as centre-line points";
     const MODULE: &'static str = "survey_ingest.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs"];
+    const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/signal.rs"];
     const INPUTS: &'static [InputDecl] = &[InputDecl {
         slot: "streams",
         many: true,
@@ -299,16 +300,6 @@ struct Detection {
     roles: Vec<Role>,
     /// plateau of each sample, if any
     owner: Vec<Option<usize>>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// The 99th percentile of a chi distribution with 3 degrees of freedom over its median

@@ -38,6 +38,7 @@ use serde::{Deserialize, Serialize};
 use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
 use crate::models::forces::{self, LaserGeometry};
 use crate::models::run_track::Direction;
+use crate::models::signal::median;
 use crate::models::vehicle::{VehicleParams, GRAVITY_M_S2};
 use crate::roughness::LASERS;
 use crate::table::{self, bools, f64s, i64s, optional_f64s, strs};
@@ -970,18 +971,6 @@ fn anchor_scale(anchors: &[(f64, f64)], count: f64) -> f64 {
     let i = anchors.partition_point(|a| a.0 <= count).clamp(1, anchors.len() - 1);
     let (a, b) = (anchors[i - 1], anchors[i]);
     ((b.1 - a.1) / (b.0 - a.0)).abs()
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// Spike rejection: a spike of the vertical lasers (their targets vibrating, thesis

@@ -108,6 +108,19 @@ pub fn band_pass(v: &[f64], step_m: f64, min_wavelength_m: f64, max_wavelength_m
     re[..n].iter().map(|x| x + dc).collect()
 }
 
+/// The median (NaN of no values).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
 pub fn std_dev(v: &[f64]) -> f64 {
     let n = v.len().max(1) as f64;
     let mean = v.iter().sum::<f64>() / n;
