@@ -104,6 +104,9 @@ pub struct Params {
     pub spike_half_window: usize,
     pub spike_max_samples: usize,
     pub spike_threshold_sigmas: f64,
+    /// A jump of the bridges' lateral force above this from one sample to the next is a
+    /// flange impact: the vertical laser's jump with it is real, no spike.
+    pub impact_jump_n: f64,
     pub spike_floor_mm: f64,
     /// The bogie stands still this long at the start: the rest readings.
     pub rest_s: f64,
@@ -135,6 +138,7 @@ impl Default for Params {
             spike_half_window: 8,
             spike_max_samples: 3,
             spike_threshold_sigmas: 5.0,
+            impact_jump_n: 8.0,
             spike_floor_mm: 0.05,
             rest_s: 0.2,
             design_contact_point: "P2".into(),
@@ -469,8 +473,42 @@ impl Stage for TrackRun {
             .iter()
             .map(|c| *c as f64 * params.vertical_laser_resolution_um * 1e-3)
             .collect();
+        // the bridges' first harmonic per sample, and the saturated samples
+        let laser_full = (500.0 / params.lateral_laser_resolution_um).round() as i64;
+        let mut saturated = Vec::with_capacity(n);
+        let mut sums: Vec<Option<forces::HarmonicSums>> = Vec::with_capacity(n);
+        for i in 0..n {
+            let sat =
+                bridge_counts.iter().any(|c| c[i].abs() >= full_counts) || laser_counts.iter().any(|c| c[i] <= 0 || c[i] >= laser_full);
+            saturated.push(sat);
+            sums.push(match (alpha_deg[i], sat) {
+                (Some(alpha), false) => {
+                    let eps: [f64; BRIDGES] =
+                        std::array::from_fn(|j| (bridge_counts[j][i] as f64 * lsb_v - cal.offset_v[j]) / cal.gain_v_per_ue[j]);
+                    Some(forces::harmonic_sums(&eps, alpha.to_radians()).map_err(|e| StageError::Numerical(e.to_string()))?)
+                }
+                _ => None,
+            });
+        }
+        // a flange impact jolts the wheel's lateral force as well as its normal force; a
+        // vibrating laser target shows on that laser alone: where the bridges jump, the
+        // vertical laser's jump is real and kept
+        let lateral_first_row: Vec<f64> = sums.iter().map(|x| x.map_or(0.0, |x| x.e_s / cal.coefficients.a1_y)).collect();
+        let jumps: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == 0 {
+                    0.0
+                } else {
+                    (lateral_first_row[i] - lateral_first_row[i - 1]).abs()
+                }
+            })
+            .collect();
+        let impact: Vec<bool> = (0..n)
+            .map(|i| jumps[i.saturating_sub(2)..(i + 3).min(n)].iter().any(|j| *j > params.impact_jump_n))
+            .collect();
         let (despiked_mm, spike) = despike(
             &vertical_mm,
+            &impact,
             params.spike_half_window,
             params.spike_max_samples,
             params.spike_threshold_sigmas,
@@ -481,33 +519,14 @@ impl Stage for TrackRun {
             .iter()
             .map(|r| forces::suspension_normal_force(cal.spring_n_per_m, 2, (rest_reading - r) * 1e-3, cal.rest_normal_n))
             .collect();
-        let (mut gauges, mut lasers, mut play, mut saturated) = (
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        );
-        // the lasers' range: 500 um over their resolution
-        let laser_full = (500.0 / params.lateral_laser_resolution_um).round() as i64;
+        let (mut gauges, mut lasers, mut play) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
         for i in 0..n {
-            let sat =
-                bridge_counts.iter().any(|c| c[i].abs() >= full_counts) || laser_counts.iter().any(|c| c[i] <= 0 || c[i] >= laser_full);
-            saturated.push(sat);
-            let Some(alpha) = alpha_deg[i] else {
+            let (Some(alpha), Some(sums)) = (alpha_deg[i], sums[i]) else {
                 gauges.push(None);
                 lasers.push(None);
                 play.push(None);
                 continue;
             };
-            if sat {
-                gauges.push(None);
-                lasers.push(None);
-                play.push(None);
-                continue;
-            }
-            let eps: [f64; BRIDGES] =
-                std::array::from_fn(|j| (bridge_counts[j][i] as f64 * lsb_v - cal.offset_v[j]) / cal.gain_v_per_ue[j]);
-            let sums = forces::harmonic_sums(&eps, alpha.to_radians()).map_err(|e| StageError::Numerical(e.to_string()))?;
             let fy = forces::strain_gauge_lateral_force(&cal.coefficients, &sums, normal[i])
                 .map_err(|e| StageError::Numerical(e.to_string()))?;
             gauges.push(Some(fy));
@@ -981,7 +1000,8 @@ fn anchor_scale(anchors: &[(f64, f64)], count: f64) -> f64 {
 /// neighbouring samples, which spikes hardly move), while those two samples agree with
 /// each other within that step. The suspension's own motion, however fast, moves
 /// step by step and is kept; a spike is replaced by the line.
-fn despike(v: &[f64], half: usize, longest: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
+/// Samples marked in `keep` are never taken for a spike.
+fn despike(v: &[f64], keep: &[bool], half: usize, longest: usize, sigmas: f64, floor: f64) -> (Vec<f64>, Vec<bool>) {
     let n = v.len();
     let mut out = v.to_vec();
     let mut flagged = vec![false; n];
@@ -1002,7 +1022,7 @@ fn despike(v: &[f64], half: usize, longest: usize, sigmas: f64, floor: f64) -> (
                 continue;
             }
             let line = |j: usize| before_v + (after_v - before_v) * (j - (i - 1)) as f64 / (k + 1) as f64;
-            if (i..after).all(|j| (v[j] - line(j)).abs() > limit) {
+            if (i..after).all(|j| (v[j] - line(j)).abs() > limit && !keep[j]) {
                 found = Some((k, line(i), (after_v - before_v) / (k + 1) as f64));
                 break;
             }
@@ -1138,7 +1158,7 @@ mod tests {
         v[40] += 1.5;
         v[41] += 1.4;
         v[150] -= 0.8;
-        let (out, flagged) = despike(&v, 8, 3, 5.0, 0.05);
+        let (out, flagged) = despike(&v, &[false; 200], 8, 3, 5.0, 0.05);
         assert!(flagged[40] && flagged[41] && flagged[150]);
         assert!((out[40] - 45.0).abs() < 0.01 && (out[150] - 44.5).abs() < 0.01);
         // a suspension moving 0.2 mm a sample, as over a rail joint, with a spike of 2 mm
@@ -1150,9 +1170,14 @@ mod tests {
         for v in moving.iter_mut().take(123).skip(120) {
             *v -= 2.0;
         }
-        let (out, flagged) = despike(&moving, 8, 3, 5.0, 0.05);
+        let (out, flagged) = despike(&moving, &[false; 200], 8, 3, 5.0, 0.05);
         assert!((120..123).all(|k| flagged[k]), "{:?}", &flagged[115..128]);
         assert!((120..123).all(|k| (out[k] - clean[k]).abs() < 0.05), "{:?}", &out[118..125]);
+        // where the bridges saw a flange impact the same jump is real and stays
+        let mut impact = [false; 200];
+        impact[120..123].iter_mut().for_each(|k| *k = true);
+        let (kept, kept_flags) = despike(&moving, &impact, 8, 3, 5.0, 0.05);
+        assert!((120..123).all(|k| !kept_flags[k] && kept[k] == moving[k]));
         let wrongly: Vec<usize> = (0..200).filter(|&k| flagged[k] && !(120..123).contains(&k)).collect();
         assert!(wrongly.len() <= 5, "the motion itself is no spike: {wrongly:?}");
     }
