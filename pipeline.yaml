@@ -161,6 +161,8 @@ stages:
       roughness: roughness.pattern
       laser_zero: roughness.zero
       weight_test: data/wheel/track/weight_test.csv
+      # a twin campaign's truth, shown beside the measurement in the summary only
+      truth: data/truth/runs/{id}.parquet?
 
   # Thesis 5.2, 5.4: the weakly coupled multibody model of the bogie over the optimised
   # track and its irregularities, once per experiment (simulation@exp1 .. @exp6), at

@@ -286,8 +286,14 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                 }
                             }
                         }
-                        Reference::File(_) if optional => {
-                            return Err(stage_err(name, slot, format!("`{text_ref}?`: only a stage output can be optional")))
+                        // an optional data file (a twin campaign's truth, say) is bound
+                        // only where the campaign has it
+                        Reference::File(rel) if optional => {
+                            if project.data_root.join(rel).exists() {
+                                vec![reference.clone()]
+                            } else {
+                                Vec::new()
+                            }
                         }
                         Reference::File(_) => vec![reference.clone()],
                     };

@@ -28,7 +28,8 @@
 //!     uses: simulation
 //!     foreach: experiments
 //!     inputs:
-//!       odometry: track_run@{id}.odometry?   # `?`: bound only where that run exists
+//!       odometry: track_run@{id}.odometry?   # `?`: bound only where that run (or, for a
+//!                                            # data file, that file) exists
 //!   simulation_summary:
 //!     uses: simulation_summary
 //!     inputs:

@@ -301,7 +301,17 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     with_survey.sort();
     let order = ran(&p.ok(&["run"]));
     assert_eq!(sorted(order.clone()), with_survey);
-    assert_eq!(&order[..4], ["survey_ingest", "station_sync", "geometry_fit", "irregularities"]);
+    // each stage after the ones it reads (the track runs and the irregularities both
+    // wait for the geometry only, so either may finish first)
+    let at = |name: &str| order.iter().position(|s| s == name).unwrap();
+    assert_eq!(&order[..3], ["survey_ingest", "station_sync", "geometry_fit"]);
+    for s in order.iter().filter(|s| s.starts_with("simulation@")) {
+        assert!(
+            at(s) > at("irregularities") && at(s) > at(&s.replace("simulation", "track_run")),
+            "{order:?}"
+        );
+    }
+    assert_eq!(order.last().map(String::as_str), Some("simulation_summary"), "{order:?}");
     // a change to a stop that the overlap cut drops ends at station_sync: early cutoff
     let station = p.read("data/survey/station2.csv");
     let lines: Vec<&str> = station.lines().collect();
@@ -894,9 +904,14 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     };
     // experiment, direction, speed, kind, simulation, lasers, gauges, thesis run and values
     assert_eq!(row("exp7")[3], "\"simulation only\"", "{table}");
-    assert_eq!(row("exp7")[5..], ["null", "null", "null", "null", "null", "null"], "{table}");
+    assert_eq!(
+        row("exp7")[5..],
+        ["null", "null", "null", "null", "null", "null", "null"],
+        "{table}"
+    );
     assert_eq!(row("exp1")[3], "\"measured\"", "{table}");
-    assert_eq!(row("exp1")[7..], ["1", "24.160000", "21.840000", "21.660000"], "{table}");
+    assert!(row("exp1")[7] != "null", "the twin's truth beside the measurement: {table}");
+    assert_eq!(row("exp1")[8..], ["1", "24.160000", "21.840000", "21.660000"], "{table}");
     // another speed for one run: that run and the summary only
     p.write(
         "pipeline.yaml",

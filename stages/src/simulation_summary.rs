@@ -12,6 +12,9 @@ use crate::table::{self, f64s, optional_f64s, optional_i64s, strs};
 
 pub struct SimulationSummary;
 
+/// A measured run's second-curve means: (experiment, lasers, strain gauges, the twin's truth).
+type Measured = (String, Option<f64>, Option<f64>, Option<f64>);
+
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {}
@@ -24,6 +27,7 @@ const TABLE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "simulation_n" => "this pipeline's simulation, second-curve mean lateral force",
     "lasers_n" => "measured by the lasers (track_run); null for a simulation-only entry",
     "strain_gauges_n" => "measured by the strain gauges (track_run); null for a simulation-only entry",
+    "twin_truth_n" => "a twin campaign's true mean over the measured samples; null for a real campaign or a simulation-only entry",
     "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
     "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
     "thesis_lasers_n" => "its Table 6.2 lasers value",
@@ -56,13 +60,14 @@ impl Stage for SimulationSummary {
 
     fn run(_params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
         // the measured runs by experiment id: (lasers, strain gauges)
-        let mut measured: Vec<(String, Option<f64>, Option<f64>)> = Vec::new();
+        let mut measured: Vec<Measured> = Vec::new();
         for t in inputs.many_or_none("measured") {
             table::require_rows(t, 1)?;
             let id = table::str_column(t, "experiment")?;
             let lasers = table::optional_f64_column(t, "table_6_2_lasers_n")?;
             let gauges = table::optional_f64_column(t, "table_6_2_gauges_n")?;
-            measured.push((id[0].clone(), lasers[0], gauges[0]));
+            let truth = table::optional_f64_column(t, "table_6_2_truth_n")?;
+            measured.push((id[0].clone(), lasers[0], gauges[0], truth[0]));
         }
         let mut rows: Vec<Row> = Vec::new();
         for t in inputs.many("runs")? {
@@ -89,8 +94,9 @@ impl Stage for SimulationSummary {
                 ),
                 None => "no run of the thesis at this direction and speed".into(),
             };
+            let truth = r.twin_truth_n.map_or(String::new(), |v| format!(", the twin's truth {v:.2} N"));
             out.summary.push(format!(
-                "{} {} {} m/s ({}): simulation {:.2} N, lasers {} N, strain gauges {} N ({thesis})",
+                "{} {} {} m/s ({}): simulation {:.2} N, lasers {} N, strain gauges {} N{truth} ({thesis})",
                 r.experiment,
                 r.direction,
                 r.mean_speed_m_s,
@@ -110,6 +116,7 @@ impl Stage for SimulationSummary {
                 f64s("simulation_n", rows.iter().map(|r| r.simulation_n).collect()),
                 optional_f64s("lasers_n", rows.iter().map(|r| r.lasers_n).collect()),
                 optional_f64s("strain_gauges_n", rows.iter().map(|r| r.strain_gauges_n).collect()),
+                optional_f64s("twin_truth_n", rows.iter().map(|r| r.twin_truth_n).collect()),
                 optional_i64s("thesis_experiment", rows.iter().map(|r| r.thesis_experiment).collect()),
                 optional_f64s("thesis_simulation_n", rows.iter().map(|r| r.thesis[0]).collect()),
                 optional_f64s("thesis_lasers_n", rows.iter().map(|r| r.thesis[1]).collect()),
@@ -128,13 +135,14 @@ struct Row {
     measured: bool,
     lasers_n: Option<f64>,
     strain_gauges_n: Option<f64>,
+    twin_truth_n: Option<f64>,
     thesis_experiment: Option<i64>,
     /// simulation, lasers, strain gauges
     thesis: [Option<f64>; 3],
 }
 
 impl Row {
-    fn read(t: &Table, measured: &[(String, Option<f64>, Option<f64>)]) -> Result<Row, StageError> {
+    fn read(t: &Table, measured: &[Measured]) -> Result<Row, StageError> {
         table::require_rows(t, 1)?;
         let experiment = table::str_column(t, "experiment")?[0].clone();
         let m = measured.iter().find(|m| m.0 == experiment);
@@ -145,6 +153,7 @@ impl Row {
             measured: m.is_some(),
             lasers_n: m.and_then(|m| m.1),
             strain_gauges_n: m.and_then(|m| m.2),
+            twin_truth_n: m.and_then(|m| m.3),
             thesis_experiment: table::optional_i64_column(t, "thesis_experiment")?[0],
             thesis: [
                 table::optional_f64_column(t, "thesis_simulation_n")?[0],

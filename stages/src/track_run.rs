@@ -203,6 +203,7 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "saturated_samples" => "samples whose force was left out for a saturated channel",
     "table_6_2_gauges_n" => "second-curve core mean of the gauges' lateral force",
     "table_6_2_lasers_n" => "second-curve core mean of the lasers' lateral force",
+    "table_6_2_truth_n" => "the twin's true mean over the same samples, where the campaign has a truth; null otherwise",
 ];
 
 impl Stage for TrackRun {
@@ -300,6 +301,11 @@ impl Stage for TrackRun {
             slot: "roughness",
             many: false,
             doc: "roughness.pattern",
+        },
+        InputDecl {
+            slot: "truth",
+            many: false,
+            doc: "data/truth/runs/{id}.parquet? (a twin campaign's true forces: only shown beside the measured ones in the summary, never used)",
         },
         InputDecl {
             slot: "weight_test",
@@ -620,6 +626,31 @@ impl Stage for TrackRun {
             .map(|(_, _, _, rows)| (stat(&gauges, rows), stat(&lasers, rows), stat(&normal_opt, rows).0))
             .collect();
         let table_6_2 = section_stats.last().map(|s| (s.0 .0, s.1 .0)).unwrap_or((None, None));
+        // a twin campaign's true lateral force, averaged over the same samples as the
+        // measurements: shown beside them, nothing computed from it
+        let truth_mean = match inputs.optional("truth")? {
+            Some(t) => {
+                let lateral = table::f64_column(t, "lateral_n")?;
+                if lateral.len() != n {
+                    return Err(StageError::Invalid {
+                        artifact: t.source.clone(),
+                        message: format!("{} rows of truth for a log of {n} samples", lateral.len()),
+                    });
+                }
+                let rows: Vec<usize> = sections
+                    .last()
+                    .map(|sec| {
+                        sec.3
+                            .iter()
+                            .copied()
+                            .filter(|&i| gauges[i].is_some() && lasers[i].is_some())
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                (!rows.is_empty()).then(|| rows.iter().map(|&i| lateral[i]).sum::<f64>() / rows.len() as f64)
+            }
+            None => None,
+        };
         let passed: Vec<usize> = (0..magnets.len())
             .filter(|&k| {
                 let s = magnets[k].s_m;
@@ -722,6 +753,7 @@ impl Stage for TrackRun {
                 i64s("saturated_samples", vec![saturated_samples as i64]),
                 optional_f64s("table_6_2_gauges_n", vec![table_6_2.0]),
                 optional_f64s("table_6_2_lasers_n", vec![table_6_2.1]),
+                optional_f64s("table_6_2_truth_n", vec![truth_mean]),
             ])?,
         );
         Ok(out)
