@@ -304,10 +304,11 @@ impl Stage for Simulation {
             *c = crate::models::signal::band_pass(c, rails.step_m, params.shortest_wavelength_m, f64::INFINITY);
         }
         let p = &params.vehicle;
-        let (start, stop, sign) = match e.direction {
-            Direction::Forward => (params.forward_run_s_m[0], params.forward_run_s_m[1], 1.0),
-            Direction::Backward => (params.backward_run_s_m[0], params.backward_run_s_m[1], -1.0),
+        let [start, stop] = match e.direction {
+            Direction::Forward => params.forward_run_s_m,
+            Direction::Backward => params.backward_run_s_m,
         };
+        let sign = e.direction.sign();
         // a measured run is simulated as it was driven: from where its odometer starts,
         // at its measured speed; otherwise the front wheelset stops at `stop`, running
         // the wheelbase ahead of the rear one
@@ -425,10 +426,7 @@ impl Stage for Simulation {
             .map(|&i| samples[i].snapshot.wheels[1][0].flange_n)
             .fold(0.0f64, f64::max);
         let thesis = thesis_run(e.direction, e.mean_speed_m_s);
-        let direction = match e.direction {
-            Direction::Forward => "forward",
-            Direction::Backward => "backward",
-        };
+        let direction = e.direction.name();
         let mut out = StageOutput::default();
         out.summary.push(format!(
             "{} {direction} at {} m/s: {duration:.1} s simulated in {} steps ({} rejected, {} evaluations, {} Jacobians)",

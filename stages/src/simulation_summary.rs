@@ -173,14 +173,12 @@ impl Row {
     }
 }
 
-/// Whether Table 6.2's shape holds on one column, over the rows that have it.
-fn shape(rows: &[Row], pick: fn(&Row) -> Option<f64>) -> Option<String> {
+/// Table 6.2's shape (thesis 6.1.4) on one column of (direction, mean speed, value)
+/// rows: backward above forward, forward falling with speed, backward rising. None
+/// without rows of both directions.
+pub fn table_6_2_shape(rows: &[(&str, f64, f64)]) -> Option<[bool; 3]> {
     let by = |d: &str| {
-        let mut r: Vec<(f64, f64)> = rows
-            .iter()
-            .filter(|r| r.direction == d)
-            .filter_map(|r| pick(r).map(|v| (r.mean_speed_m_s, v)))
-            .collect();
+        let mut r: Vec<(f64, f64)> = rows.iter().filter(|r| r.0 == d).map(|r| (r.1, r.2)).collect();
         r.sort_by(|a, b| a.0.total_cmp(&b.0));
         r
     };
@@ -191,6 +189,16 @@ fn shape(rows: &[Row], pick: fn(&Row) -> Option<f64>) -> Option<String> {
     let above = bwd.iter().map(|r| r.1).fold(f64::MAX, f64::min) > fwd.iter().map(|r| r.1).fold(f64::MIN, f64::max);
     let falling = fwd.windows(2).all(|w| w[1].1 <= w[0].1);
     let rising = bwd.windows(2).all(|w| w[1].1 >= w[0].1);
+    Some([above, falling, rising])
+}
+
+/// Whether Table 6.2's shape holds on one column, over the rows that have it.
+fn shape(rows: &[Row], pick: fn(&Row) -> Option<f64>) -> Option<String> {
+    let column: Vec<(&str, f64, f64)> = rows
+        .iter()
+        .filter_map(|r| pick(r).map(|v| (r.direction.as_str(), r.mean_speed_m_s, v)))
+        .collect();
+    let [above, falling, rising] = table_6_2_shape(&column)?;
     let yes = |b: bool| if b { "yes" } else { "NO" };
     Some(format!(
         "backward above forward {}, forward falling with speed {}, backward rising {}",

@@ -360,10 +360,7 @@ impl Stage for TrackRun {
                 message: "no experiment: run the stage with `foreach: experiments`".into(),
             });
         }
-        let sign = match e.direction {
-            Direction::Forward => 1.0,
-            Direction::Backward => -1.0,
-        };
+        let sign = e.direction.sign();
         let enc = inputs.one("encoders")?;
         let t_us = read_time(enc, params)?;
         let n = t_us.len();
@@ -668,10 +665,7 @@ impl Stage for TrackRun {
         let spikes = spike.iter().filter(|s| **s).count();
         let saturated_samples = saturated.iter().filter(|s| **s).count();
 
-        let direction = match e.direction {
-            Direction::Forward => "forward",
-            Direction::Backward => "backward",
-        };
+        let direction = e.direction.name();
         let mut out = StageOutput::default();
         out.summary.push(format!(
             "{} {direction}: s {:.2} -> {:.2} m in {:.1} s, mean speed {mean_speed:.2} m/s; magnets: {} passed, {} read, {missed} missed (bridged by the encoder), {doubled} read twice, {unmatched} pulses unexplained",

@@ -239,10 +239,7 @@ struct Drive {
 fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_m: f64, rng: &mut Rng) -> Drive {
     let dt = 1.0 / cfg.sample_rate_hz;
     let radius = cfg.rolling_radius_mm * 1e-3;
-    let sign = match run.direction {
-        Direction::Forward => 1.0,
-        Direction::Backward => -1.0,
-    };
+    let sign = run.direction.sign();
     let control_every = (cfg.sample_rate_hz / cfg.control_rate_hz).round().max(1.0) as usize;
     let window = (cfg.speed_window_s * cfg.sample_rate_hz).round().max(1.0) as usize;
     let counts_per_m = cfg.rear_encoder_cpr as f64 / (std::f64::consts::TAU * radius);
@@ -424,10 +421,11 @@ pub fn write_runs(
     let lsb_v = 2.0 * cfg.bridge_adc_full_scale_v / (1u64 << cfg.bridge_adc_bits) as f64;
     for run in &cfg.runs {
         let mut rng = Rng::fork(seed, &format!("run {}", run.id));
-        let (start, stop, sign) = match run.direction {
-            Direction::Forward => (cfg.forward_s_m[0], cfg.forward_s_m[1], 1.0),
-            Direction::Backward => (cfg.backward_s_m[0], cfg.backward_s_m[1], -1.0),
+        let [start, stop] = match run.direction {
+            Direction::Forward => cfg.forward_s_m,
+            Direction::Backward => cfg.backward_s_m,
         };
+        let sign = run.direction.sign();
         // the rear wheelset starts a wheelbase behind the front one
         let rear_start = start - sign * params.wheelbase_m;
         let distance = sign * (stop - start);

@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use stages::api::Table;
+use stages::models::signal::rms;
 use stages::table::{f64_column, optional_f64_column, str_column};
 
 use crate::validate::{Bound, Check, Lookup, ValidateError};
@@ -35,10 +36,6 @@ fn truth_runs(truth_dir: &Path) -> Result<Vec<(String, Table)>, ValidateError> {
         ));
     }
     Ok(out)
-}
-
-fn rms(v: &[f64]) -> f64 {
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -168,21 +165,20 @@ pub fn runs(lookup: &Lookup, truth_dir: &Path, checks: &mut Vec<Check>) -> Resul
     // Table 6.2's shape on each measured column: backward above forward, forward
     // falling with speed, backward rising (reported as how many of the three hold)
     for (column, pick) in [("strain gauges", 1usize), ("lasers", 2usize)] {
-        let value = |r: &(String, String, f64, CurveMeans)| match pick {
-            1 => r.3 .1,
-            _ => r.3 .2,
-        };
-        let mut fwd: Vec<&(String, String, f64, CurveMeans)> = table_6_2.iter().filter(|r| r.0 == "forward").collect();
-        let mut bwd: Vec<&(String, String, f64, CurveMeans)> = table_6_2.iter().filter(|r| r.0 == "backward").collect();
-        if fwd.len() < 2 || bwd.len() < 2 {
+        let values: Vec<(&str, f64, f64)> = table_6_2
+            .iter()
+            .map(|r| (r.0.as_str(), r.2, if pick == 1 { r.3 .1 } else { r.3 .2 }))
+            .collect();
+        // a shape needs two runs of each direction
+        if ["forward", "backward"]
+            .iter()
+            .any(|d| values.iter().filter(|r| r.0 == *d).count() < 2)
+        {
             continue;
         }
-        fwd.sort_by(|a, b| a.2.total_cmp(&b.2));
-        bwd.sort_by(|a, b| a.2.total_cmp(&b.2));
-        let above =
-            bwd.iter().map(|r| value(r)).fold(f64::INFINITY, f64::min) > fwd.iter().map(|r| value(r)).fold(f64::NEG_INFINITY, f64::max);
-        let falling = fwd.windows(2).all(|w| value(w[1]) <= value(w[0]));
-        let rising = bwd.windows(2).all(|w| value(w[1]) >= value(w[0]));
+        let Some([above, falling, rising]) = stages::simulation_summary::table_6_2_shape(&values) else {
+            continue;
+        };
         checks.push(Check::new(
             format!(
                 "Table 6.2's shape on the {column} column (backward above forward, forward falling, backward rising): conditions holding"

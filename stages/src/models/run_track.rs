@@ -20,6 +20,24 @@ pub enum Direction {
     Backward,
 }
 
+impl Direction {
+    /// +1 where track s grows with the distance run, -1 where it falls.
+    pub fn sign(self) -> f64 {
+        match self {
+            Direction::Forward => 1.0,
+            Direction::Backward => -1.0,
+        }
+    }
+
+    /// As an experiment entry spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Direction::Forward => "forward",
+            Direction::Backward => "backward",
+        }
+    }
+}
+
 /// Rail irregularities on a uniform track-s grid (m): Eq. 5.6's components.
 #[derive(Debug, Clone)]
 pub struct RailGrid {
@@ -129,10 +147,7 @@ impl RunTrack {
         sigma_to_m: f64,
         step_m: f64,
     ) -> RunTrack {
-        let sign = match direction {
-            Direction::Forward => 1.0,
-            Direction::Backward => -1.0,
-        };
+        let sign = direction.sign();
         let turn = Matrix3::from_diagonal(&Vector3::new(sign, sign, 1.0));
         let n = ((sigma_to_m - sigma_from_m) / step_m).ceil() as usize + 1;
         let sig: Vec<f64> = (0..n).map(|i| sigma_from_m + i as f64 * step_m).collect();
