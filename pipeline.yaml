@@ -185,3 +185,42 @@ stages:
     inputs:
       runs: simulation@*.summary
       measured: track_run@*.summary
+
+  # How well each stage recovered a twin campaign's truth (the checks of `wheelrail
+  # validate`, as an artifact the report shows). Every truth file is optional: on a
+  # campaign without truth the table is empty.
+  validation:
+    uses: validation
+    inputs:
+      artifacts:
+        - survey_ingest.points
+        - survey_ingest.samples
+        - station_sync.transforms
+        - station_sync.centre_line
+        - geometry_fit.horizontal
+        - geometry_fit.vertical
+        - irregularities.rails
+        - fem_import.coefficients
+        - bench_calibration.bridges
+        - bench_calibration.estimates
+        - bench_calibration.springs
+        - roughness.check
+        - roughness.pattern
+        - track_run@*.odometry
+        - track_run@*.forces
+        - track_run@*.sections
+        - track_run@*.summary
+      truth:
+        - data/truth/station_transforms.parquet?
+        - data/truth/survey_stops.parquet?
+        - data/truth/survey_samples.parquet?
+        - data/truth/track_horizontal.csv?
+        - data/truth/track_vertical.csv?
+        - data/truth/irregularities.parquet?
+        - data/truth/wheel_influence.parquet?
+        - data/truth/wheel_bridges.parquet?
+        - data/truth/bench_loads.parquet?
+        - data/truth/wheel_springs.parquet?
+        - data/truth/wheel_roughness.parquet?
+        # one per experiment (bound where the twin wrote its run)
+        - data/truth/runs/{id}.parquet?

@@ -68,7 +68,7 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
             }
         }
         for (out, o) in &l.outputs {
-            let path = store.object_path(&o.hash);
+            let path = store.object_path_with(&o.hash, o.extension());
             match std::fs::read(&path) {
                 Ok(bytes) if Digest::<Content>::of_bytes(&bytes) == o.hash && bytes.len() as u64 == o.bytes => {
                     let _ = writeln!(text, "ok    {name}.{out} {}", o.hash.short());
@@ -82,12 +82,12 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
                 ),
                 Err(_) => problem(&mut text, format!("{name}.{out}: artifact {} is missing", p.project.display(&path))),
             }
-            if store.view_target(name, out).as_deref() != Some(o.hash.hex().as_str()) {
+            if store.view_target(name, out, o.extension()).as_deref() != Some(o.hash.hex().as_str()) {
                 problem(
                     &mut text,
                     format!(
                         "{name}.{out}: view {} does not point at {}",
-                        p.project.display(&store.view_path(name, out)),
+                        p.project.display(&store.view_path(name, out, o.extension())),
                         o.hash.short()
                     ),
                 );
@@ -98,7 +98,10 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
     if let Ok(entries) = std::fs::read_dir(store.root().join("objects")) {
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
-            let Some(hex) = name.strip_suffix(".parquet") else { continue };
+            let Some((hex, _extension)) = name.split_once('.') else { continue };
+            if name.starts_with('.') {
+                continue;
+            }
             if let Ok(bytes) = std::fs::read(e.path()) {
                 if Digest::<Content>::of_bytes(&bytes).hex() != hex {
                     problem(&mut text, format!("object {name} is torn or corrupt"));

@@ -114,7 +114,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
                 state::OutputState::Missing => "missing",
                 state::OutputState::Corrupt => "CORRUPT",
             };
-            let _ = writeln!(out, "    {name:<14} {} {} rows {} bytes ({state})", o.hash, o.rows, o.bytes);
+            let _ = writeln!(out, "    {name:<14} {} {} {} bytes ({state})", o.hash, o.describe(), o.bytes);
         }
         if l.key_from_parts(&s.inputs) != Some(l.key) {
             let _ = writeln!(out, "  note: the lock's key does not follow from its parts");
@@ -190,6 +190,17 @@ fn cell(c: &Column, row: usize) -> String {
 pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<String, String> {
     let mut out = String::new();
     let mut decl_of_output: Option<&stages::api::OutputDecl> = None;
+    let store = Store::new(p.project.artifacts());
+    // a stage's name alone: every output it recorded, tables and files
+    if let Some(l) = lock.stages.get(what) {
+        let _ = writeln!(out, "{what} ({}): {} outputs", l.kind, l.outputs.len());
+        let _ = writeln!(out, "{:<40} {:<24} {:>10}  file", "output", "rows or media type", "bytes");
+        for (name, o) in &l.outputs {
+            let path = store.view_path(what, name, o.extension());
+            let _ = writeln!(out, "{name:<40} {:<24} {:>10}  {}", o.describe(), o.bytes, p.project.display(&path));
+        }
+        return Ok(out);
+    }
     let frame = if let Ok(Reference::Output { stage, output }) = crate::spec::parse_reference(what) {
         let l = lock
             .stages
@@ -199,14 +210,24 @@ pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<St
             .outputs
             .get(&output)
             .ok_or_else(|| format!("stage `{stage}` has no output `{output}`"))?;
+        if let Some(media_type) = &o.media_type {
+            // a file output: what it is, how big, where
+            let doc = p.get(&stage).and_then(|s| s.kind.file_decl(&output)).map(|d| d.doc).unwrap_or("");
+            let _ = writeln!(out, "{what}: {doc}");
+            let _ = writeln!(out, "object     {}", o.hash);
+            let _ = writeln!(out, "media type {media_type}");
+            let _ = writeln!(out, "size       {} bytes", o.bytes);
+            let _ = writeln!(out, "file       {}", p.project.display(&store.object_path_with(&o.hash, o.extension())));
+            let _ = writeln!(out, "view       {}", p.project.display(&store.view_path(&stage, &output, o.extension())));
+            return Ok(out);
+        }
         if let Some(s) = p.get(&stage) {
             if let Some(decl) = s.kind.outputs.iter().find(|d| d.name == output) {
                 let _ = writeln!(out, "{what}: {}", decl.doc);
                 decl_of_output = Some(decl);
             }
         }
-        let store = Store::new(p.project.artifacts());
-        let _ = writeln!(out, "object {} ({} rows, {} bytes)", o.hash, o.rows, o.bytes);
+        let _ = writeln!(out, "object {} ({}, {} bytes)", o.hash, o.describe(), o.bytes);
         let _ = writeln!(out, "file   {}", p.project.display(&store.object_path(&o.hash)));
         crate::run::read_object(&store, &o.hash, what).map_err(|e| e.to_string())?
     } else {

@@ -85,8 +85,36 @@ pub struct LockedInput {
 #[serde(deny_unknown_fields)]
 pub struct LockedOutput {
     pub hash: Digest<Content>,
-    pub rows: u64,
+    /// Rows of a table; none for a file output.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rows: Option<u64>,
     pub bytes: u64,
+    /// A file output's media type (`text/html`, `image/svg+xml`); none for a table,
+    /// which is Parquet.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub media_type: Option<String>,
+}
+
+impl LockedOutput {
+    /// The extension of its object and view: `parquet` for a table.
+    pub fn extension(&self) -> &'static str {
+        match self.media_type.as_deref().and_then(stages::api::Media::from_media_type) {
+            Some(m) => m.extension(),
+            None => "parquet",
+        }
+    }
+
+    pub fn media_type(&self) -> &str {
+        self.media_type.as_deref().unwrap_or("application/vnd.apache.parquet")
+    }
+
+    /// "1234 rows" for a table, the media type for a file.
+    pub fn describe(&self) -> String {
+        match self.rows {
+            Some(r) => format!("{r} rows"),
+            None => self.media_type().to_owned(),
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]

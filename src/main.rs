@@ -231,7 +231,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 Some(stages::api::Table { source: label, frame })
             };
             let truth = p.project.data_root.join("truth");
-            let checks = twin::validate::validate(&lookup, &truth)?;
+            let checks = stages::validation::validate(&lookup, &stages::validation::Truth::Dir(&truth))?;
             let failed = checks.iter().filter(|c| !c.pass).count();
             if json {
                 println!("{}", serde_json::to_string_pretty(&checks)?);
@@ -239,8 +239,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 println!("{:<72} {:>12} {:>12} {:<6} result", "quantity", "value", "tolerance", "unit");
                 for c in &checks {
                     let bound = match c.bound {
-                        twin::validate::Bound::AtMost => "<=",
-                        twin::validate::Bound::AtLeast => ">=",
+                        stages::validation::Bound::AtMost => "<=",
+                        stages::validation::Bound::AtLeast => ">=",
                     };
                     println!(
                         "{:<72} {:>12.4} {:>2}{:>10} {:<6} {}",

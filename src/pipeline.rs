@@ -209,13 +209,25 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                     return Err(stage_err(name, slot, format!("input `{slot}` takes one reference, not a list")));
                 }
                 let mut index = 0;
+                // `{id}`, `{log}`, ... in a fanned-out stage's references: the experiment
+                // entry's own values; in a list of a stage that does not fan out, one
+                // reference per experiment that has every key it names
+                let mut texts: Vec<String> = Vec::new();
                 for text_ref in refs.refs() {
-                    // `{id}`, `{log}`, ... in a fanned-out stage's references: the
-                    // experiment entry's own values
                     let entry = experiment
                         .and_then(|id| raw.experiments.iter().zip(&ids).find(|(_, i)| **i == id))
                         .map(|(e, _)| e);
-                    let text_ref = substitute(text_ref, entry).map_err(|m| stage_err(name, slot, m))?;
+                    if experiment.is_none() && decl.many && text_ref.contains('{') {
+                        for entry in &raw.experiments {
+                            if let Ok(t) = substitute(text_ref, Some(entry)) {
+                                texts.push(t);
+                            }
+                        }
+                        continue;
+                    }
+                    texts.push(substitute(text_ref, entry).map_err(|m| stage_err(name, slot, m))?);
+                }
+                for text_ref in texts {
                     // `?`: an optional reference, bound only where the run it names exists
                     let (text_ref, optional) = match text_ref.strip_suffix('?') {
                         Some(t) => (t.to_owned(), true),
@@ -232,6 +244,13 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                 .get(base)
                                 .ok_or_else(|| stage_err(name, slot, format!("`{text_ref}` names no stage of this pipeline")))?;
                             if let Some(k) = registry::find(&upstream.uses) {
+                                if let Some(f) = k.file_decl(output) {
+                                    return Err(stage_err(
+                                        name,
+                                        slot,
+                                        format!("`{text_ref}` is a file ({}), not a table; stages read tables", f.media.media_type()),
+                                    ));
+                                }
                                 if !k.outputs.iter().any(|o| o.name == output) {
                                     let outs: Vec<&str> = k.outputs.iter().map(|o| o.name).collect();
                                     return Err(stage_err(
@@ -422,7 +441,9 @@ fn substitute(text: &str, entry: Option<&serde_yaml_ng::Mapping>) -> Result<Stri
             .ok_or_else(|| format!("`{text}`: an unclosed `{{`"))?;
         let key = &rest[open + 1..close];
         let value = entry
-            .ok_or_else(|| format!("`{text}`: `{{{key}}}` only means something in a stage with `foreach: experiments`"))?
+            .ok_or_else(|| {
+                format!("`{text}`: `{{{key}}}` only means something in a stage with `foreach: experiments`, or in a list of references")
+            })?
             .get(key)
             .and_then(|v| match v {
                 serde_yaml_ng::Value::String(s) => Some(s.clone()),

@@ -95,7 +95,20 @@ impl Progress {
 
     pub fn finish(&self, stage: &str, wall_s: f64, outputs: &BTreeMap<String, LockedOutput>, summary: &[String]) {
         self.clear(stage);
-        let outs: Vec<String> = outputs.iter().map(|(n, o)| format!("{n} {} rows", o.rows)).collect();
+        // tables one by one; files by media type (a report draws a hundred figures)
+        let mut outs: Vec<String> = outputs
+            .iter()
+            .filter_map(|(n, o)| o.rows.map(|r| format!("{n} {r} rows")))
+            .collect();
+        let mut files: BTreeMap<&str, (usize, u64)> = BTreeMap::new();
+        for o in outputs.values().filter(|o| o.rows.is_none()) {
+            let e = files.entry(o.media_type()).or_default();
+            e.0 += 1;
+            e.1 += o.bytes;
+        }
+        for (media, (n, bytes)) in files {
+            outs.push(format!("{n} {media} ({:.0} kB)", bytes as f64 / 1e3));
+        }
         self.line(format!("done     {stage} in {wall_s:.2} s: {}", outs.join(", ")));
         for l in summary {
             self.line(format!("         {l}"));

@@ -133,9 +133,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 pending.remove(k);
                 if reasons.is_empty() && !opts.force {
                     let l = &lock_file.stages[&s.name];
-                    for (name, o) in &l.outputs {
-                        store.set_view(&s.name, name, &o.hash)?;
-                    }
+                    publish(&store, &s.name, &l.outputs)?;
                     produced.insert(s.name.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     outcome.fresh.push(s.name.clone());
                     progress.fresh(&s.name);
@@ -152,9 +150,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             running -= 1;
             match result {
                 Ok(done) => {
-                    for (name, o) in &done.outputs {
-                        store.set_view(&inst.name, name, &o.hash)?;
-                    }
+                    publish(&store, &inst.name, &done.outputs)?;
                     produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
                     lock_file.stages.insert(
@@ -228,13 +224,32 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<E
             &decl.key_value_metadata(frame.get_column_names().into_iter().map(|n| n.as_str())),
         )
         .map_err(|e| encode_err(e.to_string()))?;
-        let hash = store.put(&bytes)?;
+        let hash = store.put(&bytes, "parquet")?;
         outputs.insert(
             decl.name.to_owned(),
             LockedOutput {
                 hash,
-                rows: frame.height() as u64,
+                rows: Some(frame.height() as u64),
                 bytes: bytes.len() as u64,
+                media_type: None,
+            },
+        );
+    }
+    for (name, bytes) in &out.files {
+        // the kind checked that every file is declared (stages::api::run_erased)
+        let media = s.kind.file_decl(name).map(|d| d.media).ok_or_else(|| RunError::Encode {
+            stage: s.name.clone(),
+            output: name.clone(),
+            message: "not a declared file output".into(),
+        })?;
+        let hash = store.put(bytes, media.extension())?;
+        outputs.insert(
+            name.clone(),
+            LockedOutput {
+                hash,
+                rows: None,
+                bytes: bytes.len() as u64,
+                media_type: Some(media.media_type().to_owned()),
             },
         );
     }
@@ -243,6 +258,16 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<E
         summary: out.summary,
         wall_time_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Points a stage's views at its outputs, and drops views of outputs it no longer has.
+fn publish(store: &Store, stage: &str, outputs: &BTreeMap<String, LockedOutput>) -> Result<(), StoreError> {
+    let mut keep = Vec::with_capacity(outputs.len());
+    for (name, o) in outputs {
+        store.set_view(stage, name, &o.hash, o.extension())?;
+        keep.push(format!("{name}.{}", o.extension()));
+    }
+    store.prune_views(stage, &keep)
 }
 
 pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars::prelude::DataFrame, TabularError> {

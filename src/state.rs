@@ -146,14 +146,18 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
             out.push(Reason::InputsRewired);
         }
     }
-    for decl in s.kind.outputs {
-        match l.outputs.get(decl.name) {
-            None => out.push(Reason::OutputMissing(decl.name.to_owned())),
-            Some(o) => match output_state(store, stats, o) {
-                OutputState::Intact => {}
-                OutputState::Missing => out.push(Reason::OutputMissing(decl.name.to_owned())),
-                OutputState::Corrupt => out.push(Reason::OutputCorrupt(decl.name.to_owned())),
-            },
+    let declared_files = s.kind.files.iter().filter(|d| !d.is_family()).map(|d| d.name);
+    for name in s.kind.outputs.iter().map(|d| d.name).chain(declared_files) {
+        if !l.outputs.contains_key(name) {
+            out.push(Reason::OutputMissing(name.to_owned()));
+        }
+    }
+    // every recorded output, a family's members included, must be intact
+    for (name, o) in &l.outputs {
+        match output_state(store, stats, o) {
+            OutputState::Intact => {}
+            OutputState::Missing => out.push(Reason::OutputMissing(name.clone())),
+            OutputState::Corrupt => out.push(Reason::OutputCorrupt(name.clone())),
         }
     }
     out
@@ -166,7 +170,7 @@ pub enum OutputState {
 }
 
 pub fn output_state(store: &Store, stats: &mut StatCache, o: &LockedOutput) -> OutputState {
-    match stats.hash_file(&store.object_path(&o.hash)) {
+    match stats.hash_file(&store.object_path_with(&o.hash, o.extension())) {
         Ok((h, _)) if h == o.hash => OutputState::Intact,
         Ok(_) => OutputState::Corrupt,
         Err(_) => OutputState::Missing,

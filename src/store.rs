@@ -109,18 +109,24 @@ impl Store {
         }
     }
 
+    /// A table's object.
     pub fn object_path(&self, hash: &Digest<Content>) -> PathBuf {
-        self.root.join("objects").join(format!("{}.parquet", hash.hex()))
+        self.object_path_with(hash, "parquet")
     }
 
-    pub fn view_path(&self, stage: &str, output: &str) -> PathBuf {
-        self.root.join(stage).join(format!("{output}.parquet"))
+    /// An object with the extension of its media (`parquet`, `html`, `svg`).
+    pub fn object_path_with(&self, hash: &Digest<Content>, extension: &str) -> PathBuf {
+        self.root.join("objects").join(format!("{}.{extension}", hash.hex()))
+    }
+
+    pub fn view_path(&self, stage: &str, output: &str, extension: &str) -> PathBuf {
+        self.root.join(stage).join(format!("{output}.{extension}"))
     }
 
     /// Stores bytes under their hash; an intact existing object is kept as it is.
-    pub fn put(&self, bytes: &[u8]) -> Result<Digest<Content>, StoreError> {
+    pub fn put(&self, bytes: &[u8], extension: &str) -> Result<Digest<Content>, StoreError> {
         let hash = Digest::of_bytes(bytes);
-        let path = self.object_path(&hash);
+        let path = self.object_path_with(&hash, extension);
         let intact = fs::read(&path).is_ok_and(|b| Digest::<Content>::of_bytes(&b) == hash);
         if !intact {
             atomic_write(&path, bytes).map_err(io(&path))?;
@@ -129,15 +135,15 @@ impl Store {
     }
 
     /// Points the view of (stage, output) at an object, atomically.
-    pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>) -> Result<(), StoreError> {
-        let view = self.view_path(stage, output);
-        let target = PathBuf::from("..").join("objects").join(format!("{}.parquet", hash.hex()));
+    pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>, extension: &str) -> Result<(), StoreError> {
+        let view = self.view_path(stage, output, extension);
+        let target = PathBuf::from("..").join("objects").join(format!("{}.{extension}", hash.hex()));
         if fs::read_link(&view).is_ok_and(|t| t == target) {
             return Ok(());
         }
         let dir = view.parent().expect("view has a parent");
         fs::create_dir_all(dir).map_err(io(dir))?;
-        let tmp = dir.join(format!(".{output}.{}.tmp", std::process::id()));
+        let tmp = dir.join(format!(".{output}.{extension}.{}.tmp", std::process::id()));
         let _ = fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&target, &tmp).map_err(io(&tmp))?;
         fs::rename(&tmp, &view).map_err(io(&view))?;
@@ -145,9 +151,29 @@ impl Store {
     }
 
     /// The object a view points at, if it is a view.
-    pub fn view_target(&self, stage: &str, output: &str) -> Option<String> {
-        let t = fs::read_link(self.view_path(stage, output)).ok()?;
+    pub fn view_target(&self, stage: &str, output: &str, extension: &str) -> Option<String> {
+        let t = fs::read_link(self.view_path(stage, output, extension)).ok()?;
         t.file_stem().map(|s| s.to_string_lossy().into_owned())
+    }
+
+    /// Removes the views of a stage that are not among `keep` (file names): a figure
+    /// the stage no longer draws, say. Views are symlinks; nothing else is touched.
+    pub fn prune_views(&self, stage: &str, keep: &[String]) -> Result<(), StoreError> {
+        let dir = self.root.join(stage);
+        let Ok(entries) = fs::read_dir(&dir) else { return Ok(()) };
+        let mut removed = false;
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let is_link = e.file_type().is_ok_and(|t| t.is_symlink());
+            if is_link && !name.starts_with('.') && !keep.contains(&name) {
+                fs::remove_file(e.path()).map_err(io(&e.path()))?;
+                removed = true;
+            }
+        }
+        if removed {
+            sync_dir(&dir).map_err(io(&dir))?;
+        }
+        Ok(())
     }
 }
 

@@ -39,12 +39,64 @@ pub struct OutputDecl {
     pub columns: &'static [ColumnDecl],
 }
 
+/// Whether `name` is `pattern`, or belongs to it where `pattern` has one `*` (a
+/// family: `*_normal_n`, `figure_*`): one or more characters in its place.
+pub fn name_matches(pattern: &str, name: &str) -> bool {
+    match pattern.split_once('*') {
+        None => pattern == name,
+        Some((head, tail)) => name.len() > head.len() + tail.len() && name.starts_with(head) && name.ends_with(tail),
+    }
+}
+
 impl ColumnDecl {
     fn matches(&self, column: &str) -> bool {
-        match self.name.split_once('*') {
-            None => self.name == column,
-            Some((head, tail)) => column.len() > head.len() + tail.len() && column.starts_with(head) && column.ends_with(tail),
+        name_matches(self.name, column)
+    }
+}
+
+/// The kind of a file output (one that is not a table).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Media {
+    Html,
+    Svg,
+}
+
+impl Media {
+    pub const ALL: [Media; 2] = [Media::Html, Media::Svg];
+
+    /// The IANA media type, as the lock records it.
+    pub fn media_type(self) -> &'static str {
+        match self {
+            Media::Html => "text/html",
+            Media::Svg => "image/svg+xml",
         }
+    }
+
+    /// The file name extension of its objects and views.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Media::Html => "html",
+            Media::Svg => "svg",
+        }
+    }
+
+    pub fn from_media_type(media_type: &str) -> Option<Media> {
+        Media::ALL.into_iter().find(|m| m.media_type() == media_type)
+    }
+}
+
+/// A file output: a page or a figure, content-addressed like a table. A name with one
+/// `*` declares a family (`figure_*`): the stage returns as many as it draws.
+#[derive(Debug, Clone, Copy)]
+pub struct FileDecl {
+    pub name: &'static str,
+    pub doc: &'static str,
+    pub media: Media,
+}
+
+impl FileDecl {
+    pub fn is_family(&self) -> bool {
+        self.name.contains('*')
     }
 }
 
@@ -159,11 +211,13 @@ impl Inputs {
     }
 }
 
-/// What a stage returns: one frame per declared output, and a few summary lines
-/// for people (printed by the engine after the stage ran).
+/// What a stage returns: one frame per declared output, the bytes of each file output
+/// (its name a declared file or a member of a declared family), and a few summary
+/// lines for people (printed by the engine after the stage ran).
 #[derive(Debug, Default)]
 pub struct StageOutput {
     pub tables: BTreeMap<String, DataFrame>,
+    pub files: BTreeMap<String, Vec<u8>>,
     pub summary: Vec<String>,
 }
 
@@ -209,6 +263,8 @@ pub trait Stage {
     const SHARED: &'static [&'static str];
     const INPUTS: &'static [InputDecl];
     const OUTPUTS: &'static [OutputDecl];
+    /// Outputs that are files, not tables (a report's page and figures).
+    const FILES: &'static [FileDecl] = &[];
     type Params: DeserializeOwned + Serialize + Default;
 
     fn run(params: &Self::Params, inputs: &Inputs) -> Result<StageOutput, StageError>;
@@ -223,6 +279,7 @@ pub struct StageKind {
     pub shared: &'static [&'static str],
     pub inputs: &'static [InputDecl],
     pub outputs: &'static [OutputDecl],
+    pub files: &'static [FileDecl],
     /// Parses params against the typed struct (unknown keys are errors) and returns
     /// them with every default filled in: the canonical form that goes into the key.
     pub canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
@@ -238,9 +295,15 @@ impl StageKind {
             shared: S::SHARED,
             inputs: S::INPUTS,
             outputs: S::OUTPUTS,
+            files: S::FILES,
             canonical_params: canonical_params::<S>,
             run: run_erased::<S>,
         }
+    }
+
+    /// The file declaration an output of this name belongs to.
+    pub fn file_decl(&self, output: &str) -> Option<&'static FileDecl> {
+        self.files.iter().find(|f| name_matches(f.name, output))
     }
 
     /// Blake3 (hex) of the stage's module and its declared shared modules.
@@ -276,5 +339,28 @@ fn run_erased<S: Stage>(value: &serde_yaml_ng::Value, inputs: &Inputs) -> Result
             )));
         }
     }
+    for decl in S::FILES.iter().filter(|d| !d.is_family()) {
+        if !out.files.contains_key(decl.name) {
+            return Err(StageError::Numerical(format!(
+                "{} did not produce its declared file `{}`",
+                S::KIND,
+                decl.name
+            )));
+        }
+    }
+    for name in out.files.keys() {
+        let declared = S::FILES.iter().any(|d| name_matches(d.name, name));
+        if !declared || !crate::api::is_output_name(name) || S::OUTPUTS.iter().any(|o| o.name == name) {
+            return Err(StageError::Numerical(format!(
+                "{} produced a file `{name}` it does not declare",
+                S::KIND
+            )));
+        }
+    }
     Ok(out)
+}
+
+/// Output names are used as file names: letters, digits and `_`.
+pub fn is_output_name(name: &str) -> bool {
+    !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
 }

@@ -21,6 +21,7 @@ pub mod simulation_summary;
 pub mod station_sync;
 pub mod survey_ingest;
 pub mod track_run;
+pub mod validation;
 
 /// Every stage kind a `pipeline.yaml` may name with `uses:`.
 pub fn registry() -> Vec<api::StageKind> {
@@ -35,5 +36,6 @@ pub fn registry() -> Vec<api::StageKind> {
         api::StageKind::of::<track_run::TrackRun>(),
         api::StageKind::of::<simulation::Simulation>(),
         api::StageKind::of::<simulation_summary::SimulationSummary>(),
+        api::StageKind::of::<validation::Validation>(),
     ]
 }

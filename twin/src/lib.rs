@@ -16,9 +16,6 @@ pub mod plate;
 pub mod rng;
 pub mod runs;
 pub mod survey;
-pub mod validate;
-pub mod validate_runs;
-pub mod validate_wheel;
 pub mod wheel;
 pub mod write;
 

@@ -4,10 +4,10 @@
 
 use std::collections::BTreeMap;
 
-use stages::api::Table;
-use stages::table::{bool_column, f64_column, i64_column, str_column};
+use crate::api::Table;
+use crate::table::{bool_column, f64_column, i64_column, str_column};
 
-use crate::validate::{Bound, Check, ValidateError};
+use crate::validation::{Bound, Check, ValidateError};
 
 /// Coefficients within 0.5 % of the plate's for k <= 6, per load and contact point.
 /// Each coefficient is compared with its own true value; harmonics whose true value is
@@ -178,7 +178,7 @@ pub fn roughness(check: &Table, pattern: &Table, truth: &Table, checks: &mut Vec
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let (mp, mt) = (mean(&p), mean(&t));
         let e: Vec<f64> = p.iter().zip(&t).map(|(a, b)| (a - mp) - (b - mt)).collect();
-        worst = worst.max(stages::models::signal::rms(&e));
+        worst = worst.max(crate::models::signal::rms(&e));
     }
     checks.push(Check::new(
         "roughness pattern against the truth, worst RMS",

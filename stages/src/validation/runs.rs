@@ -2,41 +2,9 @@
 //! the three force measurements of the instrumented wheel sample by sample, the
 //! second-curve means of Table 6.2, and the table's shape on the measured columns.
 
-use std::path::Path;
-
-use stages::api::Table;
-use stages::models::signal::rms;
-use stages::table::{f64_column, optional_f64_column, str_column};
-
-use crate::validate::{Bound, Check, Lookup, ValidateError};
-
-/// The runs whose truth the twin wrote, in file order of their ids.
-fn truth_runs(truth_dir: &Path) -> Result<Vec<(String, Table)>, ValidateError> {
-    let dir = truth_dir.join("runs");
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(Vec::new());
-    };
-    let mut ids: Vec<String> = entries
-        .filter_map(|e| e.ok())
-        .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_suffix(".parquet")).map(str::to_owned))
-        .filter(|id| id != "vehicle")
-        .collect();
-    ids.sort();
-    let mut out = Vec::new();
-    for id in ids {
-        let path = dir.join(format!("{id}.parquet"));
-        let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-        let frame = stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-        out.push((
-            id,
-            Table {
-                source: path.display().to_string(),
-                frame,
-            },
-        ));
-    }
-    Ok(out)
-}
+use crate::models::signal::rms;
+use crate::table::{f64_column, optional_f64_column, str_column};
+use crate::validation::{Bound, Check, Lookup, Truth, ValidateError};
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
@@ -46,9 +14,10 @@ fn mean(v: &[f64]) -> f64 {
 /// every method has a value and the vehicle moves.
 type CurveMeans = (f64, f64, f64);
 
-pub fn runs(lookup: &Lookup, truth_dir: &Path, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
+pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
     let mut table_6_2: Vec<(String, String, f64, CurveMeans)> = Vec::new();
-    for (id, truth) in truth_runs(truth_dir)? {
+    for id in truth.run_ids() {
+        let Some(truth) = truth.table(&format!("runs/{id}.parquet"))? else { continue };
         let kind = format!("track_run@{id}");
         let (Some(odo), Some(forces), Some(sections), Some(summary)) = (
             lookup(&kind, "odometry"),
@@ -176,7 +145,7 @@ pub fn runs(lookup: &Lookup, truth_dir: &Path, checks: &mut Vec<Check>) -> Resul
         {
             continue;
         }
-        let Some([above, falling, rising]) = stages::simulation_summary::table_6_2_shape(&values) else {
+        let Some([above, falling, rising]) = crate::simulation_summary::table_6_2_shape(&values) else {
             continue;
         };
         checks.push(Check::new(

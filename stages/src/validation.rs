@@ -1,16 +1,24 @@
-//! Compares the pipeline's artifacts with the twin's truth wherever truth exists:
-//! per quantity the error, the tolerance, pass or fail. Artifacts are looked up by
-//! stage kind and output name, so the check does not depend on how a
-//! `pipeline.yaml` names its stages.
+//! Stage `validation`, and the `validate` command's checks: the pipeline's artifacts
+//! against a twin campaign's truth wherever truth exists, per quantity the error, the
+//! tolerance, pass or fail. The recovery of the twin's truth is the measure of every
+//! stage; as a stage its result is an artifact like any other, which the report shows.
+//!
+//! The command looks artifacts up in the lock by stage kind; the stage by the
+//! references bound to its `artifacts` slot (`station_sync.transforms`), so there the
+//! pipeline's stage names are the kinds' names. Truth comes from the campaign's
+//! `truth/` directory, or from the tables bound to the stage's `truth` slot.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use polars::prelude::DataFrame;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use stages::api::{StageError, Table};
-use stages::table::{bool_column, f64_column, i64_column, str_column};
+use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
+use crate::table::{bool_column, f64_column, i64_column, str_column};
+
+pub mod runs;
+pub mod wheel;
 
 #[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -57,36 +65,78 @@ pub enum ValidateError {
     Table(#[from] StageError),
 }
 
-fn truth_table(dir: &Path, name: &str) -> Result<Option<Table>, ValidateError> {
-    let path = dir.join(name);
-    if !path.exists() {
-        return Ok(None);
+/// Where the truth comes from.
+pub enum Truth<'a> {
+    /// A campaign's `truth/` directory (the `validate` command).
+    Dir(&'a Path),
+    /// Tables read by the engine, labelled `data/truth/<name>` (the stage).
+    Tables(&'a [Table]),
+}
+
+impl Truth<'_> {
+    /// A truth file by its path under `truth/` (`station_transforms.parquet`,
+    /// `track_horizontal.csv`); None where the campaign has none.
+    pub fn table(&self, name: &str) -> Result<Option<Table>, ValidateError> {
+        match self {
+            Truth::Tables(tables) => Ok(tables.iter().find(|t| t.source.ends_with(&format!("truth/{name}"))).cloned()),
+            Truth::Dir(dir) => {
+                let path = dir.join(name);
+                if !path.exists() {
+                    return Ok(None);
+                }
+                if name.ends_with(".csv") {
+                    return csv_table(&path).map(Some);
+                }
+                let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+                let frame: DataFrame =
+                    crate::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
+                Ok(Some(Table {
+                    source: path.display().to_string(),
+                    frame,
+                }))
+            }
+        }
     }
-    let bytes = std::fs::read(&path).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-    let frame: DataFrame =
-        stages::table::read_parquet(bytes).map_err(|e| ValidateError::Truth(path.display().to_string(), e.to_string()))?;
-    Ok(Some(Table {
-        source: path.display().to_string(),
-        frame,
-    }))
+
+    /// The ids of the runs whose truth the twin wrote (`runs/<id>.parquet`), sorted.
+    pub fn run_ids(&self) -> Vec<String> {
+        let mut ids: Vec<String> = match self {
+            Truth::Tables(tables) => tables
+                .iter()
+                .filter_map(|t| t.source.rsplit_once("truth/runs/").map(|(_, f)| f.to_owned()))
+                .filter_map(|f| f.strip_suffix(".parquet").map(str::to_owned))
+                .collect(),
+            Truth::Dir(dir) => std::fs::read_dir(dir.join("runs"))
+                .map(|entries| {
+                    entries
+                        .filter_map(|e| e.ok())
+                        .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_suffix(".parquet")).map(str::to_owned))
+                        .collect()
+                })
+                .unwrap_or_default(),
+        };
+        ids.retain(|id| id != "vehicle");
+        ids.sort();
+        ids
+    }
 }
 
 /// Every check for which both the artifact and the truth exist.
-pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, ValidateError> {
+pub fn validate(lookup: &Lookup, truth: &Truth) -> Result<Vec<Check>, ValidateError> {
     let mut checks = Vec::new();
     if let (Some(art), Some(truth)) = (
         lookup("station_sync", "transforms"),
-        truth_table(truth_dir, "station_transforms.parquet")?,
+        truth.table("station_transforms.parquet")?,
     ) {
         transforms(&art, &truth, &mut checks)?;
     }
-    let stops = truth_table(truth_dir, "survey_stops.parquet")?;
+    let stops = truth.table("survey_stops.parquet")?;
     if let (Some(points), Some(stops)) = (lookup("survey_ingest", "points"), stops.as_ref()) {
         let matched = match_points(&points, stops)?;
         recovery(&matched, stops, &mut checks)?;
         if let (Some(samples), Some(labels)) = (
             lookup("survey_ingest", "samples"),
-            truth_table(truth_dir, "survey_samples.parquet")?,
+            truth.table("survey_samples.parquet")?,
         ) {
             fault_samples(&samples, &labels, &mut checks)?;
         }
@@ -94,52 +144,49 @@ pub fn validate(lookup: &Lookup, truth_dir: &Path) -> Result<Vec<Check>, Validat
             centre_line(&centre, &matched, stops, &mut checks)?;
         }
     }
-    let truth_h = truth_dir.join("track_horizontal.csv");
-    let truth_v = truth_dir.join("track_vertical.csv");
-    if let (Some(h), Some(v), true, true) = (
+    if let (Some(h), Some(v), Some(th), Some(tv)) = (
         lookup("geometry_fit", "horizontal"),
         lookup("geometry_fit", "vertical"),
-        truth_h.exists(),
-        truth_v.exists(),
+        truth.table("track_horizontal.csv")?,
+        truth.table("track_vertical.csv")?,
     ) {
-        geometry(&h, &v, &csv_table(&truth_h)?, &csv_table(&truth_v)?, &mut checks)?;
+        geometry(&h, &v, &th, &tv, &mut checks)?;
     }
-    if let (Some(rails), Some(truth)) = (lookup("irregularities", "rails"), truth_table(truth_dir, "irregularities.parquet")?) {
+    if let (Some(rails), Some(truth)) = (lookup("irregularities", "rails"), truth.table("irregularities.parquet")?) {
         irregularities(&rails, &truth, &mut checks)?;
     }
-    use crate::validate_wheel as wheel;
     if let (Some(art), Some(truth)) = (
         lookup("fem_import", "coefficients"),
-        truth_table(truth_dir, "wheel_influence.parquet")?,
+        truth.table("wheel_influence.parquet")?,
     ) {
         wheel::coefficients(&art, &truth, &mut checks)?;
     }
     if let (Some(art), Some(truth)) = (
         lookup("bench_calibration", "bridges"),
-        truth_table(truth_dir, "wheel_bridges.parquet")?,
+        truth.table("wheel_bridges.parquet")?,
     ) {
         wheel::gains(&art, &truth, &mut checks)?;
     }
     if let (Some(art), Some(truth)) = (
         lookup("bench_calibration", "estimates"),
-        truth_table(truth_dir, "bench_loads.parquet")?,
+        truth.table("bench_loads.parquet")?,
     ) {
         wheel::held_out_forces(&art, &truth, &mut checks)?;
     }
     if let (Some(art), Some(truth)) = (
         lookup("bench_calibration", "springs"),
-        truth_table(truth_dir, "wheel_springs.parquet")?,
+        truth.table("wheel_springs.parquet")?,
     ) {
         wheel::springs(&art, &truth, &mut checks)?;
     }
     if let (Some(check), Some(pattern), Some(truth)) = (
         lookup("roughness", "check"),
         lookup("roughness", "pattern"),
-        truth_table(truth_dir, "wheel_roughness.parquet")?,
+        truth.table("wheel_roughness.parquet")?,
     ) {
         wheel::roughness(&check, &pattern, &truth, &mut checks)?;
     }
-    crate::validate_runs::runs(lookup, truth_dir, &mut checks)?;
+    runs::runs(lookup, truth, &mut checks)?;
     Ok(checks)
 }
 
@@ -156,7 +203,7 @@ fn csv_table(path: &Path) -> Result<Table, ValidateError> {
         }
     }
     let frame =
-        stages::table::frame(header.iter().zip(cols).map(|(h, c)| stages::table::f64s(h, c)).collect()).map_err(ValidateError::Table)?;
+        crate::table::frame(header.iter().zip(cols).map(|(h, c)| crate::table::f64s(h, c)).collect()).map_err(ValidateError::Table)?;
     Ok(Table {
         source: path.display().to_string(),
         frame,
@@ -240,7 +287,7 @@ const LAST_STRETCH_M: f64 = 15.0;
 /// Irregularity channels against truth for the wavelengths the 50 mm steps resolve:
 /// both low-passed at 0.2 m (twice the Nyquist wavelength), away from the track ends.
 fn irregularities(rails: &Table, truth: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
-    use stages::models::signal;
+    use crate::models::signal;
     let s = f64_column(rails, "s_m")?;
     let ts = f64_column(truth, "s_m")?;
     if s.len() < 3 {
@@ -502,4 +549,89 @@ fn centre_line(centre: &Table, m: &Matched, stops: &Table, checks: &mut Vec<Chec
         "count",
     ));
     Ok(())
+}
+
+/// Stage `validation`: every check of [`validate`] as a table, so that it is keyed,
+/// audited and reported like any result. On a campaign without truth it has no rows.
+pub struct Validation;
+
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {}
+
+const CHECK_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
+    "quantity" => "what is compared with the twin's truth, and over what",
+    "value" => "the error (or the recovered share) measured; in `unit`",
+    "bound" => "at_most or at_least: which side of the tolerance passes",
+    "tolerance" => "the bound the value must keep; in `unit`",
+    "unit" => "unit of value and tolerance",
+    "pass" => "whether the value keeps its tolerance",
+];
+
+impl Stage for Validation {
+    const KIND: &'static str = "validation";
+    const DOC: &'static str = "every stage's recovery of a twin campaign's truth: error, tolerance, pass or fail";
+    const MODULE: &'static str = "validation.rs";
+    const SHARED: &'static [&'static str] = &[
+        "validation/runs.rs",
+        "validation/wheel.rs",
+        "api.rs",
+        "table.rs",
+        "models/signal.rs",
+        "simulation_summary.rs",
+    ];
+    const INPUTS: &'static [InputDecl] = &[
+        InputDecl {
+            slot: "artifacts",
+            many: true,
+            doc: "the outputs the checks read, referenced by the stage kinds' names (`station_sync.transforms`)",
+        },
+        InputDecl {
+            slot: "truth",
+            many: true,
+            doc: "the campaign's truth files (`data/truth/...?`), each optional",
+        },
+    ];
+    const OUTPUTS: &'static [OutputDecl] = &[OutputDecl {
+        name: "checks",
+        doc: "one row per check, in the order `wheelrail validate` prints them",
+        columns: CHECK_COLUMNS,
+    }];
+    type Params = Params;
+
+    fn run(_params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
+        let artifacts = inputs.many_or_none("artifacts");
+        let lookup = |kind: &str, output: &str| -> Option<Table> {
+            let label = format!("{kind}.{output}");
+            artifacts.iter().find(|t| t.source == label).cloned()
+        };
+        let truth = Truth::Tables(inputs.many_or_none("truth"));
+        let checks = validate(&lookup, &truth).map_err(|e| match e {
+            ValidateError::Table(e) => e,
+            ValidateError::Truth(artifact, message) => StageError::Invalid { artifact, message },
+        })?;
+        let failed = checks.iter().filter(|c| !c.pass).count();
+        let bound = |b: Bound| match b {
+            Bound::AtMost => "at_most".to_owned(),
+            Bound::AtLeast => "at_least".to_owned(),
+        };
+        let frame = crate::table::frame(vec![
+            crate::table::strs("quantity", checks.iter().map(|c| c.quantity.clone()).collect()),
+            crate::table::f64s("value", checks.iter().map(|c| c.value).collect()),
+            crate::table::strs("bound", checks.iter().map(|c| bound(c.bound)).collect()),
+            crate::table::f64s("tolerance", checks.iter().map(|c| c.tolerance).collect()),
+            crate::table::strs("unit", checks.iter().map(|c| c.unit.to_owned()).collect()),
+            crate::table::bools("pass", checks.iter().map(|c| c.pass).collect()),
+        ])?;
+        let summary = if checks.is_empty() {
+            vec!["no truth in this campaign: nothing to check".to_owned()]
+        } else {
+            vec![format!("{} checks against the twin's truth, {failed} failed", checks.len())]
+        };
+        Ok(StageOutput {
+            tables: [("checks".to_owned(), frame)].into(),
+            summary,
+            ..Default::default()
+        })
+    }
 }
