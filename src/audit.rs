@@ -52,6 +52,14 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
                     Err(e) => problem(&mut text, format!("{name}: input {}: {e}", inp.source)),
                 },
                 Reference::Output { stage, output } => {
+                    if let Some(k) = inp.producer_key {
+                        if lock.stages.get(stage).map(|u| u.key) != Some(k) {
+                            problem(
+                                &mut text,
+                                format!("{name}: lineage broken: input {} was made by {stage} under key {}, not the lock's", inp.source, k.short()),
+                            );
+                        }
+                    }
                     let recorded = lock.stages.get(stage).and_then(|u| u.outputs.get(output)).map(|o| o.hash);
                     if recorded != Some(inp.hash) {
                         problem(

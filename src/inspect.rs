@@ -45,7 +45,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
             produced.insert(up.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
         }
     }
-    let now = state::current(p, s, &produced, &mut stats).map_err(|e| e.to_string())?;
+    let now = state::current(p, s, &produced, lock, &mut stats).map_err(|e| e.to_string())?;
     let locked = lock.stages.get(stage);
     let mut out = String::new();
     let mark = |same: bool| if same { "  " } else { "* " };

@@ -11,6 +11,10 @@ pub struct KeyParts<'a> {
     pub params: Digest<Params>,
     /// (slot, index, content hash) in binding order.
     pub inputs: Vec<(&'a str, usize, Digest<Content>)>,
+    /// For a stage that shows its provenance: the key of each input's producer, in
+    /// binding order (None for a data file). Empty for every other stage, whose key
+    /// is then what it always was.
+    pub producers: Vec<Option<Digest<StageKey>>>,
 }
 
 impl KeyParts<'_> {
@@ -25,6 +29,15 @@ impl KeyParts<'_> {
             canon::str(&mut h, slot);
             h.update(&(*index as u64).to_le_bytes());
             h.update(hash.as_bytes());
+        }
+        if !self.producers.is_empty() {
+            h.update(b"producers\0");
+            for p in &self.producers {
+                match p {
+                    Some(k) => h.update(k.as_bytes()),
+                    None => h.update(b"-"),
+                };
+            }
         }
         Digest::from_hasher(&h)
     }
@@ -43,6 +56,7 @@ mod tests {
             code: Digest::of_bytes(b"c"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
+            producers: Vec::new(),
         };
         let k = base.key();
         let swapped = KeyParts {
@@ -55,6 +69,7 @@ mod tests {
             code: Digest::of_bytes(b"c2"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
+            producers: Vec::new(),
         };
         assert_ne!(k, other_code.key());
         let other_kind = KeyParts {
@@ -62,7 +77,21 @@ mod tests {
             code: Digest::of_bytes(b"c"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
+            producers: Vec::new(),
         };
         assert_ne!(k, other_kind.key());
+        let with_producers = KeyParts {
+            kind: "k",
+            code: Digest::of_bytes(b"c"),
+            params: Digest::of_bytes(b"p"),
+            inputs: vec![("x", 0, a), ("x", 1, b)],
+            producers: vec![Some(Digest::of_bytes(b"k1")), None],
+        };
+        assert_ne!(k, with_producers.key());
+        let other_producer = KeyParts {
+            producers: vec![Some(Digest::of_bytes(b"k2")), None],
+            ..with_producers
+        };
+        assert_ne!(k, other_producer.key());
     }
 }

@@ -68,6 +68,11 @@ impl LockedStage {
                 .zip(bindings)
                 .map(|(i, b)| (i.slot.as_str(), b.index, i.hash))
                 .collect(),
+            producers: if self.inputs.iter().any(|i| i.producer_key.is_some()) {
+                self.inputs.iter().map(|i| i.producer_key).collect()
+            } else {
+                Vec::new()
+            },
         };
         Some(parts.key())
     }
@@ -79,6 +84,10 @@ pub struct LockedInput {
     pub slot: String,
     pub source: String,
     pub hash: Digest<Content>,
+    /// The key of the stage that produced it, recorded for a stage that shows its
+    /// provenance (the report), where it is part of the key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub producer_key: Option<Digest<StageKey>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -17,7 +17,7 @@ use crate::spec::Reference;
 use crate::state::{self, Current, InputError, Produced};
 use crate::store::{StatCache, Store, StoreError};
 use crate::tabular::{self, TabularError};
-use stages::api::{Inputs, StageError, Table};
+use stages::api::{InputProvenance, Inputs, Producer, Provenance, StageError, Table};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -72,7 +72,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let order: Vec<&Instance> = p.stages.iter().filter(|s| wanted.contains(&s.name)).collect();
     // hash every data file first: a missing input fails the run before anything runs
     for s in &order {
-        state::current(p, s, &Produced::new(), &mut stats)?;
+        state::current(p, s, &Produced::new(), &lock_file, &mut stats)?;
     }
 
     let mut produced = Produced::new();
@@ -88,7 +88,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let jobs = opts.jobs.max(1);
 
     std::thread::scope(|scope| -> Result<(), RunError> {
-        let (job_tx, job_rx) = mpsc::channel::<(Instance, Current)>();
+        let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
         let job_rx = std::sync::Arc::new(std::sync::Mutex::new(job_rx));
         let (done_tx, done_rx) = mpsc::channel::<(Instance, Current, Result<Executed, RunError>)>();
         for _ in 0..jobs {
@@ -97,8 +97,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             let store = &store;
             scope.spawn(move || loop {
                 let job = rx.lock().map(|r| r.recv());
-                let Ok(Ok((inst, cur))) = job else { break };
-                let result = execute(p, &inst, &cur, store);
+                let Ok(Ok((inst, cur, provenance))) = job else { break };
+                let result = execute(p, &inst, &cur, provenance, store);
                 if tx.send((inst, cur, result)).is_err() {
                     break;
                 }
@@ -126,7 +126,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         produced.insert(u.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     }
                 }
-                let Some(cur) = state::current(p, s, &produced, &mut stats)? else {
+                let Some(cur) = state::current(p, s, &produced, &lock_file, &mut stats)? else {
                     return Err(RunError::Usage(format!("stage `{}` needs an upstream that has never run", s.name)));
                 };
                 let reasons = state::reasons(s, Some(&cur), lock_file.stages.get(&s.name), &store, &mut stats);
@@ -141,7 +141,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 progress.start(&s.name, &cur.key, &reasons);
                 running += 1;
-                job_tx.send(((*s).clone(), cur)).expect("workers alive");
+                let provenance = s.kind.provenance.then(|| provenance_of(&cur, &lock_file));
+                job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
             }
             if running == 0 {
                 break;
@@ -192,9 +193,40 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     Ok(outcome)
 }
 
-fn execute(p: &Pipeline, s: &Instance, cur: &Current, store: &Store) -> Result<Executed, RunError> {
+/// The record a provenance-showing stage is handed: its key, and per input the hash
+/// and the producing stage's key and code, all from the lock (which holds every
+/// upstream by the time a stage is dispatched).
+fn provenance_of(cur: &Current, lock: &LockFile) -> Provenance {
+    let inputs = cur
+        .inputs
+        .iter()
+        .map(|i| {
+            let stage = i.source.split_once('.').map(|(s, _)| s).filter(|_| !i.source.starts_with("data/"));
+            InputProvenance {
+                slot: i.slot.clone(),
+                source: i.source.clone(),
+                hash: i.hash.to_string(),
+                producer: stage.and_then(|st| lock.stages.get(st).map(|l| (st, l))).map(|(st, l)| Producer {
+                    stage: st.to_owned(),
+                    key: l.key.to_string(),
+                    code: l.code.to_string(),
+                }),
+            }
+        })
+        .collect();
+    Provenance {
+        key: cur.key.to_string(),
+        engine: format!("wheelrail {}", env!("CARGO_PKG_VERSION")),
+        inputs,
+    }
+}
+
+fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provenance>, store: &Store) -> Result<Executed, RunError> {
     let started = Instant::now();
-    let mut inputs = Inputs::default();
+    let mut inputs = Inputs {
+        provenance,
+        ..Inputs::default()
+    };
     for (b, locked) in s.inputs.iter().zip(&cur.inputs) {
         let label = b.reference.to_string();
         let frame = match &b.reference {

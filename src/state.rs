@@ -55,7 +55,14 @@ pub enum InputError {
     File { stage: String, slot: String, error: TabularError },
 }
 
-pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut StatCache) -> Result<Option<Current>, InputError> {
+/// `lock` gives the producers' keys of a stage that shows its provenance.
+pub fn current(
+    p: &Pipeline,
+    s: &Instance,
+    produced: &Produced,
+    lock: &LockFile,
+    stats: &mut StatCache,
+) -> Result<Option<Current>, InputError> {
     let mut inputs = Vec::with_capacity(s.inputs.len());
     for b in &s.inputs {
         let hash = match &b.reference {
@@ -88,10 +95,18 @@ pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut Stat
                 None => return Ok(None),
             },
         };
+        let producer_key = match &b.reference {
+            Reference::Output { stage, .. } if s.kind.provenance => match lock.stages.get(stage) {
+                Some(l) => Some(l.key),
+                None => return Ok(None),
+            },
+            _ => None,
+        };
         inputs.push(LockedInput {
             slot: b.slot.clone(),
             source: b.reference.to_string(),
             hash,
+            producer_key,
         });
     }
     let parts = KeyParts {
@@ -103,6 +118,11 @@ pub fn current(p: &Pipeline, s: &Instance, produced: &Produced, stats: &mut Stat
             .zip(&s.inputs)
             .map(|(i, b)| (b.slot.as_str(), b.index, i.hash))
             .collect(),
+        producers: if s.kind.provenance {
+            inputs.iter().map(|i| i.producer_key).collect()
+        } else {
+            Vec::new()
+        },
     };
     Ok(Some(Current { key: parts.key(), inputs }))
 }
@@ -134,7 +154,7 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
             out.push(Reason::InputsRewired);
         } else {
             for (a, b) in now.inputs.iter().zip(&l.inputs) {
-                if a.hash != b.hash {
+                if a.hash != b.hash || a.producer_key != b.producer_key {
                     out.push(Reason::Input {
                         slot: a.slot.clone(),
                         source: a.source.clone(),
@@ -222,7 +242,7 @@ pub fn evaluate(p: &Pipeline, lock: &LockFile, store: &Store, stats: &mut StatCa
             .filter(|u| !fresh.get(*u).copied().unwrap_or(false))
             .cloned()
             .collect();
-        let now = current(p, s, &produced, stats)?;
+        let now = current(p, s, &produced, lock, stats)?;
         let reasons = reasons(s, now.as_ref(), locked, store, stats);
         let is_fresh = reasons.is_empty() && stale_upstream.is_empty();
         if let (true, Some(l)) = (is_fresh, locked) {

@@ -167,10 +167,48 @@ pub struct Table {
     pub frame: DataFrame,
 }
 
-/// The tables of every input slot, in the order the spec lists them.
+/// The tables of every input slot, in the order the spec lists them, and for a stage
+/// that asks for it (`Stage::PROVENANCE`) where each came from.
 #[derive(Debug, Default)]
 pub struct Inputs {
     pub slots: BTreeMap<String, Vec<Table>>,
+    pub provenance: Option<Provenance>,
+}
+
+/// What made a stage's inputs: the engine's record, for a stage that shows it (the
+/// report). Everything here is part of the stage's key, so output that shows it stays
+/// a function of the key.
+#[derive(Debug, Clone, Default)]
+pub struct Provenance {
+    /// The stage's own key.
+    pub key: String,
+    /// The engine's version (`wheelrail 0.1.0`).
+    pub engine: String,
+    pub inputs: Vec<InputProvenance>,
+}
+
+#[derive(Debug, Clone)]
+pub struct InputProvenance {
+    pub slot: String,
+    /// `stage.output` or `data/...`, as the table's `source`.
+    pub source: String,
+    /// blake3 of the artifact's bytes, `blake3:<hex>`.
+    pub hash: String,
+    /// For a stage's output: that stage's name, key and code fingerprint.
+    pub producer: Option<Producer>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Producer {
+    pub stage: String,
+    pub key: String,
+    pub code: String,
+}
+
+impl Provenance {
+    pub fn of(&self, source: &str) -> Option<&InputProvenance> {
+        self.inputs.iter().find(|i| i.source == source)
+    }
 }
 
 impl Inputs {
@@ -265,6 +303,9 @@ pub trait Stage {
     const OUTPUTS: &'static [OutputDecl];
     /// Outputs that are files, not tables (a report's page and figures).
     const FILES: &'static [FileDecl] = &[];
+    /// Whether the stage is handed `Inputs::provenance`; its producers' keys then
+    /// join its own key, so that what it shows of them is never stale.
+    const PROVENANCE: bool = false;
     type Params: DeserializeOwned + Serialize + Default;
 
     fn run(params: &Self::Params, inputs: &Inputs) -> Result<StageOutput, StageError>;
@@ -280,6 +321,7 @@ pub struct StageKind {
     pub inputs: &'static [InputDecl],
     pub outputs: &'static [OutputDecl],
     pub files: &'static [FileDecl],
+    pub provenance: bool,
     /// Parses params against the typed struct (unknown keys are errors) and returns
     /// them with every default filled in: the canonical form that goes into the key.
     pub canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
@@ -296,6 +338,7 @@ impl StageKind {
             inputs: S::INPUTS,
             outputs: S::OUTPUTS,
             files: S::FILES,
+            provenance: S::PROVENANCE,
             canonical_params: canonical_params::<S>,
             run: run_erased::<S>,
         }

@@ -118,6 +118,18 @@ const HORIZONTAL_COLUMNS: &[ColumnDecl] = &[
         name: "cant_fitted",
         doc: "the row's cant was fitted to the inclinometer",
     },
+    ColumnDecl {
+        name: "initial_s_m",
+        doc: "the row's initial estimate (Table 2.4, the fit's start)",
+    },
+    ColumnDecl {
+        name: "initial_curvature_1_m",
+        doc: "the row's initial curvature (Table 2.4)",
+    },
+    ColumnDecl {
+        name: "initial_cant_mm",
+        doc: "the row's initial cant (Table 2.4)",
+    },
 ];
 const VERTICAL_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
@@ -135,6 +147,18 @@ const VERTICAL_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "fitted",
         doc: "false where the row was held as given",
+    },
+    ColumnDecl {
+        name: "initial_s_m",
+        doc: "the row's initial estimate (Table 2.6, the fit's start)",
+    },
+    ColumnDecl {
+        name: "initial_radius_m",
+        doc: "the row's initial transition radius (Table 2.6)",
+    },
+    ColumnDecl {
+        name: "initial_slope_rad",
+        doc: "the row's initial slope (Table 2.6)",
     },
 ];
 const PLACEMENT_COLUMNS: &[ColumnDecl] = &[
@@ -379,6 +403,10 @@ impl Stage for GeometryFit {
                 bools("fitted", h.fitted.clone()),
                 bools("curvature_fitted", curvature_fitted),
                 bools("cant_fitted", cant_fitted),
+                // the fit keeps the rows of its start, so the start goes beside them
+                f64s("initial_s_m", params.initial_horizontal.iter().map(|r| r.s_m).collect()),
+                f64s("initial_curvature_1_m", params.initial_horizontal.iter().map(|r| r.curvature_1_m).collect()),
+                f64s("initial_cant_mm", params.initial_horizontal.iter().map(|r| r.cant_mm).collect()),
             ])?,
         );
         out.tables.insert(
@@ -388,6 +416,9 @@ impl Stage for GeometryFit {
                 f64s("radius_m", v.table.iter().map(|r| r.radius_m).collect()),
                 f64s("slope_rad", v.table.iter().map(|r| r.slope_rad).collect()),
                 bools("fitted", v.fitted.clone()),
+                f64s("initial_s_m", params.initial_vertical.iter().map(|r| r.s_m).collect()),
+                f64s("initial_radius_m", params.initial_vertical.iter().map(|r| r.radius_m).collect()),
+                f64s("initial_slope_rad", params.initial_vertical.iter().map(|r| r.slope_rad).collect()),
             ])?,
         );
         let e = placement.euler();
