@@ -224,3 +224,41 @@ stages:
         - data/truth/wheel_roughness.parquet?
         # one per experiment (bound where the twin wrote its run)
         - data/truth/runs/{id}.parquet?
+
+  # The analysis as one HTML page (artifacts/report/page.html): the thesis's figures of
+  # chapters 2, 3, 4 and 6 redrawn from this campaign, Table 6.2 whole, the validation,
+  # and under every figure the artifacts it read with their hashes and the keys of the
+  # stages that made them. Each figure is also an SVG file (report/figure_*.svg).
+  report:
+    uses: report
+    inputs:
+      centre_line: station_sync.centre_line
+      horizontal: geometry_fit.horizontal
+      vertical: geometry_fit.vertical
+      placement: geometry_fit.placement
+      residuals: geometry_fit.residuals
+      fit_stats: geometry_fit.fit_stats
+      at_points: irregularities.at_points
+      rails: irregularities.rails
+      quality: irregularities.quality
+      peaks: irregularities.peaks
+      meter: data/survey/gauge_cant_meter.csv
+      fem_vs_bench: bench_calibration.fem_vs_bench
+      vertical_load: bench_calibration.vertical_load
+      contact_point: bench_calibration.contact_point
+      laser_deflection: bench_calibration.laser_deflection
+      spring_points: bench_calibration.spring_points
+      springs: bench_calibration.springs
+      bench_summary: bench_calibration.summary
+      roughness_trace: roughness.validation_trace
+      roughness_check: roughness.check
+      run_odometry: track_run@*.odometry
+      run_imu: track_run@*.imu
+      run_forces: track_run@*.forces
+      run_summary: track_run@*.summary
+      run_sections: track_run@*.sections
+      sim_forces: simulation@*.forces
+      sim_motion: simulation@*.motion
+      sim_summary: simulation@*.summary
+      table_6_2: simulation_summary.table_6_2
+      checks: validation.checks

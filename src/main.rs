@@ -64,6 +64,18 @@ enum Command {
         #[arg(short, long)]
         quiet: bool,
     },
+    /// Build what is stale up to the report, and say where it is (or open it).
+    Report {
+        /// Open the page with the system's opener (xdg-open, open).
+        #[arg(long)]
+        open: bool,
+        #[arg(short, long)]
+        jobs: Option<usize>,
+        #[arg(long)]
+        wait: bool,
+        #[arg(short, long)]
+        quiet: bool,
+    },
     /// Which stages are stale, and which part of their key changed.
     Status,
     /// The stage graph, as text or Graphviz DOT.
@@ -120,6 +132,39 @@ fn main() -> ExitCode {
     }
 }
 
+/// The report pages the lock records, as paths of their views.
+fn report_pages(p: &pipeline::Pipeline) -> Result<Vec<String>> {
+    let lock = run::read_lock(p)?;
+    let store = store::Store::new(p.project.artifacts());
+    Ok(p.stages
+        .iter()
+        .filter(|s| s.kind.name == "report")
+        .filter_map(|s| lock.stages.get(&s.name).and_then(|l| l.outputs.get("page")).map(|o| (s, o)))
+        .map(|(s, o)| p.project.display(&store.view_path(&s.name, "page", o.extension())))
+        .collect())
+}
+
+/// Hands a file to the desktop's opener; without one, says so (the path is printed).
+fn open_with_system(path: &str) {
+    let openers: &[&str] = if cfg!(target_os = "macos") { &["open"] } else { &["xdg-open", "gio"] };
+    for opener in openers {
+        let mut cmd = std::process::Command::new(opener);
+        if *opener == "gio" {
+            cmd.arg("open");
+        }
+        let spawned = cmd
+            .arg(path)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn();
+        if spawned.is_ok() {
+            return;
+        }
+    }
+    eprintln!("no system opener found ({}); open {path} in a browser", openers.join(", "));
+}
+
 fn jobs_or_default(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
@@ -166,6 +211,36 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     eprintln!("error: {f}");
                 }
                 anyhow::bail!("{first}");
+            }
+            for page in report_pages(&p)? {
+                println!("report: {page}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Report { open, jobs, wait, quiet } => {
+            let p = pipeline::load(&loc)?;
+            let targets: Vec<String> = p.stages.iter().filter(|s| s.kind.name == "report").map(|s| s.name.clone()).collect();
+            if targets.is_empty() {
+                anyhow::bail!("pipeline.yaml has no stage of kind `report`; add one (see the README) to build the page");
+            }
+            let opts = run::Options {
+                targets,
+                jobs: jobs_or_default(jobs),
+                wait,
+                force: false,
+            };
+            let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
+            if let Some(first) = outcome.failures.first() {
+                for f in &outcome.failures[1..] {
+                    eprintln!("error: {f}");
+                }
+                anyhow::bail!("{first}");
+            }
+            for page in report_pages(&p)? {
+                println!("report: {page}");
+                if open {
+                    open_with_system(&page);
+                }
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -18,10 +18,9 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
+use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput};
 use crate::models::meter;
 use crate::models::rails;
-use crate::models::rigid::{EulerZxy, RigidTransform};
 use crate::models::signal;
 use crate::table::{self, f64s, i64s, strs};
 
@@ -275,7 +274,7 @@ impl Stage for Irregularities {
         let meter = meter::read(meter_table, inputs.one("calliper")?)?;
         let gauge_m = meter.mean_gauge_mm() * 1e-3;
         let track = crate::track_tables::read_track(inputs.one("horizontal")?, inputs.one("vertical")?, gauge_m)?;
-        let placement = read_placement(inputs.one("placement")?)?;
+        let placement = crate::track_tables::read_placement(inputs.one("placement")?)?;
         meter.require_cover(&meter_table.source, track.s_start(), track.s_end(), params.max_meter_gap_m)?;
 
         // alignment and vertical at the centre-line points
@@ -433,16 +432,3 @@ impl Stage for Irregularities {
     }
 }
 
-pub fn read_placement(t: &Table) -> Result<RigidTransform, StageError> {
-    table::require_rows(t, 1)?;
-    let col = |n: &str| table::f64_column(t, n).map(|v| v[0]);
-    let angles = EulerZxy {
-        yaw: col("yaw_deg")?.to_radians(),
-        roll: col("roll_deg")?.to_radians(),
-        pitch: col("pitch_deg")?.to_radians(),
-    };
-    Ok(RigidTransform::from_euler(
-        angles,
-        Vector3::new(col("tx_m")?, col("ty_m")?, col("tz_m")?),
-    ))
-}

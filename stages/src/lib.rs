@@ -20,6 +20,7 @@ pub mod simulation;
 pub mod simulation_summary;
 pub mod station_sync;
 pub mod survey_ingest;
+pub mod report;
 pub mod track_run;
 pub mod validation;
 
@@ -37,5 +38,6 @@ pub fn registry() -> Vec<api::StageKind> {
         api::StageKind::of::<simulation::Simulation>(),
         api::StageKind::of::<simulation_summary::SimulationSummary>(),
         api::StageKind::of::<validation::Validation>(),
+        api::StageKind::of::<report::Report>(),
     ]
 }

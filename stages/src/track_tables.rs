@@ -1,7 +1,11 @@
 //! The optimised track's tables (geometry_fit's horizontal and vertical outputs) read
-//! back into a Track, for every stage that runs on the fitted geometry.
+//! back into a Track, and its placement in F1, for every stage that runs on the
+//! fitted geometry.
 
 use crate::api::{StageError, Table};
+use nalgebra::Vector3;
+
+use crate::models::rigid::{EulerZxy, RigidTransform};
 use crate::models::track::{HorizontalRow, Track, VerticalRow};
 use crate::table;
 
@@ -80,4 +84,19 @@ pub fn curve_spans(track: &Track) -> Vec<(f64, f64, f64)> {
         }
     }
     spans
+}
+
+/// The optimised track's placement in F1 (geometry_fit.placement).
+pub fn read_placement(t: &Table) -> Result<RigidTransform, StageError> {
+    table::require_rows(t, 1)?;
+    let col = |n: &str| table::f64_column(t, n).map(|v| v[0]);
+    let angles = EulerZxy {
+        yaw: col("yaw_deg")?.to_radians(),
+        roll: col("roll_deg")?.to_radians(),
+        pitch: col("pitch_deg")?.to_radians(),
+    };
+    Ok(RigidTransform::from_euler(
+        angles,
+        Vector3::new(col("tx_m")?, col("ty_m")?, col("tz_m")?),
+    ))
 }

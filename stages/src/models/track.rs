@@ -78,34 +78,42 @@ impl VerticalRow {
     }
 }
 
-/// Tables 2.5 and 2.7 of the thesis (optimised), as printed; the second curve is a
-/// clothoid, a short circle of R 5.9 m (59.473-62.239) and a clothoid.
+/// Table 2.5 of the thesis (optimised horizontal profile) as printed: s_m,
+/// curvature_1_m, cant_mm. The second curve is a clothoid, a short circle of R 5.9 m
+/// (59.473-62.239) and a clothoid.
+pub const THESIS_TABLE_2_5: [(f64, f64, f64); 10] = [
+    (0.0, 0.0, 0.0),
+    (21.235, 0.0, 0.0),
+    (22.593, -0.0419, 1.3),
+    (47.732, -0.0419, 0.0),
+    (54.990, 0.0, 0.0),
+    (59.473, 0.169, 0.0),
+    (62.239, 0.169, 5.18),
+    (73.228, 0.0, 0.0),
+    (75.397, 0.0, 0.0),
+    (89.957, 0.0, 0.0),
+];
+
+/// Table 2.7 of the thesis (optimised vertical profile) as printed: s_m, radius_m,
+/// slope_rad.
+pub const THESIS_TABLE_2_7: [(f64, f64, f64); 8] = [
+    (0.0, 0.0, 0.0),
+    (20.9, 10.0, 0.00035),
+    (36.1, 0.0, 0.0),
+    (77.0, 10.4, 0.032),
+    (81.7, -10.0, 0.0),
+    (83.7, -10.5, -0.047),
+    (86.9, 10.0, 0.0),
+    (87.5, 0.0, 0.0),
+];
+
+/// Table 2.5 read by the thesis's own format (`HorizontalRow::thesis_print`).
 pub fn thesis_optimised_horizontal() -> Vec<HorizontalRow> {
-    HorizontalRow::thesis_print(&[
-        (0.0, 0.0, 0.0),
-        (21.235, 0.0, 0.0),
-        (22.593, -0.0419, 1.3),
-        (47.732, -0.0419, 0.0),
-        (54.990, 0.0, 0.0),
-        (59.473, 0.169, 0.0),
-        (62.239, 0.169, 5.18),
-        (73.228, 0.0, 0.0),
-        (75.397, 0.0, 0.0),
-        (89.957, 0.0, 0.0),
-    ])
+    HorizontalRow::thesis_print(&THESIS_TABLE_2_5)
 }
 
 pub fn thesis_optimised_vertical() -> Vec<VerticalRow> {
-    VerticalRow::table(&[
-        (0.0, 0.0, 0.0),
-        (20.9, 10.0, 0.00035),
-        (36.1, 0.0, 0.0),
-        (77.0, 10.4, 0.032),
-        (81.7, -10.0, 0.0),
-        (83.7, -10.5, -0.047),
-        (86.9, 10.0, 0.0),
-        (87.5, 0.0, 0.0),
-    ])
+    VerticalRow::table(&THESIS_TABLE_2_7)
 }
 
 /// Design gauge of the 1:10 track (thesis 2.1).

@@ -1,0 +1,1464 @@
+//! Stage `report`: the whole analysis of a campaign as one self-contained HTML page,
+//! with the thesis's figures redrawn from this campaign's artifacts and numbered as in
+//! the thesis, its published numbers beside ours, the recovery of the twin's truth,
+//! and under every figure and table the artifacts it read, their hashes and the keys
+//! of the stages that made them. Each figure is also an SVG file of its own.
+//!
+//! Nothing on the page varies between runs with the same inputs: no date, no random
+//! id. The page shows its own key instead of a date.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::api::{FileDecl, InputDecl, Inputs, Media, OutputDecl, Provenance, Stage, StageError, StageOutput, Table};
+use crate::models::rigid::RigidTransform;
+use crate::models::track::{self, HorizontalRow, Track, VerticalRow};
+use crate::report::html::{escape, num, HtmlTable};
+use crate::report::plot::{colour, Chart, Panel, Series, Style};
+use crate::table::{bool_column, f64_column, i64_column, optional_f64_column, optional_i64_column, str_column};
+
+pub mod html;
+pub mod plot;
+
+pub struct Report;
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The page's title.
+    pub title: String,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            title: "Wheel-rail contact forces on a 1:10 scaled vehicle: the analysis of this campaign".into(),
+        }
+    }
+}
+
+/// The track and wheelset figures (ids on the page and `figure_<id>` files), in page
+/// order, each numbered as in the thesis.
+pub const TRACK_FIGURES: &[&str] = &[
+    "2_29_centre_line",
+    "2_29_fit_residuals",
+    "2_30_heights",
+    "2_32_gauge",
+    "2_33_cant_angle",
+    "2_34_cross_level",
+    "2_36_alignment",
+    "2_37_vertical_profile",
+    "2_38_rails_lateral",
+    "2_39_rails_vertical",
+];
+pub const WHEELSET_FIGURES: &[&str] = &[
+    "3_23_fem_vs_bench",
+    "3_24_vertical_load",
+    "3_28_contact_point_gauges",
+    "4_6_springs_right",
+    "4_7_springs_left",
+    "4_8_laser_deflection",
+    "4_9_contact_point_lasers",
+    "4_17_roughness_correction",
+];
+/// The figures of one experiment with a log: `<id>_<suffix>`.
+pub const RUN_FIGURES: &[&str] = &[
+    "velocity",
+    "imu_box",
+    "imu_frame",
+    "normal_force",
+    "lateral_force",
+    "lateral_force_apart",
+];
+/// The figures of an experiment without a log (simulated only).
+pub const SIMULATED_RUN_FIGURES: &[&str] = &["velocity", "imu_box", "imu_frame", "normal_force", "lateral_force"];
+
+const IMU_QUANTITIES: [(&str, &str); 6] = [
+    ("ax_m_s2", "a_x (m/s²)"),
+    ("ay_m_s2", "a_y (m/s²)"),
+    ("az_m_s2", "a_z (m/s²)"),
+    ("wx_rad_s", "ω_x (rad/s)"),
+    ("wy_rad_s", "ω_y (rad/s)"),
+    ("wz_rad_s", "ω_z (rad/s)"),
+];
+
+const PANEL_PX: u32 = 250;
+const SMALL_PANEL_PX: u32 = 150;
+
+impl Stage for Report {
+    const KIND: &'static str = "report";
+    const DOC: &'static str = "the thesis analysis of this campaign as one HTML page, each figure traced to its artifacts";
+    const MODULE: &'static str = "report.rs";
+    const SHARED: &'static [&'static str] = &[
+        "report/html.rs",
+        "report/plot.rs",
+        "api.rs",
+        "table.rs",
+        "models/rigid.rs",
+        "models/track.rs",
+        "track_tables.rs",
+    ];
+    const INPUTS: &'static [InputDecl] = &[
+        InputDecl {
+            slot: "centre_line",
+            many: false,
+            doc: "station_sync.centre_line",
+        },
+        InputDecl {
+            slot: "horizontal",
+            many: false,
+            doc: "geometry_fit.horizontal",
+        },
+        InputDecl {
+            slot: "vertical",
+            many: false,
+            doc: "geometry_fit.vertical",
+        },
+        InputDecl {
+            slot: "placement",
+            many: false,
+            doc: "geometry_fit.placement",
+        },
+        InputDecl {
+            slot: "residuals",
+            many: false,
+            doc: "geometry_fit.residuals",
+        },
+        InputDecl {
+            slot: "fit_stats",
+            many: false,
+            doc: "geometry_fit.fit_stats",
+        },
+        InputDecl {
+            slot: "at_points",
+            many: false,
+            doc: "irregularities.at_points",
+        },
+        InputDecl {
+            slot: "rails",
+            many: false,
+            doc: "irregularities.rails",
+        },
+        InputDecl {
+            slot: "quality",
+            many: false,
+            doc: "irregularities.quality",
+        },
+        InputDecl {
+            slot: "peaks",
+            many: false,
+            doc: "irregularities.peaks",
+        },
+        InputDecl {
+            slot: "meter",
+            many: false,
+            doc: "the gauge and cant meter's record (data/survey/gauge_cant_meter.csv)",
+        },
+        InputDecl {
+            slot: "fem_vs_bench",
+            many: false,
+            doc: "bench_calibration.fem_vs_bench",
+        },
+        InputDecl {
+            slot: "vertical_load",
+            many: false,
+            doc: "bench_calibration.vertical_load",
+        },
+        InputDecl {
+            slot: "contact_point",
+            many: false,
+            doc: "bench_calibration.contact_point",
+        },
+        InputDecl {
+            slot: "laser_deflection",
+            many: false,
+            doc: "bench_calibration.laser_deflection",
+        },
+        InputDecl {
+            slot: "spring_points",
+            many: false,
+            doc: "bench_calibration.spring_points",
+        },
+        InputDecl {
+            slot: "springs",
+            many: false,
+            doc: "bench_calibration.springs",
+        },
+        InputDecl {
+            slot: "bench_summary",
+            many: false,
+            doc: "bench_calibration.summary",
+        },
+        InputDecl {
+            slot: "roughness_trace",
+            many: false,
+            doc: "roughness.validation_trace",
+        },
+        InputDecl {
+            slot: "roughness_check",
+            many: false,
+            doc: "roughness.check",
+        },
+        InputDecl {
+            slot: "run_odometry",
+            many: true,
+            doc: "track_run@*.odometry",
+        },
+        InputDecl {
+            slot: "run_imu",
+            many: true,
+            doc: "track_run@*.imu",
+        },
+        InputDecl {
+            slot: "run_forces",
+            many: true,
+            doc: "track_run@*.forces",
+        },
+        InputDecl {
+            slot: "run_summary",
+            many: true,
+            doc: "track_run@*.summary",
+        },
+        InputDecl {
+            slot: "run_sections",
+            many: true,
+            doc: "track_run@*.sections",
+        },
+        InputDecl {
+            slot: "sim_forces",
+            many: true,
+            doc: "simulation@*.forces",
+        },
+        InputDecl {
+            slot: "sim_motion",
+            many: true,
+            doc: "simulation@*.motion",
+        },
+        InputDecl {
+            slot: "sim_summary",
+            many: true,
+            doc: "simulation@*.summary",
+        },
+        InputDecl {
+            slot: "table_6_2",
+            many: false,
+            doc: "simulation_summary.table_6_2",
+        },
+        InputDecl {
+            slot: "checks",
+            many: false,
+            doc: "validation.checks",
+        },
+    ];
+    const OUTPUTS: &'static [OutputDecl] = &[];
+    const FILES: &'static [FileDecl] = &[
+        FileDecl {
+            name: "page",
+            doc: "the report: one HTML page, inline SVG and CSS, no script",
+            media: Media::Html,
+        },
+        FileDecl {
+            name: "figure_*",
+            doc: "one figure of the report as an SVG file",
+            media: Media::Svg,
+        },
+    ];
+    const PROVENANCE: bool = true;
+    type Params = Params;
+
+    fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
+        let provenance = inputs.provenance.clone().unwrap_or_default();
+        let mut page = Page::new(&provenance);
+        let track = track_section(&mut page, inputs)?;
+        wheelset_section(&mut page, inputs)?;
+        runs_section(&mut page, inputs, &track)?;
+        table_6_2_section(&mut page, inputs)?;
+        validation_section(&mut page, inputs)?;
+        let (html, mut files) = page.finish(&params.title);
+        let mut out = StageOutput::default();
+        out.summary.push(format!("{} figures, page {:.2} MB", files.len(), html.len() as f64 / 1e6));
+        files.insert("page".into(), html.into_bytes());
+        out.files = files;
+        Ok(out)
+    }
+}
+
+/// The page as it is built: sections, a table of contents, and the figures' SVGs.
+struct Page<'a> {
+    provenance: &'a Provenance,
+    body: String,
+    toc: Vec<(String, String, u8)>,
+    figures: BTreeMap<String, Vec<u8>>,
+}
+
+impl<'a> Page<'a> {
+    fn new(provenance: &'a Provenance) -> Page<'a> {
+        Page {
+            provenance,
+            body: String::new(),
+            toc: Vec::new(),
+            figures: BTreeMap::new(),
+        }
+    }
+
+    fn section(&mut self, id: &str, title: &str, lead: &str) {
+        let _ = writeln!(self.body, "<section id=\"{id}\">\n<h2>{}</h2>", escape(title));
+        if !lead.is_empty() {
+            let _ = writeln!(self.body, "<p class=\"lead\">{lead}</p>");
+        }
+        self.toc.push((id.to_owned(), title.to_owned(), 2));
+    }
+
+    fn end_section(&mut self) {
+        self.body.push_str("</section>\n");
+    }
+
+    fn heading(&mut self, id: &str, title: &str) {
+        let _ = writeln!(self.body, "<h3 id=\"{id}\">{}</h3>", escape(title));
+        self.toc.push((id.to_owned(), title.to_owned(), 3));
+    }
+
+    fn paragraph(&mut self, html: &str) {
+        let _ = writeln!(self.body, "<p>{html}</p>");
+    }
+
+    /// Draws a figure: `id` names it on the page (`fig-<id>`) and as a file
+    /// (`figure_<id>`); `sources` are the artifacts it read.
+    fn figure(&mut self, id: &str, caption: &str, chart: &Chart, sources: &[&Table]) -> Result<(), StageError> {
+        let (svg, drawn) = plot::draw(chart).map_err(|e| StageError::Invalid {
+            artifact: format!("figure {id} (from {})", sources.iter().map(|t| t.source.as_str()).collect::<Vec<_>>().join(", ")),
+            message: e.to_string(),
+        })?;
+        let labels: Vec<String> = sources.iter().map(|t| t.source.clone()).collect();
+        self.body
+            .push_str(&html::figure(&format!("fig-{id}"), caption, &svg, &drawn, &labels, self.provenance));
+        self.figures.insert(format!("figure_{id}"), svg.into_bytes());
+        Ok(())
+    }
+
+    fn table(&mut self, t: &HtmlTable) {
+        self.body.push_str(&t.render(self.provenance));
+    }
+
+    /// The page, and the figures as files.
+    fn finish(self, title: &str) -> (String, BTreeMap<String, Vec<u8>>) {
+        let p = self.provenance;
+        let mut out = String::with_capacity(self.body.len() + 20_000);
+        let _ = write!(
+            out,
+            "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n<title>{}</title>\n<style>{}</style>\n</head>\n<body>\n<header>\n<h1>{}</h1>\n<p class=\"lead\">After Urda (2019), <i>Dynamometric wheelset for a 1:10 scaled railway vehicle</i>, chapters 2 to 6. Made by stage <code>report</code> under key <code>{}</code> ({}); the key stands for every input below, so the page carries no date.</p>\n</header>\n<nav>\n<h2>Contents</h2>\n<ol>\n",
+            escape(title),
+            html::CSS,
+            escape(title),
+            escape(&p.key),
+            escape(&p.engine)
+        );
+        for (id, t, level) in &self.toc {
+            if *level == 2 {
+                let _ = writeln!(out, "<li><a href=\"#{id}\">{}</a></li>", escape(t));
+            }
+        }
+        out.push_str("</ol>\n</nav>\n<main>\n");
+        out.push_str(&self.body);
+        out.push_str("</main>\n");
+        out.push_str(&footer(p));
+        out.push_str("</body>\n</html>\n");
+        (out, self.figures)
+    }
+}
+
+/// The lock's keys: every stage whose output the page read, with its key and code.
+fn footer(p: &Provenance) -> String {
+    let mut stages: BTreeMap<&str, (&str, &str)> = BTreeMap::new();
+    let mut data: Vec<(&str, &str)> = Vec::new();
+    for i in &p.inputs {
+        match &i.producer {
+            Some(m) => {
+                stages.insert(&m.stage, (&m.key, &m.code));
+            }
+            None => data.push((&i.source, &i.hash)),
+        }
+    }
+    let mut out = String::from("<footer id=\"provenance\">\n<h2>Provenance</h2>\n");
+    let _ = writeln!(
+        out,
+        "<p>This page: stage <code>report</code>, key <code>{}</code>, made by {}. The stage keys below are those of <code>pipeline.lock</code>; a key covers the stage's code, params and inputs, so the page can be re-derived bit for bit (<code>wheelrail audit --reproduce</code>).</p>",
+        escape(&p.key),
+        escape(&p.engine)
+    );
+    out.push_str("<div class=\"table\"><table><thead><tr><th>stage</th><th>key</th><th>code</th></tr></thead><tbody>\n");
+    for (stage, (key, code)) in &stages {
+        let _ = writeln!(
+            out,
+            "<tr><td><code>{}</code></td><td><code>{}</code></td><td><code>{}</code></td></tr>",
+            escape(stage),
+            escape(key),
+            escape(code)
+        );
+    }
+    out.push_str("</tbody></table></div>\n");
+    if !data.is_empty() {
+        out.push_str("<div class=\"table\"><table><thead><tr><th>data file</th><th>blake3</th></tr></thead><tbody>\n");
+        for (source, hash) in data {
+            let _ = writeln!(out, "<tr><td><code>{}</code></td><td><code>{}</code></td></tr>", escape(source), escape(hash));
+        }
+        out.push_str("</tbody></table></div>\n");
+    }
+    out.push_str("</footer>\n");
+    out
+}
+
+fn line_chart(x_label: &str, panels: Vec<Panel>, shade: &[(f64, f64, f64)], panel_px: u32) -> Chart {
+    Chart {
+        x_label: x_label.into(),
+        panels,
+        shade: shade.to_vec(),
+        panel_height_px: panel_px,
+        grid_columns: 1,
+        shared_y: false,
+    }
+}
+
+fn panel(y_label: &str, series: Vec<Series>) -> Panel {
+    Panel {
+        y_label: y_label.into(),
+        series,
+    }
+}
+
+/// The curves to shade along s: circles darker than transitions.
+struct TrackContext {
+    curves: Vec<(f64, f64, f64)>,
+}
+
+const CIRCLE_SHADE: f64 = 0.22;
+const TRANSITION_SHADE: f64 = 0.09;
+
+/// The curved sections of a track's horizontal rows: a circle where two rows carry the
+/// same non-zero curvature, a transition where the curvature changes.
+fn curve_shades(track: &Track) -> Vec<(f64, f64, f64)> {
+    track
+        .horizontal()
+        .windows(2)
+        .filter(|w| w[0].curvature_1_m != 0.0 || w[1].curvature_1_m != 0.0)
+        .map(|w| {
+            let circle = w[0].curvature_1_m == w[1].curvature_1_m;
+            (w[0].s_m, w[1].s_m, if circle { CIRCLE_SHADE } else { TRANSITION_SHADE })
+        })
+        .collect()
+}
+
+fn read_initial_track(h: &Table, v: &Table) -> Result<Track, StageError> {
+    let (s, k, c) = (
+        f64_column(h, "initial_s_m")?,
+        f64_column(h, "initial_curvature_1_m")?,
+        f64_column(h, "initial_cant_mm")?,
+    );
+    let hrows: Vec<HorizontalRow> = (0..s.len())
+        .map(|i| HorizontalRow {
+            s_m: s[i],
+            curvature_1_m: k[i],
+            cant_mm: c[i],
+        })
+        .collect();
+    let (vs, vr, vp) = (
+        f64_column(v, "initial_s_m")?,
+        f64_column(v, "initial_radius_m")?,
+        f64_column(v, "initial_slope_rad")?,
+    );
+    let vrows: Vec<VerticalRow> = (0..vs.len())
+        .map(|i| VerticalRow {
+            s_m: vs[i],
+            radius_m: vr[i],
+            slope_rad: vp[i],
+        })
+        .collect();
+    Track::new(&hrows, &vrows, track::DESIGN_GAUGE_M).map_err(|e| StageError::Invalid {
+        artifact: format!("{} / {} (initial tables)", h.source, v.source),
+        message: e.to_string(),
+    })
+}
+
+/// Points of a track placed in F1 every `step_m` along it: (s, position).
+fn placed(track: &Track, placement: &RigidTransform, step_m: f64) -> Vec<(f64, Vector3<f64>)> {
+    let n = ((track.s_end() - track.s_start()) / step_m).ceil() as usize;
+    (0..=n)
+        .map(|i| track.s_start() + (i as f64 * step_m).min(track.s_end() - track.s_start()))
+        .map(|s| (s, placement.apply(&track.position(s))))
+        .collect()
+}
+
+fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, StageError> {
+    let centre = inputs.one("centre_line")?;
+    let h = inputs.one("horizontal")?;
+    let v = inputs.one("vertical")?;
+    let placement_t = inputs.one("placement")?;
+    let residuals = inputs.one("residuals")?;
+    let at_points = inputs.one("at_points")?;
+    let rails = inputs.one("rails")?;
+    let meter = inputs.one("meter")?;
+    let fitted = crate::track_tables::read_track(h, v, track::DESIGN_GAUGE_M)?;
+    let initial = read_initial_track(h, v)?;
+    let placement = crate::track_tables::read_placement(placement_t)?;
+    let curves = curve_shades(&fitted);
+
+    page.section(
+        "track",
+        "Track (chapter 2)",
+        "The survey's centre line, the ideal track fitted to it (Eq. 2.9), and the irregularities against it. Along the track, circular curves are shaded dark and transitions light (the optimised track's Table 2.5).",
+    );
+    // Fig. 2.29: plan view
+    let (x, y) = (f64_column(centre, "x_m")?, f64_column(centre, "y_m")?);
+    let opt = placed(&fitted, &placement, 0.25);
+    let ini = placed(&initial, &placement, 0.25);
+    let plan = line_chart(
+        "x in F1 (m)",
+        vec![panel(
+            "y in F1 (m)",
+            vec![
+                Series::of("measured", colour::MEASURED, Style::Points, &x, &y),
+                Series::new("optimised", colour::SIMULATION, Style::Line, opt.iter().map(|(_, p)| (p.x, p.y)).collect()),
+                Series::new("initial estimate", colour::INITIAL, Style::Dashed, ini.iter().map(|(_, p)| (p.x, p.y)).collect()),
+            ],
+        )],
+        &[],
+        340,
+    );
+    page.figure(
+        "2_29_centre_line",
+        "<b>Figure 2.29.</b> Measured, optimised and initial estimation track centre lines, in the frame of the first station set-up (F1). The initial estimate (Table 2.4) is drawn with the optimised placement.",
+        &plan,
+        &[centre, h, placement_t],
+    )?;
+    let (rs, lat, vert) = (
+        f64_column(residuals, "s_m")?,
+        f64_column(residuals, "lateral_mm")?,
+        f64_column(residuals, "vertical_mm")?,
+    );
+    let resid = line_chart(
+        "s (m)",
+        vec![
+            panel("lateral (mm)", vec![Series::of("", colour::MEASURED, Style::Line, &rs, &lat)]),
+            panel("vertical (mm)", vec![Series::of("", colour::MEASURED, Style::Line, &rs, &vert)]),
+        ],
+        &curves,
+        180,
+    );
+    page.figure(
+        "2_29_fit_residuals",
+        "<b>Figures 2.29-2.30, residuals.</b> Distance of each measured centre point from the optimised centre line, in the track frame: what the fit of Eq. 2.9 minimises.",
+        &resid,
+        &[residuals],
+    )?;
+    // Fig. 2.30: heights, measured points placed at the s of their projection
+    let order = i64_column(centre, "order_index")?;
+    let z = f64_column(centre, "z_m")?;
+    let s_of: BTreeMap<i64, f64> = i64_column(residuals, "order_index")?.into_iter().zip(rs.iter().copied()).collect();
+    let measured_z: Vec<(f64, f64)> = order
+        .iter()
+        .zip(&z)
+        .filter_map(|(o, z)| s_of.get(o).map(|s| (*s, z * 1e3)))
+        .collect();
+    let heights = line_chart(
+        "s (m)",
+        vec![panel(
+            "height in F1 (mm)",
+            vec![
+                Series::new("measured", colour::MEASURED, Style::Points, measured_z),
+                Series::new("optimised", colour::SIMULATION, Style::Line, opt.iter().map(|(s, p)| (*s, p.z * 1e3)).collect()),
+                Series::new("initial estimate", colour::INITIAL, Style::Dashed, ini.iter().map(|(s, p)| (*s, p.z * 1e3)).collect()),
+            ],
+        )],
+        &curves,
+        PANEL_PX,
+    );
+    page.figure(
+        "2_30_heights",
+        "<b>Figure 2.30.</b> Measured, optimised and initial estimation centre-line heights.",
+        &heights,
+        &[centre, residuals, v, placement_t],
+    )?;
+    // irregularities at the measured points
+    let ps = f64_column(at_points, "s_m")?;
+    let one = |id: &str, caption: &str, column: &str, label: &str, page: &mut Page| -> Result<(), StageError> {
+        let values = f64_column(at_points, column)?;
+        let chart = line_chart(
+            "s (m)",
+            vec![panel(label, vec![Series::of("", colour::MEASURED, Style::Line, &ps, &values)])],
+            &curves,
+            200,
+        );
+        page.figure(id, caption, &chart, &[at_points])
+    };
+    one(
+        "2_32_gauge",
+        "<b>Figure 2.32.</b> Gauge irregularity: the measured gauge minus the measured mean, taken as nominal (thesis 2.6).",
+        "gauge_mm",
+        "gauge (mm)",
+        page,
+    )?;
+    let (ms, tilt) = (f64_column(meter, "s_m")?, f64_column(meter, "tilt_deg")?);
+    let roll: Vec<(f64, f64)> = opt.iter().map(|(s, _)| (*s, fitted.roll(*s).to_degrees())).collect();
+    let cant = line_chart(
+        "s (m)",
+        vec![panel(
+            "cant angle (deg)",
+            vec![
+                Series::of("inclinometer", colour::MEASURED, Style::Line, &ms, &tilt),
+                Series::new("optimised track", colour::SIMULATION, Style::Line, roll),
+            ],
+        )],
+        &curves,
+        200,
+    );
+    page.figure(
+        "2_33_cant_angle",
+        "<b>Figure 2.33.</b> Track cant angle, positive with the left rail higher: the meter's inclinometer, and the optimised track's roll from its fitted cants.",
+        &cant,
+        &[meter, h],
+    )?;
+    one(
+        "2_34_cross_level",
+        "<b>Figure 2.34.</b> Cross level irregularity: h = sin(α) d (Eq. 2.10) minus the optimised track's cant.",
+        "cross_level_mm",
+        "cross level (mm)",
+        page,
+    )?;
+    one(
+        "2_36_alignment",
+        "<b>Figure 2.36.</b> Alignment irregularity: lateral distance of the measured centre line from the optimised one (Eqs. 2.11-2.13).",
+        "alignment_mm",
+        "alignment (mm)",
+        page,
+    )?;
+    one(
+        "2_37_vertical_profile",
+        "<b>Figure 2.37.</b> Vertical profile irregularity.",
+        "vertical_mm",
+        "vertical profile (mm)",
+        page,
+    )?;
+    let gs = f64_column(rails, "s_m")?;
+    let rail_chart = |left: &str, right: &str, label: &str| -> Result<Chart, StageError> {
+        Ok(line_chart(
+            "s (m)",
+            vec![panel(
+                label,
+                vec![
+                    Series::of("left rail", colour::GAUGES, Style::Line, &gs, &f64_column(rails, left)?),
+                    Series::of("right rail", colour::MEASURED, Style::Line, &gs, &f64_column(rails, right)?),
+                ],
+            )],
+            &curves,
+            PANEL_PX,
+        ))
+    };
+    page.figure(
+        "2_38_rails_lateral",
+        "<b>Figure 2.38.</b> Components y<sup>lir</sup> and y<sup>rir</sup> of the track irregularity (Eq. 2.1), on the simulation's uniform grid.",
+        &rail_chart("y_left_mm", "y_right_mm", "lateral (mm)")?,
+        &[rails],
+    )?;
+    page.figure(
+        "2_39_rails_vertical",
+        "<b>Figure 2.39.</b> Components z<sup>lir</sup> and z<sup>rir</sup> of the track irregularity.",
+        &rail_chart("z_left_mm", "z_right_mm", "vertical (mm)")?,
+        &[rails],
+    )?;
+
+    // Tables 2.5 and 2.7 beside the thesis's
+    let mut t25 = HtmlTable::new(
+        "table-2-5",
+        "<b>Table 2.5.</b> Optimised horizontal profile: this campaign beside the initial estimate (Table 2.4) and the thesis's result. A row's value holds at its s and varies linearly to the next row's.",
+        &[
+            "row", "initial", "fitted", "thesis", "initial", "fitted", "thesis", "initial", "fitted", "thesis",
+        ],
+    );
+    t25.groups = vec![
+        (String::new(), 1),
+        ("s (m)".into(), 3),
+        ("curvature (1/m)".into(), 3),
+        ("cant (mm)".into(), 3),
+    ];
+    let (s, k, c) = (f64_column(h, "s_m")?, f64_column(h, "curvature_1_m")?, f64_column(h, "cant_mm")?);
+    let (s0, k0, c0) = (
+        f64_column(h, "initial_s_m")?,
+        f64_column(h, "initial_curvature_1_m")?,
+        f64_column(h, "initial_cant_mm")?,
+    );
+    for i in 0..s.len() {
+        let thesis = track::THESIS_TABLE_2_5.get(i).copied();
+        t25.row(vec![
+            (i + 1).to_string(),
+            num(Some(s0[i]), 3),
+            num(Some(s[i]), 3),
+            num(thesis.map(|t| t.0), 3),
+            num(Some(k0[i]), 4),
+            num(Some(k[i]), 4),
+            num(thesis.map(|t| t.1), 4),
+            num(Some(c0[i]), 2),
+            num(Some(c[i]), 2),
+            num(thesis.map(|t| t.2), 2),
+        ]);
+    }
+    t25.sources = vec![h.source.clone()];
+    t25.note = "The thesis's cant column as printed. Its 0 on the row that ends a circle (47.732 m) is the start of the exit transition, so the first curve keeps 1.3 mm to there (docs/conventions.md, section 2). The twin's track is not the thesis's, so the columns agree only in shape.".into();
+    page.table(&t25);
+    let mut t27 = HtmlTable::new(
+        "table-2-7",
+        "<b>Table 2.7.</b> Optimised vertical profile: vertex s, transition radius and slope, beside the initial estimate (Table 2.6) and the thesis's result.",
+        &[
+            "row", "initial", "fitted", "thesis", "initial", "fitted", "thesis", "initial", "fitted", "thesis",
+        ],
+    );
+    t27.groups = vec![
+        (String::new(), 1),
+        ("vertex s (m)".into(), 3),
+        ("transition radius (m)".into(), 3),
+        ("slope (rad)".into(), 3),
+    ];
+    let (vs, vr, vp) = (f64_column(v, "s_m")?, f64_column(v, "radius_m")?, f64_column(v, "slope_rad")?);
+    let (vs0, vr0, vp0) = (
+        f64_column(v, "initial_s_m")?,
+        f64_column(v, "initial_radius_m")?,
+        f64_column(v, "initial_slope_rad")?,
+    );
+    for i in 0..vs.len() {
+        let thesis = track::THESIS_TABLE_2_7.get(i).copied();
+        t27.row(vec![
+            (i + 1).to_string(),
+            num(Some(vs0[i]), 2),
+            num(Some(vs[i]), 2),
+            num(thesis.map(|t| t.0), 2),
+            num(Some(vr0[i]), 1),
+            num(Some(vr[i]), 1),
+            num(thesis.map(|t| t.1), 1),
+            num(Some(vp0[i]), 5),
+            num(Some(vp[i]), 5),
+            num(thesis.map(|t| t.2), 5),
+        ]);
+    }
+    t27.sources = vec![v.source.clone()];
+    t27.note = "A transition radius over a slope change of a fraction of a milliradian is a nearly free parameter: the survey sees a few millimetres of transition either way.".into();
+    page.table(&t27);
+
+    let fs = inputs.one("fit_stats")?;
+    let mut tf = HtmlTable::new(
+        "table-fit",
+        "The fit of Eq. 2.9, phase by phase (Levenberg-Marquardt).",
+        &["phase", "points", "parameters", "RMS initial (mm)", "RMS final (mm)", "iterations", "converged", "stop"],
+    );
+    let (phase, pts, pars) = (str_column(fs, "phase")?, i64_column(fs, "points")?, i64_column(fs, "parameters")?);
+    let (r0, r1, it) = (
+        f64_column(fs, "rms_initial_mm")?,
+        f64_column(fs, "rms_final_mm")?,
+        i64_column(fs, "iterations")?,
+    );
+    let (conv, stop) = (bool_column(fs, "converged")?, str_column(fs, "stop_reason")?);
+    for i in 0..phase.len() {
+        tf.row(vec![
+            phase[i].clone(),
+            pts[i].to_string(),
+            pars[i].to_string(),
+            num(Some(r0[i]), 3),
+            num(Some(r1[i]), 3),
+            it[i].to_string(),
+            if conv[i] { "yes".into() } else { "no".into() },
+            stop[i].clone(),
+        ]);
+    }
+    tf.sources = vec![fs.source.clone()];
+    page.table(&tf);
+
+    let q = inputs.one("quality")?;
+    let mut tq = HtmlTable::new(
+        "table-quality",
+        "Track quality: standard deviation of each irregularity per wavelength band, EN 13848 D1 and D2 scaled 1:10.",
+        &["irregularity", "band", "from (m)", "to (m)", "standard deviation (mm)"],
+    );
+    let (ch, band, lo, hi, sd) = (
+        str_column(q, "channel")?,
+        str_column(q, "band")?,
+        f64_column(q, "min_wavelength_m")?,
+        f64_column(q, "max_wavelength_m")?,
+        f64_column(q, "std_mm")?,
+    );
+    for i in 0..ch.len() {
+        tq.row(vec![ch[i].clone(), band[i].clone(), num(Some(lo[i]), 2), num(Some(hi[i]), 2), num(Some(sd[i]), 3)]);
+    }
+    tq.sources = vec![q.source.clone()];
+    page.table(&tq);
+    let pk = inputs.one("peaks")?;
+    let mut tp = HtmlTable::new("table-peaks", "The largest irregularities, per channel.", &["irregularity", "rank", "s (m)", "value (mm)"]);
+    let (pc, pr, ps2, pv) = (
+        str_column(pk, "channel")?,
+        i64_column(pk, "rank")?,
+        f64_column(pk, "s_m")?,
+        f64_column(pk, "value_mm")?,
+    );
+    for i in 0..pc.len() {
+        tp.row(vec![pc[i].clone(), pr[i].to_string(), num(Some(ps2[i]), 2), num(Some(pv[i]), 3)]);
+    }
+    tp.sources = vec![pk.source.clone()];
+    page.table(&tp);
+    page.end_section();
+    Ok(TrackContext { curves })
+}
+
+/// Rows of a table whose `key` column equals `value`.
+fn rows_where_i64(t: &Table, key: &str, value: i64) -> Result<Vec<usize>, StageError> {
+    Ok(i64_column(t, key)?
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| **v == value)
+        .map(|(i, _)| i)
+        .collect())
+}
+
+fn pick(values: &[f64], rows: &[usize]) -> Vec<f64> {
+    rows.iter().map(|&i| values[i]).collect()
+}
+
+/// Points sorted by x (a model line drawn over scattered tests).
+fn sorted(mut points: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
+    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    points
+}
+
+fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> {
+    page.section(
+        "wheelset",
+        "Wheelset (chapters 3 and 4)",
+        "The bench calibration of the dynamometric wheelset: the strain gauges against the FEM, their sensitivity to the vertical load and to the contact point, the lasers against K<sub>FEM</sub>, the suspension springs, and the web roughness the lasers see.",
+    );
+    // Fig. 3.23
+    let fb = inputs.one("fem_vs_bench")?;
+    let tests = i64_column(fb, "test")?;
+    let first_test = tests.iter().copied().min().ok_or_else(|| StageError::Empty {
+        artifact: fb.source.clone(),
+    })?;
+    let rows = rows_where_i64(fb, "test", first_test)?;
+    let angle = f64_column(fb, "wheel_angle_deg")?[rows[0]];
+    let (bridge, load, bench, fem) = (
+        i64_column(fb, "bridge")?,
+        f64_column(fb, "load_lateral_n")?,
+        f64_column(fb, "strain_bench_ue")?,
+        f64_column(fb, "strain_fem_ue")?,
+    );
+    let mut bridges: Vec<i64> = rows.iter().map(|&i| bridge[i]).collect();
+    bridges.sort();
+    bridges.dedup();
+    let mut series = Vec::new();
+    for (n, b) in bridges.iter().enumerate() {
+        let r: Vec<usize> = rows.iter().copied().filter(|&i| bridge[i] == *b).collect();
+        let c = colour::EXTRA[n % colour::EXTRA.len()];
+        series.push(Series::of(format!("bridge {b}, bench"), c, Style::Line, &pick(&load, &r), &pick(&bench, &r)));
+        series.push(Series::of(format!("bridge {b}, FEM"), c, Style::Dashed, &pick(&load, &r), &pick(&fem, &r)));
+    }
+    page.figure(
+        "3_23_fem_vs_bench",
+        &format!("<b>Figure 3.23.</b> FEM experimental validation: radial strain of each bridge under a lateral load on the central point of the tread (test {first_test}, wheel at {angle:.0} deg); solid the bench, dashed the FEM."),
+        &line_chart("lateral load (N)", vec![panel("strain (µε)", series)], &[], 320),
+        &[fb],
+    )?;
+    // Fig. 3.24: one bridge under each vertical load
+    let vl = inputs.one("vertical_load")?;
+    let (vb, vfz, vfy, ve) = (
+        i64_column(vl, "bridge")?,
+        f64_column(vl, "load_vertical_n")?,
+        f64_column(vl, "load_lateral_n")?,
+        f64_column(vl, "strain_ue")?,
+    );
+    let vtest = i64_column(vl, "test")?;
+    // the bridge that reads the most, where a vertical-load effect would show most
+    let loudest = {
+        let mut by: BTreeMap<i64, f64> = BTreeMap::new();
+        for i in 0..vb.len() {
+            *by.entry(vb[i]).or_default() += ve[i].abs();
+        }
+        by.into_iter().max_by(|a, b| a.1.total_cmp(&b.1)).map(|(b, _)| b).unwrap_or(1)
+    };
+    let mut vtests: Vec<i64> = vtest.clone();
+    vtests.sort();
+    vtests.dedup();
+    let mut series = Vec::new();
+    for (n, t) in vtests.iter().enumerate() {
+        let r: Vec<usize> = (0..vb.len()).filter(|&i| vtest[i] == *t && vb[i] == loudest).collect();
+        let fz = pick(&vfz, &r).iter().sum::<f64>() / r.len().max(1) as f64;
+        series.push(Series::of(
+            format!("Fz {} N", num(Some(fz), 0)),
+            colour::EXTRA[n % colour::EXTRA.len()],
+            Style::Line,
+            &pick(&vfy, &r),
+            &pick(&ve, &r),
+        ));
+    }
+    page.figure(
+        "3_24_vertical_load",
+        &format!("<b>Figure 3.24.</b> Effect of the normal load applied on the wheel: bridge {loudest} against the lateral load, once per vertical load. The lines lie on one another: the bridges do not read the vertical load."),
+        &line_chart("lateral load (N)", vec![panel("strain (µε)", series)], &[], 280),
+        &[vl],
+    )?;
+    // Figs. 3.28 and 4.9: the contact point
+    let cp = inputs.one("contact_point")?;
+    let (cpp, cfy, cstrain) = (
+        str_column(cp, "contact_point")?,
+        f64_column(cp, "load_lateral_n")?,
+        f64_column(cp, "strain_ue")?,
+    );
+    let (up, low) = (f64_column(cp, "deflection_upper_um")?, f64_column(cp, "deflection_lower_um")?);
+    let cbridge = i64_column(cp, "bridge")?.first().copied().unwrap_or(0);
+    let mut points_seen: Vec<String> = cpp.clone();
+    points_seen.dedup();
+    let mut gauges = Vec::new();
+    let mut lasers = Vec::new();
+    for (n, p) in points_seen.iter().enumerate() {
+        let r: Vec<usize> = (0..cpp.len()).filter(|&i| cpp[i] == *p).collect();
+        let c = colour::EXTRA[n % colour::EXTRA.len()];
+        gauges.push(Series::of(p.clone(), c, Style::Line, &pick(&cfy, &r), &pick(&cstrain, &r)));
+        lasers.push(Series::of(format!("{p}, upper"), c, Style::Line, &pick(&cfy, &r), &pick(&up, &r)));
+        lasers.push(Series::of(format!("{p}, lower"), c, Style::Dashed, &pick(&cfy, &r), &pick(&low, &r)));
+    }
+    page.figure(
+        "3_28_contact_point_gauges",
+        &format!("<b>Figure 3.28.</b> Influence of the contact point on the radial strain: bridge {cbridge} with a constant vertical load and a variable lateral load at P1, P2 and P3."),
+        &line_chart("lateral load (N)", vec![panel("strain (µε)", gauges)], &[], 280),
+        &[cp],
+    )?;
+    // Figs. 4.6 and 4.7: the springs
+    let sp = inputs.one("spring_points")?;
+    let (side, force, defl, fit) = (
+        str_column(sp, "side")?,
+        f64_column(sp, "box_force_n")?,
+        f64_column(sp, "deflection_mm")?,
+        f64_column(sp, "fitted_mm")?,
+    );
+    for (id, which, number) in [("4_6_springs_right", "right", "4.6"), ("4_7_springs_left", "left", "4.7")] {
+        let r: Vec<usize> = (0..side.len()).filter(|&i| side[i] == which).collect();
+        let chart = line_chart(
+            "force on the axle box (N)",
+            vec![panel(
+                "deflection (mm)",
+                vec![
+                    Series::of("vertical laser", colour::MEASURED, Style::Points, &pick(&force, &r), &pick(&defl, &r)),
+                    Series::new(
+                        "fitted springs",
+                        colour::SIMULATION,
+                        Style::Line,
+                        sorted(pick(&force, &r).into_iter().zip(pick(&fit, &r)).collect()),
+                    ),
+                ],
+            )],
+            &[],
+            240,
+        );
+        page.figure(
+            id,
+            &format!("<b>Figure {number}.</b> {} side vertical laser calibration: the suspension's deflection under added weights, and the line of the fitted spring stiffness.", if which == "right" { "Right" } else { "Left" }),
+            &chart,
+            &[sp],
+        )?;
+    }
+    // Fig. 4.8: lateral deflection against K_FEM
+    let ld = inputs.one("laser_deflection")?;
+    let lfy = f64_column(ld, "load_lateral_n")?;
+    let (u, l) = (f64_column(ld, "upper_minus_central_um")?, f64_column(ld, "lower_minus_central_um")?);
+    let (fu, fl) = (
+        f64_column(ld, "fem_upper_minus_central_um")?,
+        f64_column(ld, "fem_lower_minus_central_um")?,
+    );
+    let chart = line_chart(
+        "lateral load (N)",
+        vec![panel(
+            "deflection (µm)",
+            vec![
+                Series::of("upper minus central, bench", colour::GAUGES, Style::Points, &lfy, &u),
+                Series::new("upper minus central, FEM", colour::GAUGES, Style::Dashed, sorted(lfy.iter().copied().zip(fu).collect())),
+                Series::of("lower minus central, bench", colour::MEASURED, Style::Points, &lfy, &l),
+                Series::new("lower minus central, FEM", colour::MEASURED, Style::Dashed, sorted(lfy.iter().copied().zip(fl).collect())),
+            ],
+        )],
+        &[],
+        280,
+    );
+    page.figure(
+        "4_8_laser_deflection",
+        "<b>Figure 4.8.</b> Lateral deflection of the web against the applied lateral load, experimental validation: the lasers on the bench (points) and the FEM's deflection shape with K<sub>FEM</sub> (dashed), every test.",
+        &chart,
+        &[ld],
+    )?;
+    page.figure(
+        "4_9_contact_point_lasers",
+        "<b>Figure 4.9.</b> Influence of the contact point on the lateral lasers: the deflection read by the upper and lower lasers with the load at P1, P2 and P3.",
+        &line_chart("lateral load (N)", vec![panel("deflection (µm)", lasers)], &[], 280),
+        &[cp],
+    )?;
+    // roughness: the second spin before and after the correction
+    let rt = inputs.one("roughness_trace")?;
+    let sample: Vec<f64> = i64_column(rt, "sample")?.iter().map(|&v| v as f64).collect();
+    let mut panels = Vec::new();
+    for laser in ["upper", "central", "lower"] {
+        panels.push(panel(
+            &format!("{laser} laser (µm)"),
+            vec![
+                Series::of("raw", colour::INITIAL, Style::Line, &sample, &f64_column(rt, &format!("raw_{laser}_um"))?),
+                Series::of("corrected", colour::GAUGES, Style::Line, &sample, &f64_column(rt, &format!("corrected_{laser}_um"))?),
+            ],
+        ));
+    }
+    page.figure(
+        "4_17_roughness_correction",
+        "<b>Figures 4.17-4.19.</b> Each lateral laser on the second, held-out spin of the unloaded wheel, raw and with the roughness pattern of the first spin removed (thesis 4.4).",
+        &line_chart("sample", panels, &[], SMALL_PANEL_PX + 20),
+        &[rt],
+    )?;
+
+    let bs = inputs.one("bench_summary")?;
+    let mut tb = HtmlTable::new("table-bench", "The bench calibration in numbers.", &["quantity", "value", "unit"]);
+    let (bq, bv, bu) = (str_column(bs, "quantity")?, f64_column(bs, "value")?, str_column(bs, "unit")?);
+    for i in 0..bq.len() {
+        let decimals = if bv[i].abs() >= 1e4 { 0 } else { 3 };
+        tb.row(vec![bq[i].clone(), num(Some(bv[i]), decimals), bu[i].clone()]);
+    }
+    tb.sources = vec![bs.source.clone()];
+    tb.note = "The thesis gives about ±2.5 N (4 %) for the strain gauges' contact-point uncertainty (3.3.3).".into();
+    page.table(&tb);
+    let sp2 = inputs.one("springs")?;
+    let mut ts = HtmlTable::new(
+        "table-springs",
+        "Suspension springs from the weight test (4.3), against the test machine's value.",
+        &["side", "stiffness per spring (N/mm)", "test machine (N/mm)", "difference (%)", "fit RMS (µm)"],
+    );
+    let (ss, sk, sm, sd, sr) = (
+        str_column(sp2, "side")?,
+        f64_column(sp2, "stiffness_per_spring_n_per_mm")?,
+        f64_column(sp2, "test_machine_n_per_mm")?,
+        f64_column(sp2, "difference_percent")?,
+        f64_column(sp2, "fit_rms_um")?,
+    );
+    for i in 0..ss.len() {
+        ts.row(vec![ss[i].clone(), num(Some(sk[i]), 2), num(Some(sm[i]), 2), num(Some(sd[i]), 2), num(Some(sr[i]), 3)]);
+    }
+    ts.sources = vec![sp2.source.clone()];
+    page.table(&ts);
+    let rc = inputs.one("roughness_check")?;
+    let mut tr = HtmlTable::new(
+        "table-roughness",
+        "Roughness correction on the second spin: RMS of each laser before and after.",
+        &["laser", "raw RMS (µm)", "corrected RMS (µm)", "smoothing RMS (µm)"],
+    );
+    let (rl, rr, rcor, rsm) = (
+        str_column(rc, "laser")?,
+        f64_column(rc, "raw_rms_um")?,
+        f64_column(rc, "corrected_rms_um")?,
+        f64_column(rc, "smoothing_rms_um")?,
+    );
+    for i in 0..rl.len() {
+        tr.row(vec![rl[i].clone(), num(Some(rr[i]), 2), num(Some(rcor[i]), 2), num(Some(rsm[i]), 3)]);
+    }
+    tr.sources = vec![rc.source.clone()];
+    page.table(&tr);
+    page.end_section();
+    Ok(())
+}
+
+/// The experiment id of a fanned-out artifact's label (`track_run@exp1.forces`).
+fn experiment_of(source: &str) -> Option<&str> {
+    source.split_once('@').and_then(|(_, rest)| rest.rsplit_once('.')).map(|(id, _)| id)
+}
+
+fn of_experiment<'a>(tables: &'a [Table], id: &str) -> Option<&'a Table> {
+    tables.iter().find(|t| experiment_of(&t.source) == Some(id))
+}
+
+/// The thesis's figure numbers for one of its six runs (6.1.2): normal force, and the
+/// velocity profile and first IMU figure where the thesis draws them (runs 3 and 6).
+struct ThesisFigures {
+    normal: Option<u32>,
+    velocity: Option<u32>,
+    imu_box: Option<u32>,
+}
+
+fn thesis_figures(experiment: Option<i64>) -> ThesisFigures {
+    let normal = match experiment {
+        Some(n @ 1..=3) => Some(20 + 3 * (n as u32 - 1)),
+        Some(n @ 4..=6) => Some(42 + 3 * (n as u32 - 4)),
+        _ => None,
+    };
+    let (velocity, imu_box) = match experiment {
+        Some(3) => (Some(6), Some(7)),
+        Some(6) => (Some(29), Some(30)),
+        _ => (None, None),
+    };
+    ThesisFigures {
+        normal,
+        velocity,
+        imu_box,
+    }
+}
+
+/// "Figure 6.20" where the thesis has one for this run, else "As Figure 6.20".
+fn number(own: Option<u32>, like: u32) -> String {
+    match own {
+        Some(n) => format!("<b>Figure 6.{n}.</b>"),
+        None => format!("<b>As Figure 6.{like}.</b>"),
+    }
+}
+
+fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Result<(), StageError> {
+    let sims = inputs.many_or_none("sim_summary");
+    let (odometry, imu, forces) = (
+        inputs.many_or_none("run_odometry"),
+        inputs.many_or_none("run_imu"),
+        inputs.many_or_none("run_forces"),
+    );
+    let (summaries, sections) = (inputs.many_or_none("run_summary"), inputs.many_or_none("run_sections"));
+    if forces.is_empty() || odometry.is_empty() || imu.is_empty() {
+        return Err(StageError::Invalid {
+            artifact: "inputs run_odometry, run_imu, run_forces (track_run@*)".into(),
+            message: "the figures of chapter 6 (6.6-6.50) draw the measured runs, and this campaign has none: no experiment has a `log`. Give the measured experiments their logger directory (`log: runs/<id>`), or leave the report out of the pipeline".into(),
+        });
+    }
+    page.section(
+        "runs",
+        "Runs on the track (chapter 6)",
+        "Each experiment measured (its logger, through <code>track_run</code>) against its simulation (<code>simulation</code>, at the run's measured speed), along the track; curves shaded. The instrumented wheel is the front left. An experiment without a log is drawn simulated only.",
+    );
+    let sim_forces = inputs.many_or_none("sim_forces");
+    let sim_motion = inputs.many_or_none("sim_motion");
+    for summary in sims {
+        let id = str_column(summary, "experiment")?.first().cloned().unwrap_or_default();
+        let direction = str_column(summary, "direction")?.first().cloned().unwrap_or_default();
+        let speed = f64_column(summary, "mean_speed_m_s")?.first().copied().unwrap_or(f64::NAN);
+        let thesis_n = optional_i64_column(summary, "thesis_experiment")?.first().copied().flatten();
+        let numbers = thesis_figures(thesis_n);
+        let label = match thesis_n {
+            Some(n) => format!("{id}: {direction} at {speed} m/s (the thesis's experiment {n})"),
+            None => format!("{id}: {direction} at {speed} m/s (no run of the thesis at this direction and speed)"),
+        };
+        page.heading(&format!("run-{id}"), &label);
+        let missing = |what: &str| StageError::Invalid {
+            artifact: format!("simulation@{id}"),
+            message: format!("no {what} among the report's inputs"),
+        };
+        let sf = of_experiment(sim_forces, &id).ok_or_else(|| missing("forces"))?;
+        let sm = of_experiment(sim_motion, &id).ok_or_else(|| missing("motion"))?;
+        let measured = match (of_experiment(odometry, &id), of_experiment(imu, &id), of_experiment(forces, &id)) {
+            (Some(o), Some(i), Some(f)) => Some((o, i, f)),
+            _ => None,
+        };
+        let (sim_s, sim_speed) = (f64_column(sf, "s_front_m")?, f64_column(sf, "speed_m_s")?);
+        let sim_motion_s = f64_column(sm, "s_front_m")?;
+        // velocity
+        let mut series = Vec::new();
+        let mut sources: Vec<&Table> = Vec::new();
+        if let Some((o, _, _)) = measured {
+            series.push(Series::of(
+                "measured (odometer)",
+                colour::MEASURED,
+                Style::Line,
+                &f64_column(o, "s_m")?,
+                &f64_column(o, "speed_m_s")?,
+            ));
+            sources.push(o);
+        }
+        series.push(Series::of("simulated", colour::SIMULATION, Style::Dashed, &sim_s, &sim_speed));
+        sources.push(sf);
+        page.figure(
+            &format!("{id}_velocity"),
+            &format!("{} Velocity profile of {id} ({direction}), against the front wheelset's s.", number(numbers.velocity, 6)),
+            &line_chart("s (m)", vec![panel("speed (m/s)", series)], &track.curves, 220),
+            &sources,
+        )?;
+        // both IMUs
+        for (imu_name, columns_prefix, sim_prefix, first, like, what) in [
+            ("imu_box", "box", "imu_box", numbers.imu_box, 7, "instrumented wheelset (axle box)"),
+            ("imu_frame", "frame", "imu_frame", numbers.imu_box.map(|n| n + 6), 13, "bogie frame"),
+        ] {
+            let mut panels = Vec::new();
+            let mut sources: Vec<&Table> = Vec::new();
+            for (q, y_label) in IMU_QUANTITIES {
+                let mut series = Vec::new();
+                if let Some((_, i, _)) = measured {
+                    series.push(Series::of(
+                        "measured",
+                        colour::MEASURED,
+                        Style::Line,
+                        &f64_column(i, "s_m")?,
+                        &f64_column(i, &format!("{columns_prefix}_{q}"))?,
+                    ));
+                }
+                series.push(Series::of(
+                    "simulated",
+                    colour::SIMULATION,
+                    Style::Line,
+                    &sim_motion_s,
+                    &f64_column(sm, &format!("{sim_prefix}_{q}"))?,
+                ));
+                panels.push(panel(y_label, series));
+            }
+            if let Some((_, i, _)) = measured {
+                sources.push(i);
+            }
+            sources.push(sm);
+            let numbers_text = match first {
+                Some(n) => format!("<b>Figures 6.{n}-6.{}.</b>", n + 5),
+                None => format!("<b>As Figures 6.{like}-6.{}.</b>", like + 5),
+            };
+            // accelerations on the left, angular velocities on the right
+            let panels = (0..3).flat_map(|k| [panels[k].clone(), panels[k + 3].clone()]).collect();
+            let chart = Chart {
+                grid_columns: 2,
+                ..line_chart("s (m)", panels, &track.curves, 190)
+            };
+            page.figure(
+                &format!("{id}_{imu_name}"),
+                &format!("{numbers_text} Accelerations (left) and angular velocities (right) of the {what}, measured and simulated, for {id}."),
+                &chart,
+                &sources,
+            )?;
+        }
+        // normal force
+        let mut series = Vec::new();
+        let mut sources: Vec<&Table> = Vec::new();
+        let sim_normal = f64_column(sf, "front_left_normal_n")?;
+        let sim_lateral = f64_column(sf, "front_left_lateral_n")?;
+        let measured_forces = match measured {
+            Some((_, _, f)) => {
+                let s = f64_column(f, "s_m")?;
+                let nan = |v: Vec<Option<f64>>| -> Vec<f64> { v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect() };
+                let normal = nan(optional_f64_column(f, "normal_suspension_n")?);
+                let gauges = nan(optional_f64_column(f, "lateral_gauges_n")?);
+                let lasers = nan(optional_f64_column(f, "lateral_lasers_n")?);
+                series.push(Series::of("suspension (vertical lasers)", colour::MEASURED, Style::Line, &s, &normal));
+                sources.push(f);
+                Some((s, gauges, lasers))
+            }
+            None => None,
+        };
+        series.push(Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_normal));
+        sources.push(sf);
+        page.figure(
+            &format!("{id}_normal_force"),
+            &format!("{} Normal force on the instrumented wheel, {id}: methods comparison.", number(numbers.normal, 20)),
+            &line_chart("s (m)", vec![panel("normal force (N)", series)], &track.curves, PANEL_PX),
+            &sources,
+        )?;
+        // lateral force, together and apart
+        let mut together = Vec::new();
+        let mut apart = Vec::new();
+        if let Some((s, gauges, lasers)) = &measured_forces {
+            // the noisier lasers first, under the gauges
+            together.push(Series::of("lasers", colour::LASERS, Style::Line, s, lasers));
+            together.push(Series::of("strain gauges", colour::GAUGES, Style::Line, s, gauges));
+            apart.push(panel(
+                "strain gauges (N)",
+                vec![Series::of("strain gauges", colour::GAUGES, Style::Line, s, gauges)],
+            ));
+            apart.push(panel("lasers (N)", vec![Series::of("lasers", colour::LASERS, Style::Line, s, lasers)]));
+        }
+        together.push(Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral));
+        apart.insert(
+            0,
+            panel(
+                "simulated (N)",
+                vec![Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral)],
+            ),
+        );
+        page.figure(
+            &format!("{id}_lateral_force"),
+            &format!(
+                "{} Lateral force on the instrumented wheel, {id}: the strain gauges, the lasers and the simulation on one chart.",
+                number(numbers.normal.map(|n| n + 1), 21)
+            ),
+            &line_chart("s (m)", vec![panel("lateral force (N)", together)], &track.curves, 280),
+            &sources,
+        )?;
+        if measured_forces.is_some() {
+            let chart = Chart {
+                shared_y: true,
+                ..line_chart("s (m)", apart, &track.curves, SMALL_PANEL_PX + 10)
+            };
+            page.figure(
+                &format!("{id}_lateral_force_apart"),
+                &format!("{} The same lateral forces, each on its own chart, on one scale.", number(numbers.normal.map(|n| n + 2), 22)),
+                &chart,
+                &sources,
+            )?;
+        }
+        // the run in numbers
+        if let (Some(sum), Some(sec)) = (of_experiment(summaries, &id), of_experiment(sections, &id)) {
+            let mut t = HtmlTable::new(
+                &format!("table-{id}-sections"),
+                &format!("{id} section by section: mean and peak lateral force by both methods, mean normal force."),
+                &["section", "from (m)", "to (m)", "samples", "mean", "peak", "mean", "peak", "mean"],
+            );
+            t.groups = vec![
+                (String::new(), 4),
+                ("lateral, gauges (N)".into(), 2),
+                ("lateral, lasers (N)".into(), 2),
+                ("normal (N)".into(), 1),
+            ];
+            let cols = [
+                "mean_lateral_gauges_n",
+                "peak_lateral_gauges_n",
+                "mean_lateral_lasers_n",
+                "peak_lateral_lasers_n",
+                "mean_normal_suspension_n",
+            ];
+            let (name, from, to, n) = (
+                str_column(sec, "section")?,
+                f64_column(sec, "from_m")?,
+                f64_column(sec, "to_m")?,
+                i64_column(sec, "samples")?,
+            );
+            let values: Vec<Vec<Option<f64>>> = cols.iter().map(|c| optional_f64_column(sec, c)).collect::<Result<_, _>>()?;
+            for i in 0..name.len() {
+                let mut row = vec![name[i].clone(), num(Some(from[i]), 2), num(Some(to[i]), 2), n[i].to_string()];
+                row.extend(values.iter().map(|v| num(v[i], 2)));
+                t.row(row);
+            }
+            let magnets = |c: &str| -> Result<String, StageError> { Ok(i64_column(sum, c)?.first().map(|v| v.to_string()).unwrap_or_default()) };
+            t.note = format!(
+                "Beacons: {} magnets passed, {} read, {} missed, {} read twice. Spikes rejected: {}; saturated samples left out: {}.",
+                magnets("magnets_passed")?,
+                magnets("magnets_read")?,
+                magnets("magnets_missed")?,
+                magnets("doubled_readings")?,
+                magnets("spikes")?,
+                magnets("saturated_samples")?
+            );
+            t.sources = vec![sec.source.clone(), sum.source.clone()];
+            page.table(&t);
+        }
+    }
+    page.end_section();
+    Ok(())
+}
+
+fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> {
+    let t = inputs.one("table_6_2")?;
+    page.section(
+        "table-6-2-section",
+        "Table 6.2: second-curve mean lateral force",
+        "Per experiment, the mean lateral force on the instrumented wheel over the core of the second curve (R 5.9 m): this campaign's simulation, lasers and strain gauges, the twin's true value where the campaign has one, and the thesis's three columns for its run of the same direction and speed.",
+    );
+    let mut html = HtmlTable::new(
+        "table-6-2",
+        "<b>Table 6.2.</b> Second curve average lateral force (N).",
+        &[
+            "experiment",
+            "direction",
+            "speed (m/s)",
+            "kind",
+            "simulation",
+            "lasers",
+            "strain gauges",
+            "twin's truth",
+            "run",
+            "simulation",
+            "lasers",
+            "strain gauges",
+        ],
+    );
+    html.groups = vec![(String::new(), 4), ("this campaign (N)".into(), 4), ("the thesis (N)".into(), 4)];
+    let (e, d, v, k) = (
+        str_column(t, "experiment")?,
+        str_column(t, "direction")?,
+        f64_column(t, "mean_speed_m_s")?,
+        str_column(t, "kind")?,
+    );
+    let cols: Vec<Vec<Option<f64>>> = [
+        "simulation_n",
+        "lasers_n",
+        "strain_gauges_n",
+        "twin_truth_n",
+        "thesis_simulation_n",
+        "thesis_lasers_n",
+        "thesis_strain_gauges_n",
+    ]
+    .iter()
+    .map(|c| optional_f64_column(t, c))
+    .collect::<Result<_, _>>()?;
+    let thesis = optional_i64_column(t, "thesis_experiment")?;
+    for i in 0..e.len() {
+        let mut row = vec![e[i].clone(), d[i].clone(), num(Some(v[i]), 2), k[i].clone()];
+        row.extend(cols[..4].iter().map(|c| num(c[i], 2)));
+        row.push(thesis[i].map(|n| n.to_string()).unwrap_or_else(|| "-".into()));
+        row.extend(cols[4..].iter().map(|c| num(c[i], 2)));
+        html.row(row);
+    }
+    html.sources = vec![t.source.clone()];
+    html.note = "The table's shape, as in the thesis: backward runs above forward ones, forward runs falling and backward runs rising with speed. Table 6.2 labels experiment 1 at 1.5 m/s where 6.1.2 gives 1.7 m/s; the rows follow 6.1.2.".into();
+    page.table(&html);
+    page.end_section();
+    Ok(())
+}
+
+fn validation_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> {
+    let t = inputs.one("checks")?;
+    page.section(
+        "validation",
+        "Validation against the twin's truth",
+        "How well each stage recovered what the digital twin put into this campaign: per check the error, its tolerance, pass or fail (the checks of <code>wheelrail validate</code>).",
+    );
+    let (q, v, b, tol, u, pass) = (
+        str_column(t, "quantity")?,
+        f64_column(t, "value")?,
+        str_column(t, "bound")?,
+        f64_column(t, "tolerance")?,
+        str_column(t, "unit")?,
+        bool_column(t, "pass")?,
+    );
+    if q.is_empty() {
+        page.paragraph("This campaign has no truth (it is not a twin's, or its <code>truth/</code> is gone): there is nothing to check.");
+    } else {
+        let failed = pass.iter().filter(|p| !**p).count();
+        let verdict = if failed == 0 {
+            format!("<span class=\"verdict-pass\">All {} checks pass.</span>", q.len())
+        } else {
+            format!("<span class=\"verdict-fail\">{failed} of {} checks fail.</span>", q.len())
+        };
+        page.paragraph(&verdict);
+        let mut html = HtmlTable::new("table-validation", "Every check.", &["quantity", "value", "bound", "tolerance", "unit", "result"]);
+        for i in 0..q.len() {
+            let bound = if b[i] == "at_least" { ">=" } else { "<=" };
+            html.row(vec![
+                q[i].clone(),
+                format!("{:.4}", v[i]),
+                bound.into(),
+                format!("{}", tol[i]),
+                u[i].clone(),
+                if pass[i] { "pass".into() } else { "FAIL".into() },
+            ]);
+            if !pass[i] {
+                *html.row_class.last_mut().expect("a row") = "fail".into();
+            }
+        }
+        html.sources = vec![t.source.clone()];
+        page.table(&html);
+    }
+    page.end_section();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thesis_figure_numbers_follow_the_thesis() {
+        assert_eq!(thesis_figures(Some(1)).normal, Some(20));
+        assert_eq!(thesis_figures(Some(3)).normal, Some(26));
+        assert_eq!(thesis_figures(Some(4)).normal, Some(42));
+        assert_eq!(thesis_figures(Some(6)).normal, Some(48));
+        assert_eq!(thesis_figures(Some(3)).velocity, Some(6));
+        assert_eq!(thesis_figures(Some(6)).imu_box, Some(30));
+        assert!(thesis_figures(None).normal.is_none());
+        assert_eq!(experiment_of("track_run@exp12.forces"), Some("exp12"));
+        assert_eq!(experiment_of("geometry_fit.horizontal"), None);
+    }
+}
