@@ -56,7 +56,11 @@ pub fn audit(p: &Pipeline, lock: &LockFile) -> AuditReport {
                         if lock.stages.get(stage).map(|u| u.key) != Some(k) {
                             problem(
                                 &mut text,
-                                format!("{name}: lineage broken: input {} was made by {stage} under key {}, not the lock's", inp.source, k.short()),
+                                format!(
+                                    "{name}: lineage broken: input {} was made by {stage} under key {}, not the lock's",
+                                    inp.source,
+                                    k.short()
+                                ),
                             );
                         }
                     }

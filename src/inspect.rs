@@ -217,8 +217,16 @@ pub fn show(p: &Pipeline, lock: &LockFile, what: &str, rows: usize) -> Result<St
             let _ = writeln!(out, "object     {}", o.hash);
             let _ = writeln!(out, "media type {media_type}");
             let _ = writeln!(out, "size       {} bytes", o.bytes);
-            let _ = writeln!(out, "file       {}", p.project.display(&store.object_path_with(&o.hash, o.extension())));
-            let _ = writeln!(out, "view       {}", p.project.display(&store.view_path(&stage, &output, o.extension())));
+            let _ = writeln!(
+                out,
+                "file       {}",
+                p.project.display(&store.object_path_with(&o.hash, o.extension()))
+            );
+            let _ = writeln!(
+                out,
+                "view       {}",
+                p.project.display(&store.view_path(&stage, &output, o.extension()))
+            );
             return Ok(out);
         }
         if let Some(s) = p.get(&stage) {

@@ -146,7 +146,11 @@ fn report_pages(p: &pipeline::Pipeline) -> Result<Vec<String>> {
 
 /// Hands a file to the desktop's opener; without one, says so (the path is printed).
 fn open_with_system(path: &str) {
-    let openers: &[&str] = if cfg!(target_os = "macos") { &["open"] } else { &["xdg-open", "gio"] };
+    let openers: &[&str] = if cfg!(target_os = "macos") {
+        &["open"]
+    } else {
+        &["xdg-open", "gio"]
+    };
     for opener in openers {
         let mut cmd = std::process::Command::new(opener);
         if *opener == "gio" {
@@ -219,7 +223,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         }
         Command::Report { open, jobs, wait, quiet } => {
             let p = pipeline::load(&loc)?;
-            let targets: Vec<String> = p.stages.iter().filter(|s| s.kind.name == "report").map(|s| s.name.clone()).collect();
+            let targets: Vec<String> = p
+                .stages
+                .iter()
+                .filter(|s| s.kind.name == "report")
+                .map(|s| s.name.clone())
+                .collect();
             if targets.is_empty() {
                 anyhow::bail!("pipeline.yaml has no stage of kind `report`; add one (see the README) to build the page");
             }

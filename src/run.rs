@@ -141,7 +141,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 progress.start(&s.name, &cur.key, &reasons);
                 running += 1;
-                let provenance = s.kind.provenance.then(|| provenance_of(&cur, &lock_file));
+                let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
                 job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
             }
             if running == 0 {
@@ -196,7 +196,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
 /// The record a provenance-showing stage is handed: its key, and per input the hash
 /// and the producing stage's key and code, all from the lock (which holds every
 /// upstream by the time a stage is dispatched).
-fn provenance_of(cur: &Current, lock: &LockFile) -> Provenance {
+fn provenance_of(s: &Instance, cur: &Current, lock: &LockFile) -> Provenance {
     let inputs = cur
         .inputs
         .iter()
@@ -216,6 +216,7 @@ fn provenance_of(cur: &Current, lock: &LockFile) -> Provenance {
         .collect();
     Provenance {
         key: cur.key.to_string(),
+        code: s.code.to_string(),
         engine: format!("wheelrail {}", env!("CARGO_PKG_VERSION")),
         inputs,
     }

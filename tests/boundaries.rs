@@ -2,7 +2,8 @@
 //! - the domain (`stages`) depends on neither the engine nor the twin;
 //! - the engine's modules reach the domain only through `stages::api` and the
 //!   Parquet helpers of `stages::table`, and only `registry.rs` names the stage list;
-//! - only the CLI edge (`main.rs`) calls the twin.
+//! - only the CLI edge (`main.rs`) calls the twin, and the checks against its truth
+//!   (`stages::validation`, for `wheelrail validate`).
 
 use std::path::Path;
 use std::process::Command;
@@ -42,7 +43,8 @@ fn the_engine_sees_the_domain_only_through_its_interface() {
             let allowed = rest.starts_with("api")
                 || rest.starts_with("table::parquet_bytes")
                 || rest.starts_with("table::read_parquet")
-                || (name == "registry.rs" && rest.starts_with("registry"));
+                || (name == "registry.rs" && rest.starts_with("registry"))
+                || (name == "main.rs" && rest.starts_with("validation"));
             assert!(allowed, "{name} reaches into the domain: stages::{}", &rest[..rest.len().min(30)]);
         }
         if name != "main.rs" {

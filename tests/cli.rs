@@ -126,11 +126,12 @@ fn ran(stdout: &str) -> Vec<String> {
 }
 
 /// Every stage of the bundled pipeline, sorted.
-const ALL_STAGES: [&str; 20] = [
+const ALL_STAGES: [&str; 22] = [
     "bench_calibration",
     "fem_import",
     "geometry_fit",
     "irregularities",
+    "report",
     "roughness",
     "simulation@exp1",
     "simulation@exp2",
@@ -147,8 +148,12 @@ const ALL_STAGES: [&str; 20] = [
     "track_run@exp4",
     "track_run@exp5",
     "track_run@exp6",
+    "validation",
 ];
-const ALL_OUTPUTS: usize = 87;
+/// Tables, plus the report's page and one SVG per figure.
+const ALL_OUTPUTS: usize = 88 + 1 + REPORT_FIGURES;
+/// The report's figures on the bundled campaign: track, wheelset, six per run.
+const REPORT_FIGURES: usize = 10 + 8 + 6 * 6;
 
 fn sorted(mut v: Vec<String>) -> Vec<String> {
     v.sort();
@@ -226,7 +231,8 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
     let out = p.ok(&["run"]);
     assert!(ran(&out).is_empty(), "{out}");
-    assert!(out.contains("0 run, 20 fresh"), "{out}");
+    assert!(out.contains("0 run, 22 fresh"), "{out}");
+    assert!(out.contains("report: artifacts/report/page.html"), "{out}");
     assert!(p.run(&["status"]).status.success());
 }
 
@@ -251,8 +257,9 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.contains("* params") && e.contains("duplicate_distance_mm 20.0 -> 15.0"), "{e}");
     let out = p.ok(&["run"]);
-    // the same stops are found, so the same bytes: early cutoff leaves the fit fresh
-    assert_eq!(ran(&out), ["station_sync"]);
+    // the same stops are found, so the same bytes: early cutoff leaves the fit fresh;
+    // only the report, which shows the key of every stage it read, redraws
+    assert_eq!(ran(&out), ["station_sync", "report"]);
     assert!(out.contains("fresh    geometry_fit"), "{out}");
     assert_eq!(p.key_of("survey_ingest"), ingest_key);
 }
@@ -283,7 +290,14 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
     // the track and everything that runs on it: the six runs' sections, the six
     // simulations and their summary
-    let mut downstream = vec!["geometry_fit", "irregularities", "station_sync", "simulation_summary"];
+    let mut downstream = vec![
+        "geometry_fit",
+        "irregularities",
+        "station_sync",
+        "simulation_summary",
+        "validation",
+        "report",
+    ];
     downstream.extend(
         ALL_STAGES
             .iter()
@@ -311,12 +325,22 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
             "{order:?}"
         );
     }
-    assert_eq!(order.last().map(String::as_str), Some("simulation_summary"), "{order:?}");
+    // the summary after every simulation, the report after everything it draws
+    assert!(order
+        .iter()
+        .filter(|s| s.starts_with("simulation@"))
+        .all(|s| at(s) < at("simulation_summary")));
+    assert_eq!(order.last().map(String::as_str), Some("report"), "{order:?}");
+    assert!(
+        at("report") > at("simulation_summary") && at("report") > at("validation"),
+        "{order:?}"
+    );
     // a change to a stop that the overlap cut drops ends at station_sync: early cutoff
     let station = p.read("data/survey/station2.csv");
     let lines: Vec<&str> = station.lines().collect();
     p.write("data/survey/station2.csv", &(lines[..lines.len() - 1].join("\n") + "\n"));
-    assert_eq!(ran(&p.ok(&["run"])), ["survey_ingest", "station_sync"]);
+    // (the validation reads the survey's points; the report shows station_sync's new key)
+    assert_eq!(ran(&p.ok(&["run"])), ["survey_ingest", "station_sync", "validation", "report"]);
 }
 
 #[test]
@@ -438,6 +462,9 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     let out = b.cmd(&["run", "--jobs", "2"]).env("POLARS_MAX_THREADS", "2").output().unwrap();
     assert!(out.status.success());
     assert_eq!(a.output_hashes(), b.output_hashes());
+    // the report's page too: no date, no random id, nothing of the run in it
+    let page = |s: &Scratch| std::fs::read(s.path("artifacts/report/page.html")).unwrap();
+    assert!(page(&a) == page(&b), "the report differs between two cold runs");
     // the locks are byte for byte the same, and the same as the committed one: no
     // timing or other run-dependent line in them (timings live in the run record)
     let committed_text = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
@@ -888,7 +915,8 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
         &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2, ramp_up_m: 2.0, ramp_down_m: 2.0}}\n"),
     );
     p.write("pipeline.yaml", &added);
-    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["simulation@exp7", "simulation_summary"]);
+    // the report draws every experiment; the validation has no truth for exp7
+    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["report", "simulation@exp7", "simulation_summary"]);
     let table = p.ok(&["show", "simulation_summary.table_6_2"]);
     assert!(table.contains("exp7"), "{table}");
     // forward at 1.2 m/s is none of the thesis's runs: no thesis value, no nearest row;
@@ -920,7 +948,7 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
             "id: exp2, direction: forward, mean_speed_m_s: 2.1",
         ),
     );
-    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["simulation@exp2", "simulation_summary"]);
+    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["report", "simulation@exp2", "simulation_summary"]);
     // one run by name, or all of a fanned-out stage by its base name
     assert!(p.ok(&["run", "simulation@exp3"]).contains("fresh    simulation@exp3"));
     assert!(p.ok(&["run", "simulation"]).contains("fresh    simulation@exp7"));
@@ -944,7 +972,7 @@ fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_su
     let out = p.ok(&["run"]);
     assert_eq!(
         sorted(ran(&out)),
-        ["simulation@exp7", "simulation_summary", "track_run@exp7"],
+        ["report", "simulation@exp7", "simulation_summary", "track_run@exp7", "validation"],
         "{out}"
     );
     // the same log gives the same measurement, and the simulation runs at its speed
@@ -1171,4 +1199,270 @@ fn dag_and_show_describe_the_pipeline_and_its_artifacts() {
     assert!(s.contains("scatter_mm") && s.contains(" mm ") && s.contains("first 3 rows"), "{s}");
     let s = p.ok(&["show", "data/survey/sync_P.csv"]);
     assert!(s.contains("point_id") && s.contains("24 rows"), "{s}");
+}
+
+/// The `data-first` / `data-last` of a figure's series as drawn: "x y".
+fn drawn_point(doc: &scraper::Html, figure: &str, panel: &str, series: &str, which: &str) -> (f64, f64) {
+    let sel = scraper::Selector::parse(&format!("figure#fig-{figure} li[data-series]")).unwrap();
+    let li = doc
+        .select(&sel)
+        .find(|li| li.value().attr("data-series") == Some(series) && li.value().attr("data-panel") == Some(panel))
+        .unwrap_or_else(|| panic!("figure {figure} has no series `{series}` in panel `{panel}`"));
+    let text = li.value().attr(which).unwrap();
+    let (x, y) = text.split_once(' ').unwrap();
+    (x.parse().unwrap(), y.parse().unwrap())
+}
+
+/// The first and last (x, y) of an artifact's columns where both are present.
+fn artifact_ends(p: &Scratch, view: &str, x: &str, y: &str) -> ((f64, f64), (f64, f64)) {
+    let frame = stages::table::read_parquet(std::fs::read(p.path(&format!("artifacts/{view}.parquet"))).unwrap()).unwrap();
+    let column = |n: &str| -> Vec<Option<f64>> {
+        let c = frame.column(n).unwrap().cast(&polars::prelude::DataType::Float64).unwrap();
+        let a = c.f64().unwrap();
+        (0..a.len()).map(|i| a.get(i)).collect()
+    };
+    let points: Vec<(f64, f64)> = column(x).into_iter().zip(column(y)).filter_map(|(a, b)| Some((a?, b?))).collect();
+    (points[0], *points.last().unwrap())
+}
+
+#[test]
+fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_2_as_the_summary() {
+    let p = Scratch::new("report");
+    let out = p.ok(&["run", "-q"]);
+    assert!(out.contains("report: artifacts/report/page.html"), "{out}");
+    let bytes = std::fs::read(p.path("artifacts/report/page.html")).unwrap();
+    assert!(bytes.len() <= 5_000_000, "the page is {} bytes", bytes.len());
+    let html = String::from_utf8(bytes.clone()).unwrap();
+    // a browser's parser reads it without a single error, and it needs no script and
+    // no network
+    let doc = scraper::Html::parse_document(&html);
+    assert!(
+        doc.errors.is_empty(),
+        "HTML parse errors: {:?}",
+        &doc.errors[..doc.errors.len().min(5)]
+    );
+    let any = |css: &str| doc.select(&scraper::Selector::parse(css).unwrap()).count();
+    assert_eq!(any("script"), 0);
+    assert_eq!(any("link[rel=stylesheet]") + any("img") + any("iframe"), 0);
+    assert_eq!(any("[src^=http], [href^=http]"), 0);
+    assert!(any("head > style") == 1 && any("svg") >= REPORT_FIGURES);
+
+    // every figure of the spec, inline and as its own file, byte for byte
+    let mut figures: Vec<String> = stages::report::TRACK_FIGURES
+        .iter()
+        .chain(stages::report::WHEELSET_FIGURES)
+        .map(|f| f.to_string())
+        .collect();
+    for id in ["exp1", "exp2", "exp3", "exp4", "exp5", "exp6"] {
+        figures.extend(stages::report::RUN_FIGURES.iter().map(|f| format!("{id}_{f}")));
+    }
+    assert_eq!(figures.len(), REPORT_FIGURES);
+    for f in &figures {
+        assert_eq!(any(&format!("figure#fig-{f} > svg")), 1, "figure {f} is not on the page");
+        let svg = std::fs::read_to_string(p.path(&format!("artifacts/report/figure_{f}.svg"))).unwrap();
+        assert!(html.contains(&svg), "figure {f}: the page's SVG is not the file's");
+        // and each says what it read, with hashes
+        assert!(any(&format!("figure#fig-{f} ul.prov li")) >= 1, "figure {f} has no provenance");
+    }
+    for table in ["table-2-5", "table-2-7", "table-quality", "table-6-2", "table-validation"] {
+        assert_eq!(any(&format!("div#{table} table")), 1, "{table}");
+    }
+    // the Table 6.2 figures number as the thesis's: exp1's normal force is 6.20
+    let caption = |f: &str| {
+        doc.select(&scraper::Selector::parse(&format!("figure#fig-{f} figcaption")).unwrap())
+            .next()
+            .unwrap()
+            .text()
+            .collect::<String>()
+    };
+    assert!(
+        caption("exp1_normal_force").starts_with("Figure 6.20."),
+        "{}",
+        caption("exp1_normal_force")
+    );
+    assert!(caption("exp6_velocity").starts_with("Figure 6.29."), "{}", caption("exp6_velocity"));
+    assert!(
+        caption("exp1_velocity").starts_with("As Figure 6.6."),
+        "{}",
+        caption("exp1_velocity")
+    );
+
+    // the data drawn: the first and the last point of each series are the artifact's
+    let check = |figure: &str, panel: &str, series: &str, view: &str, x: &str, y: &str| {
+        let (first, last) = artifact_ends(&p, view, x, y);
+        assert_eq!(
+            drawn_point(&doc, figure, panel, series, "data-first"),
+            first,
+            "{figure} {series} first"
+        );
+        assert_eq!(
+            drawn_point(&doc, figure, panel, series, "data-last"),
+            last,
+            "{figure} {series} last"
+        );
+    };
+    check("2_32_gauge", "gauge (mm)", "", "irregularities/at_points", "s_m", "gauge_mm");
+    check(
+        "2_38_rails_lateral",
+        "lateral (mm)",
+        "left rail",
+        "irregularities/rails",
+        "s_m",
+        "y_left_mm",
+    );
+    check(
+        "2_29_fit_residuals",
+        "vertical (mm)",
+        "",
+        "geometry_fit/residuals",
+        "s_m",
+        "vertical_mm",
+    );
+    check(
+        "4_8_laser_deflection",
+        "deflection (µm)",
+        "upper minus central, bench",
+        "bench_calibration/laser_deflection",
+        "load_lateral_n",
+        "upper_minus_central_um",
+    );
+    check(
+        "exp1_normal_force",
+        "normal force (N)",
+        "suspension (vertical lasers)",
+        "track_run@exp1/forces",
+        "s_m",
+        "normal_suspension_n",
+    );
+    check(
+        "exp4_normal_force",
+        "normal force (N)",
+        "simulated",
+        "simulation@exp4/forces",
+        "s_front_m",
+        "front_left_normal_n",
+    );
+    check(
+        "exp3_imu_box",
+        "ω_z (rad/s)",
+        "measured",
+        "track_run@exp3/imu",
+        "s_m",
+        "box_wz_rad_s",
+    );
+    check(
+        "exp6_lateral_force_apart",
+        "strain gauges (N)",
+        "strain gauges",
+        "track_run@exp6/forces",
+        "s_m",
+        "lateral_gauges_n",
+    );
+    check(
+        "exp2_velocity",
+        "speed (m/s)",
+        "measured (odometer)",
+        "track_run@exp2/odometry",
+        "s_m",
+        "speed_m_s",
+    );
+
+    // Table 6.2 on the page is the summary artifact, cell for cell
+    let frame = stages::table::read_parquet(std::fs::read(p.path("artifacts/simulation_summary/table_6_2.parquet")).unwrap()).unwrap();
+    let cell = |name: &str, row: usize| -> String {
+        let c = frame.column(name).unwrap();
+        match c.dtype() {
+            polars::prelude::DataType::String => c.str().unwrap().get(row).unwrap().to_owned(),
+            polars::prelude::DataType::Int64 => c.i64().unwrap().get(row).map_or("-".into(), |v| v.to_string()),
+            _ => c.f64().unwrap().get(row).map_or("-".into(), |v| format!("{v:.2}")),
+        }
+    };
+    let columns = [
+        "experiment",
+        "direction",
+        "mean_speed_m_s",
+        "kind",
+        "simulation_n",
+        "lasers_n",
+        "strain_gauges_n",
+        "twin_truth_n",
+        "thesis_experiment",
+        "thesis_simulation_n",
+        "thesis_lasers_n",
+        "thesis_strain_gauges_n",
+    ];
+    let rows: Vec<Vec<String>> = doc
+        .select(&scraper::Selector::parse("div#table-6-2 tbody tr").unwrap())
+        .map(|tr| {
+            tr.select(&scraper::Selector::parse("td").unwrap())
+                .map(|td| td.text().collect::<String>())
+                .collect()
+        })
+        .collect();
+    assert_eq!(rows.len(), frame.height());
+    for (r, row) in rows.iter().enumerate() {
+        let expected: Vec<String> = columns.iter().map(|c| cell(c, r)).collect();
+        assert_eq!(row, &expected, "Table 6.2 row {r}");
+    }
+    // the validation: every check of `validate`, all passing here
+    assert!(html.contains("All 106 checks pass."), "validation section");
+
+    // the page and the figures are artifacts like any other: shown with their media
+    // type and size, and audited
+    let show = p.ok(&["show", "report.page"]);
+    assert!(
+        show.contains("media type text/html") && show.contains(&format!("{} bytes", bytes.len())),
+        "{show}"
+    );
+    let listing = p.ok(&["show", "report"]);
+    assert!(
+        listing.contains("figure_2_29_centre_line") && listing.contains("image/svg+xml"),
+        "{listing}"
+    );
+    let lock = p.lock();
+    assert_eq!(
+        lock["stages"]["report"]["outputs"]["page"]["media_type"].as_str(),
+        Some("text/html")
+    );
+    assert!(lock["stages"]["report"]["outputs"]["page"]["rows"].is_null());
+    let figure = p.path("artifacts/report/figure_2_32_gauge.svg");
+    let mut svg = std::fs::read(&figure).unwrap();
+    let mid = svg.len() / 2;
+    svg[mid] ^= 0x20;
+    std::fs::write(&figure, &svg).unwrap();
+    let audit = p.run(&["audit"]);
+    assert_eq!(audit.status.code(), Some(1));
+    let a = text(&audit.stdout);
+    assert!(a.contains("FAIL  report.figure_2_32_gauge") && a.contains("corrupt"), "{a}");
+    // the next run sees the corrupt figure and redraws it
+    let out = p.ok(&["run"]);
+    assert_eq!(ran(&out), ["report"], "{out}");
+    assert!(p.ok(&["audit"]).contains("audit passed"));
+    // `report` builds nothing more when all is fresh, and says where the page is
+    let out = p.ok(&["report"]);
+    assert!(out.contains("0 run") && out.contains("report: artifacts/report/page.html"), "{out}");
+}
+
+#[test]
+fn a_campaign_without_runs_gets_no_report_and_the_error_names_the_stage() {
+    let p = Scratch::new("report-no-runs");
+    let spec = p.read("pipeline.yaml");
+    let mut without = spec.clone();
+    for n in 1..=6 {
+        without = without.replace(&format!(", log: runs/exp{n}}}"), "}");
+    }
+    assert!(!without.contains("log: runs/"));
+    p.write("pipeline.yaml", &without);
+    let out = p.run(&["run", "-q"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("stage `report` failed") && err.contains("track_run@*") && err.contains("no experiment has a `log`"),
+        "{err}"
+    );
+    // everything else ran; the report left nothing behind, not a blank chart
+    let lock = p.lock();
+    assert!(lock["stages"]["simulation_summary"].is_mapping());
+    assert!(lock["stages"]["report"].is_null());
+    assert!(!p.path("artifacts/report").exists());
 }

@@ -180,8 +180,9 @@ pub struct Inputs {
 /// a function of the key.
 #[derive(Debug, Clone, Default)]
 pub struct Provenance {
-    /// The stage's own key.
+    /// The stage's own key and code fingerprint.
     pub key: String,
+    pub code: String,
     /// The engine's version (`wheelrail 0.1.0`).
     pub engine: String,
     pub inputs: Vec<InputProvenance>,

@@ -405,7 +405,10 @@ impl Stage for GeometryFit {
                 bools("cant_fitted", cant_fitted),
                 // the fit keeps the rows of its start, so the start goes beside them
                 f64s("initial_s_m", params.initial_horizontal.iter().map(|r| r.s_m).collect()),
-                f64s("initial_curvature_1_m", params.initial_horizontal.iter().map(|r| r.curvature_1_m).collect()),
+                f64s(
+                    "initial_curvature_1_m",
+                    params.initial_horizontal.iter().map(|r| r.curvature_1_m).collect(),
+                ),
                 f64s("initial_cant_mm", params.initial_horizontal.iter().map(|r| r.cant_mm).collect()),
             ])?,
         );

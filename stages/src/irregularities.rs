@@ -431,4 +431,3 @@ impl Stage for Irregularities {
         Ok(out)
     }
 }
-

@@ -15,12 +15,12 @@ pub mod bench_calibration;
 pub mod fem_import;
 pub mod geometry_fit;
 pub mod irregularities;
+pub mod report;
 pub mod roughness;
 pub mod simulation;
 pub mod simulation_summary;
 pub mod station_sync;
 pub mod survey_ingest;
-pub mod report;
 pub mod track_run;
 pub mod validation;
 

@@ -279,7 +279,8 @@ impl Stage for Report {
         validation_section(&mut page, inputs)?;
         let (html, mut files) = page.finish(&params.title);
         let mut out = StageOutput::default();
-        out.summary.push(format!("{} figures, page {:.2} MB", files.len(), html.len() as f64 / 1e6));
+        out.summary
+            .push(format!("{} figures, page {:.2} MB", files.len(), html.len() as f64 / 1e6));
         files.insert("page".into(), html.into_bytes());
         out.files = files;
         Ok(out)
@@ -329,7 +330,10 @@ impl<'a> Page<'a> {
     /// (`figure_<id>`); `sources` are the artifacts it read.
     fn figure(&mut self, id: &str, caption: &str, chart: &Chart, sources: &[&Table]) -> Result<(), StageError> {
         let (svg, drawn) = plot::draw(chart).map_err(|e| StageError::Invalid {
-            artifact: format!("figure {id} (from {})", sources.iter().map(|t| t.source.as_str()).collect::<Vec<_>>().join(", ")),
+            artifact: format!(
+                "figure {id} (from {})",
+                sources.iter().map(|t| t.source.as_str()).collect::<Vec<_>>().join(", ")
+            ),
             message: e.to_string(),
         })?;
         let labels: Vec<String> = sources.iter().map(|t| t.source.clone()).collect();
@@ -389,7 +393,13 @@ fn footer(p: &Provenance) -> String {
         escape(&p.key),
         escape(&p.engine)
     );
-    out.push_str("<div class=\"table\"><table><thead><tr><th>stage</th><th>key</th><th>code</th></tr></thead><tbody>\n");
+    out.push_str("<div class=\"table\"><table class=\"keys\"><thead><tr><th>stage</th><th>key</th><th>code</th></tr></thead><tbody>\n");
+    let _ = writeln!(
+        out,
+        "<tr><td><code>report</code></td><td><code>{}</code></td><td><code>{}</code></td></tr>",
+        escape(&p.key),
+        escape(&p.code)
+    );
     for (stage, (key, code)) in &stages {
         let _ = writeln!(
             out,
@@ -403,7 +413,12 @@ fn footer(p: &Provenance) -> String {
     if !data.is_empty() {
         out.push_str("<div class=\"table\"><table><thead><tr><th>data file</th><th>blake3</th></tr></thead><tbody>\n");
         for (source, hash) in data {
-            let _ = writeln!(out, "<tr><td><code>{}</code></td><td><code>{}</code></td></tr>", escape(source), escape(hash));
+            let _ = writeln!(
+                out,
+                "<tr><td><code>{}</code></td><td><code>{}</code></td></tr>",
+                escape(source),
+                escape(hash)
+            );
         }
         out.push_str("</tbody></table></div>\n");
     }
@@ -520,8 +535,18 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
             "y in F1 (m)",
             vec![
                 Series::of("measured", colour::MEASURED, Style::Points, &x, &y),
-                Series::new("optimised", colour::SIMULATION, Style::Line, opt.iter().map(|(_, p)| (p.x, p.y)).collect()),
-                Series::new("initial estimate", colour::INITIAL, Style::Dashed, ini.iter().map(|(_, p)| (p.x, p.y)).collect()),
+                Series::new(
+                    "optimised",
+                    colour::SIMULATION,
+                    Style::Line,
+                    opt.iter().map(|(_, p)| (p.x, p.y)).collect(),
+                ),
+                Series::new(
+                    "initial estimate",
+                    colour::INITIAL,
+                    Style::Dashed,
+                    ini.iter().map(|(_, p)| (p.x, p.y)).collect(),
+                ),
             ],
         )],
         &[],
@@ -568,8 +593,18 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
             "height in F1 (mm)",
             vec![
                 Series::new("measured", colour::MEASURED, Style::Points, measured_z),
-                Series::new("optimised", colour::SIMULATION, Style::Line, opt.iter().map(|(s, p)| (*s, p.z * 1e3)).collect()),
-                Series::new("initial estimate", colour::INITIAL, Style::Dashed, ini.iter().map(|(s, p)| (*s, p.z * 1e3)).collect()),
+                Series::new(
+                    "optimised",
+                    colour::SIMULATION,
+                    Style::Line,
+                    opt.iter().map(|(s, p)| (*s, p.z * 1e3)).collect(),
+                ),
+                Series::new(
+                    "initial estimate",
+                    colour::INITIAL,
+                    Style::Dashed,
+                    ini.iter().map(|(s, p)| (*s, p.z * 1e3)).collect(),
+                ),
             ],
         )],
         &curves,
@@ -749,7 +784,16 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
     let mut tf = HtmlTable::new(
         "table-fit",
         "The fit of Eq. 2.9, phase by phase (Levenberg-Marquardt).",
-        &["phase", "points", "parameters", "RMS initial (mm)", "RMS final (mm)", "iterations", "converged", "stop"],
+        &[
+            "phase",
+            "points",
+            "parameters",
+            "RMS initial (mm)",
+            "RMS final (mm)",
+            "iterations",
+            "converged",
+            "stop",
+        ],
     );
     let (phase, pts, pars) = (str_column(fs, "phase")?, i64_column(fs, "points")?, i64_column(fs, "parameters")?);
     let (r0, r1, it) = (
@@ -787,12 +831,22 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
         f64_column(q, "std_mm")?,
     );
     for i in 0..ch.len() {
-        tq.row(vec![ch[i].clone(), band[i].clone(), num(Some(lo[i]), 2), num(Some(hi[i]), 2), num(Some(sd[i]), 3)]);
+        tq.row(vec![
+            ch[i].clone(),
+            band[i].clone(),
+            num(Some(lo[i]), 2),
+            num(Some(hi[i]), 2),
+            num(Some(sd[i]), 3),
+        ]);
     }
     tq.sources = vec![q.source.clone()];
     page.table(&tq);
     let pk = inputs.one("peaks")?;
-    let mut tp = HtmlTable::new("table-peaks", "The largest irregularities, per channel.", &["irregularity", "rank", "s (m)", "value (mm)"]);
+    let mut tp = HtmlTable::new(
+        "table-peaks",
+        "The largest irregularities, per channel.",
+        &["irregularity", "rank", "s (m)", "value (mm)"],
+    );
     let (pc, pr, ps2, pv) = (
         str_column(pk, "channel")?,
         i64_column(pk, "rank")?,
@@ -855,8 +909,20 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
     for (n, b) in bridges.iter().enumerate() {
         let r: Vec<usize> = rows.iter().copied().filter(|&i| bridge[i] == *b).collect();
         let c = colour::EXTRA[n % colour::EXTRA.len()];
-        series.push(Series::of(format!("bridge {b}, bench"), c, Style::Line, &pick(&load, &r), &pick(&bench, &r)));
-        series.push(Series::of(format!("bridge {b}, FEM"), c, Style::Dashed, &pick(&load, &r), &pick(&fem, &r)));
+        series.push(Series::of(
+            format!("bridge {b}, bench"),
+            c,
+            Style::Line,
+            &pick(&load, &r),
+            &pick(&bench, &r),
+        ));
+        series.push(Series::of(
+            format!("bridge {b}, FEM"),
+            c,
+            Style::Dashed,
+            &pick(&load, &r),
+            &pick(&fem, &r),
+        ));
     }
     page.figure(
         "3_23_fem_vs_bench",
@@ -920,7 +986,13 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
         let c = colour::EXTRA[n % colour::EXTRA.len()];
         gauges.push(Series::of(p.clone(), c, Style::Line, &pick(&cfy, &r), &pick(&cstrain, &r)));
         lasers.push(Series::of(format!("{p}, upper"), c, Style::Line, &pick(&cfy, &r), &pick(&up, &r)));
-        lasers.push(Series::of(format!("{p}, lower"), c, Style::Dashed, &pick(&cfy, &r), &pick(&low, &r)));
+        lasers.push(Series::of(
+            format!("{p}, lower"),
+            c,
+            Style::Dashed,
+            &pick(&cfy, &r),
+            &pick(&low, &r),
+        ));
     }
     page.figure(
         "3_28_contact_point_gauges",
@@ -943,7 +1015,13 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
             vec![panel(
                 "deflection (mm)",
                 vec![
-                    Series::of("vertical laser", colour::MEASURED, Style::Points, &pick(&force, &r), &pick(&defl, &r)),
+                    Series::of(
+                        "vertical laser",
+                        colour::MEASURED,
+                        Style::Points,
+                        &pick(&force, &r),
+                        &pick(&defl, &r),
+                    ),
                     Series::new(
                         "fitted springs",
                         colour::SIMULATION,
@@ -976,9 +1054,19 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
             "deflection (µm)",
             vec![
                 Series::of("upper minus central, bench", colour::GAUGES, Style::Points, &lfy, &u),
-                Series::new("upper minus central, FEM", colour::GAUGES, Style::Dashed, sorted(lfy.iter().copied().zip(fu).collect())),
+                Series::new(
+                    "upper minus central, FEM",
+                    colour::GAUGES,
+                    Style::Dashed,
+                    sorted(lfy.iter().copied().zip(fu).collect()),
+                ),
                 Series::of("lower minus central, bench", colour::MEASURED, Style::Points, &lfy, &l),
-                Series::new("lower minus central, FEM", colour::MEASURED, Style::Dashed, sorted(lfy.iter().copied().zip(fl).collect())),
+                Series::new(
+                    "lower minus central, FEM",
+                    colour::MEASURED,
+                    Style::Dashed,
+                    sorted(lfy.iter().copied().zip(fl).collect()),
+                ),
             ],
         )],
         &[],
@@ -1004,8 +1092,20 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
         panels.push(panel(
             &format!("{laser} laser (µm)"),
             vec![
-                Series::of("raw", colour::INITIAL, Style::Line, &sample, &f64_column(rt, &format!("raw_{laser}_um"))?),
-                Series::of("corrected", colour::GAUGES, Style::Line, &sample, &f64_column(rt, &format!("corrected_{laser}_um"))?),
+                Series::of(
+                    "raw",
+                    colour::INITIAL,
+                    Style::Line,
+                    &sample,
+                    &f64_column(rt, &format!("raw_{laser}_um"))?,
+                ),
+                Series::of(
+                    "corrected",
+                    colour::GAUGES,
+                    Style::Line,
+                    &sample,
+                    &f64_column(rt, &format!("corrected_{laser}_um"))?,
+                ),
             ],
         ));
     }
@@ -1030,7 +1130,13 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
     let mut ts = HtmlTable::new(
         "table-springs",
         "Suspension springs from the weight test (4.3), against the test machine's value.",
-        &["side", "stiffness per spring (N/mm)", "test machine (N/mm)", "difference (%)", "fit RMS (µm)"],
+        &[
+            "side",
+            "stiffness per spring (N/mm)",
+            "test machine (N/mm)",
+            "difference (%)",
+            "fit RMS (µm)",
+        ],
     );
     let (ss, sk, sm, sd, sr) = (
         str_column(sp2, "side")?,
@@ -1040,7 +1146,13 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
         f64_column(sp2, "fit_rms_um")?,
     );
     for i in 0..ss.len() {
-        ts.row(vec![ss[i].clone(), num(Some(sk[i]), 2), num(Some(sm[i]), 2), num(Some(sd[i]), 2), num(Some(sr[i]), 3)]);
+        ts.row(vec![
+            ss[i].clone(),
+            num(Some(sk[i]), 2),
+            num(Some(sm[i]), 2),
+            num(Some(sd[i]), 2),
+            num(Some(sr[i]), 3),
+        ]);
     }
     ts.sources = vec![sp2.source.clone()];
     page.table(&ts);
@@ -1057,7 +1169,12 @@ fn wheelset_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> 
         f64_column(rc, "smoothing_rms_um")?,
     );
     for i in 0..rl.len() {
-        tr.row(vec![rl[i].clone(), num(Some(rr[i]), 2), num(Some(rcor[i]), 2), num(Some(rsm[i]), 3)]);
+        tr.row(vec![
+            rl[i].clone(),
+            num(Some(rr[i]), 2),
+            num(Some(rcor[i]), 2),
+            num(Some(rsm[i]), 3),
+        ]);
     }
     tr.sources = vec![rc.source.clone()];
     page.table(&tr);
@@ -1093,11 +1210,7 @@ fn thesis_figures(experiment: Option<i64>) -> ThesisFigures {
         Some(6) => (Some(29), Some(30)),
         _ => (None, None),
     };
-    ThesisFigures {
-        normal,
-        velocity,
-        imu_box,
-    }
+    ThesisFigures { normal, velocity, imu_box }
 }
 
 /// "Figure 6.20" where the thesis has one for this run, else "As Figure 6.20".
@@ -1169,7 +1282,10 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
         sources.push(sf);
         page.figure(
             &format!("{id}_velocity"),
-            &format!("{} Velocity profile of {id} ({direction}), against the front wheelset's s.", number(numbers.velocity, 6)),
+            &format!(
+                "{} Velocity profile of {id} ({direction}), against the front wheelset's s.",
+                number(numbers.velocity, 6)
+            ),
             &line_chart("s (m)", vec![panel("speed (m/s)", series)], &track.curves, 220),
             &sources,
         )?;
@@ -1216,7 +1332,9 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             };
             page.figure(
                 &format!("{id}_{imu_name}"),
-                &format!("{numbers_text} Accelerations (left) and angular velocities (right) of the {what}, measured and simulated, for {id}."),
+                &format!(
+                    "{numbers_text} Accelerations (left) and angular velocities (right) of the {what}, measured and simulated, for {id}."
+                ),
                 &chart,
                 &sources,
             )?;
@@ -1233,7 +1351,13 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
                 let normal = nan(optional_f64_column(f, "normal_suspension_n")?);
                 let gauges = nan(optional_f64_column(f, "lateral_gauges_n")?);
                 let lasers = nan(optional_f64_column(f, "lateral_lasers_n")?);
-                series.push(Series::of("suspension (vertical lasers)", colour::MEASURED, Style::Line, &s, &normal));
+                series.push(Series::of(
+                    "suspension (vertical lasers)",
+                    colour::MEASURED,
+                    Style::Line,
+                    &s,
+                    &normal,
+                ));
                 sources.push(f);
                 Some((s, gauges, lasers))
             }
@@ -1243,7 +1367,10 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
         sources.push(sf);
         page.figure(
             &format!("{id}_normal_force"),
-            &format!("{} Normal force on the instrumented wheel, {id}: methods comparison.", number(numbers.normal, 20)),
+            &format!(
+                "{} Normal force on the instrumented wheel, {id}: methods comparison.",
+                number(numbers.normal, 20)
+            ),
             &line_chart("s (m)", vec![panel("normal force (N)", series)], &track.curves, PANEL_PX),
             &sources,
         )?;
@@ -1258,7 +1385,10 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
                 "strain gauges (N)",
                 vec![Series::of("strain gauges", colour::GAUGES, Style::Line, s, gauges)],
             ));
-            apart.push(panel("lasers (N)", vec![Series::of("lasers", colour::LASERS, Style::Line, s, lasers)]));
+            apart.push(panel(
+                "lasers (N)",
+                vec![Series::of("lasers", colour::LASERS, Style::Line, s, lasers)],
+            ));
         }
         together.push(Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral));
         apart.insert(
@@ -1284,7 +1414,10 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             };
             page.figure(
                 &format!("{id}_lateral_force_apart"),
-                &format!("{} The same lateral forces, each on its own chart, on one scale.", number(numbers.normal.map(|n| n + 2), 22)),
+                &format!(
+                    "{} The same lateral forces, each on its own chart, on one scale.",
+                    number(numbers.normal.map(|n| n + 2), 22)
+                ),
                 &chart,
                 &sources,
             )?;
@@ -1321,7 +1454,8 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
                 row.extend(values.iter().map(|v| num(v[i], 2)));
                 t.row(row);
             }
-            let magnets = |c: &str| -> Result<String, StageError> { Ok(i64_column(sum, c)?.first().map(|v| v.to_string()).unwrap_or_default()) };
+            let magnets =
+                |c: &str| -> Result<String, StageError> { Ok(i64_column(sum, c)?.first().map(|v| v.to_string()).unwrap_or_default()) };
             t.note = format!(
                 "Beacons: {} magnets passed, {} read, {} missed, {} read twice. Spikes rejected: {}; saturated samples left out: {}.",
                 magnets("magnets_passed")?,
@@ -1356,12 +1490,12 @@ fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError>
             "kind",
             "simulation",
             "lasers",
-            "strain gauges",
+            "gauges",
             "twin's truth",
             "run",
             "simulation",
             "lasers",
-            "strain gauges",
+            "gauges",
         ],
     );
     html.groups = vec![(String::new(), 4), ("this campaign (N)".into(), 4), ("the thesis (N)".into(), 4)];
@@ -1423,7 +1557,11 @@ fn validation_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError
             format!("<span class=\"verdict-fail\">{failed} of {} checks fail.</span>", q.len())
         };
         page.paragraph(&verdict);
-        let mut html = HtmlTable::new("table-validation", "Every check.", &["quantity", "value", "bound", "tolerance", "unit", "result"]);
+        let mut html = HtmlTable::new(
+            "table-validation",
+            "Every check.",
+            &["quantity", "value", "bound", "tolerance", "unit", "result"],
+        );
         for i in 0..q.len() {
             let bound = if b[i] == "at_least" { ">=" } else { "<=" };
             html.row(vec![

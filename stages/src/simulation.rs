@@ -230,6 +230,7 @@ impl Stage for Simulation {
         "api.rs",
         "table.rs",
         "track_tables.rs",
+        "models/rigid.rs",
         "models/contact.rs",
         "models/lsq.rs",
         "models/ode.rs",

@@ -214,6 +214,7 @@ impl Stage for TrackRun {
         "api.rs",
         "table.rs",
         "track_tables.rs",
+        "models/rigid.rs",
         "wheel_calibration.rs",
         "roughness.rs",
         "models/forces.rs",

@@ -124,20 +124,14 @@ impl Truth<'_> {
 /// Every check for which both the artifact and the truth exist.
 pub fn validate(lookup: &Lookup, truth: &Truth) -> Result<Vec<Check>, ValidateError> {
     let mut checks = Vec::new();
-    if let (Some(art), Some(truth)) = (
-        lookup("station_sync", "transforms"),
-        truth.table("station_transforms.parquet")?,
-    ) {
+    if let (Some(art), Some(truth)) = (lookup("station_sync", "transforms"), truth.table("station_transforms.parquet")?) {
         transforms(&art, &truth, &mut checks)?;
     }
     let stops = truth.table("survey_stops.parquet")?;
     if let (Some(points), Some(stops)) = (lookup("survey_ingest", "points"), stops.as_ref()) {
         let matched = match_points(&points, stops)?;
         recovery(&matched, stops, &mut checks)?;
-        if let (Some(samples), Some(labels)) = (
-            lookup("survey_ingest", "samples"),
-            truth.table("survey_samples.parquet")?,
-        ) {
+        if let (Some(samples), Some(labels)) = (lookup("survey_ingest", "samples"), truth.table("survey_samples.parquet")?) {
             fault_samples(&samples, &labels, &mut checks)?;
         }
         if let Some(centre) = lookup("station_sync", "centre_line") {
@@ -155,28 +149,16 @@ pub fn validate(lookup: &Lookup, truth: &Truth) -> Result<Vec<Check>, ValidateEr
     if let (Some(rails), Some(truth)) = (lookup("irregularities", "rails"), truth.table("irregularities.parquet")?) {
         irregularities(&rails, &truth, &mut checks)?;
     }
-    if let (Some(art), Some(truth)) = (
-        lookup("fem_import", "coefficients"),
-        truth.table("wheel_influence.parquet")?,
-    ) {
+    if let (Some(art), Some(truth)) = (lookup("fem_import", "coefficients"), truth.table("wheel_influence.parquet")?) {
         wheel::coefficients(&art, &truth, &mut checks)?;
     }
-    if let (Some(art), Some(truth)) = (
-        lookup("bench_calibration", "bridges"),
-        truth.table("wheel_bridges.parquet")?,
-    ) {
+    if let (Some(art), Some(truth)) = (lookup("bench_calibration", "bridges"), truth.table("wheel_bridges.parquet")?) {
         wheel::gains(&art, &truth, &mut checks)?;
     }
-    if let (Some(art), Some(truth)) = (
-        lookup("bench_calibration", "estimates"),
-        truth.table("bench_loads.parquet")?,
-    ) {
+    if let (Some(art), Some(truth)) = (lookup("bench_calibration", "estimates"), truth.table("bench_loads.parquet")?) {
         wheel::held_out_forces(&art, &truth, &mut checks)?;
     }
-    if let (Some(art), Some(truth)) = (
-        lookup("bench_calibration", "springs"),
-        truth.table("wheel_springs.parquet")?,
-    ) {
+    if let (Some(art), Some(truth)) = (lookup("bench_calibration", "springs"), truth.table("wheel_springs.parquet")?) {
         wheel::springs(&art, &truth, &mut checks)?;
     }
     if let (Some(check), Some(pattern), Some(truth)) = (

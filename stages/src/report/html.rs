@@ -123,10 +123,19 @@ pub fn sources(labels: &[String], provenance: &Provenance) -> String {
         match provenance.of(label) {
             Some(p) => {
                 let made = match &p.producer {
-                    Some(m) => format!(" made by <code>{}</code> under key <code>{}</code>", escape(&m.stage), escape(&m.key)),
+                    Some(m) => format!(
+                        " made by <code>{}</code> under key <code>{}</code>",
+                        escape(&m.stage),
+                        escape(&m.key)
+                    ),
                     None => " (raw data)".to_owned(),
                 };
-                let _ = write!(out, "<li><code>{}</code> <code>{}</code>{made}</li>", escape(label), escape(&p.hash));
+                let _ = write!(
+                    out,
+                    "<li><code>{}</code> <code>{}</code>{made}</li>",
+                    escape(label),
+                    escape(&p.hash)
+                );
             }
             None => {
                 let _ = write!(out, "<li><code>{}</code></li>", escape(label));
@@ -186,7 +195,7 @@ p.caption { font-size: 0.92rem; margin: 0 0 0.35rem; }
 tr.groups th { text-align: center; border-bottom: 1px solid var(--rule); }
 table { border-collapse: collapse; font-size: 0.88rem; }
 caption { text-align: left; font-size: 0.92rem; padding-bottom: 0.35rem; }
-th, td { border-bottom: 1px solid var(--rule); padding: 0.2rem 0.55rem; text-align: left; vertical-align: top; }
+th, td { border-bottom: 1px solid var(--rule); padding: 0.2rem 0.45rem; text-align: left; vertical-align: top; }
 th { border-bottom: 2px solid var(--ink); white-space: nowrap; }
 td.n { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 tr.fail td { color: var(--fail); font-weight: 600; }
@@ -194,12 +203,13 @@ tr.fail td { color: var(--fail); font-weight: 600; }
 .verdict-fail { color: var(--fail); font-weight: 600; }
 ul.prov { list-style: none; padding: 0; margin: 0.3rem 0 0; font-size: 0.72rem; color: var(--muted); }
 ul.prov li { overflow-wrap: anywhere; }
-code { font-family: ui-monospace, "DejaVu Sans Mono", monospace; font-size: 0.95em; }
+code { font-family: ui-monospace, "DejaVu Sans Mono", monospace; font-size: 0.95em; overflow-wrap: anywhere; }
 details.drawn { font-size: 0.72rem; color: var(--muted); }
 p.note { font-size: 0.85rem; color: var(--muted); max-width: 48rem; }
 footer { margin-top: 3rem; border-top: 2px solid var(--ink); font-size: 0.8rem; }
 footer table { font-size: 0.72rem; }
 footer td { overflow-wrap: anywhere; }
+table.keys td:first-child { white-space: nowrap; }
 @media (max-width: 40rem) { body { padding: 0.5rem; font-size: 15px; } nav ol { columns: 1; } }
 @media print {
   body { max-width: none; padding: 0; font-size: 10pt; }

@@ -162,14 +162,15 @@ pub fn decimate(points: &[(f64, f64)], x_range: (f64, f64), columns: usize) -> V
     }
     flush(&mut run, &mut out);
     // the ends of the signal are its ends, whatever its extremes
-    if let (Some(&first), Some(&kept)) = (points.first(), out.first()) {
-        if first != kept && first.1.is_finite() {
-            out.insert(0, first);
+    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    if let (Some(&first), Some(at)) = (points.iter().find(finite), out.iter().position(|p| finite(&p))) {
+        if out[at] != first {
+            out.insert(at, first);
         }
     }
-    if let (Some(&last), Some(&kept)) = (points.last(), out.last()) {
-        if last != kept && last.1.is_finite() {
-            out.push(last);
+    if let (Some(&last), Some(at)) = (points.iter().rev().find(finite), out.iter().rposition(|p| finite(&p))) {
+        if out[at] != last {
+            out.insert(at + 1, last);
         }
     }
     out
@@ -180,12 +181,20 @@ pub fn decimate(points: &[(f64, f64)], x_range: (f64, f64), columns: usize) -> V
 pub fn thin_points(points: &[(f64, f64)], x_range: (f64, f64), y_range: (f64, f64), columns: usize, rows: usize) -> Vec<(f64, f64)> {
     let cell = |v: f64, (lo, hi): (f64, f64), n: usize| (((v - lo) / (hi - lo).max(f64::MIN_POSITIVE)) * n as f64).floor() as i64;
     let mut seen = std::collections::BTreeSet::new();
-    points
+    let finite: Vec<(f64, f64)> = points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+    let mut kept: Vec<(f64, f64)> = finite
         .iter()
         .copied()
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
         .filter(|p| seen.insert((cell(p.0, x_range, columns), cell(p.1, y_range, rows))))
-        .collect()
+        .collect();
+    // the last point stays the last, as in a line
+    if let (Some(&last), Some(&kept_last)) = (finite.last(), kept.last()) {
+        if last != kept_last {
+            kept.retain(|p| *p != last);
+            kept.push(last);
+        }
+    }
+    kept
 }
 
 fn finite_bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
@@ -268,13 +277,12 @@ fn legend_layout(chart: &Chart) -> Vec<(u32, u32, &Series)> {
 
 /// Draws the chart; returns the SVG and what was drawn of every series.
 pub fn draw(chart: &Chart) -> Result<(String, Vec<Drawn>), PlotError> {
-    let all_x = chart.panels.iter().flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0)));
+    let all_x = chart
+        .panels
+        .iter()
+        .flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0)));
     let x_range = finite_bounds(all_x).ok_or_else(|| PlotError::Empty(chart.x_label.clone()))?;
-    let x_range = if x_range.1 > x_range.0 {
-        x_range
-    } else {
-        padded(x_range, 0.05)
-    };
+    let x_range = if x_range.1 > x_range.0 { x_range } else { padded(x_range, 0.05) };
     let grid = chart.grid_columns.max(1);
     let rows = chart.panels.len().div_ceil(grid);
     let legend = legend_layout(chart);
@@ -283,7 +291,12 @@ pub fn draw(chart: &Chart) -> Result<(String, Vec<Drawn>), PlotError> {
     let columns = plot_columns(WIDTH_PX / grid as u32);
     let plot_rows = chart.panel_height_px.saturating_sub(X_LABEL_AREA_PX + 2 * MARGIN_PX).max(16) as usize;
     let shared_y = if chart.shared_y {
-        finite_bounds(chart.panels.iter().flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.1))))
+        finite_bounds(
+            chart
+                .panels
+                .iter()
+                .flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.1))),
+        )
     } else {
         None
     };
@@ -301,7 +314,9 @@ pub fn draw(chart: &Chart) -> Result<(String, Vec<Drawn>), PlotError> {
             match s.style {
                 Style::Line => legend_area.draw(&PathElement::new(vec![(x, y), (x + 20, y)], stroke)),
                 Style::Dashed => {
-                    legend_area.draw(&PathElement::new(vec![(x, y), (x + 7, y)], stroke)).map_err(backend)?;
+                    legend_area
+                        .draw(&PathElement::new(vec![(x, y), (x + 7, y)], stroke))
+                        .map_err(backend)?;
                     legend_area.draw(&PathElement::new(vec![(x + 13, y), (x + 20, y)], stroke))
                 }
                 Style::Points => legend_area.draw(&Circle::new((x + 10, y), 3, s.colour.filled())),
@@ -364,7 +379,11 @@ pub fn draw(chart: &Chart) -> Result<(String, Vec<Drawn>), PlotError> {
             for (s, points) in panel.series.iter().zip(&kept) {
                 // a little transparency, so that lines drawn over one another still show
                 let style = ShapeStyle {
-                    color: if s.style == Style::Points { s.colour.to_rgba() } else { s.colour.mix(0.85) },
+                    color: if s.style == Style::Points {
+                        s.colour.to_rgba()
+                    } else {
+                        s.colour.mix(0.85)
+                    },
                     filled: s.style == Style::Points,
                     stroke_width: 1,
                 };
@@ -418,10 +437,17 @@ mod tests {
     fn decimation_keeps_breaks_and_short_series_whole() {
         let short: Vec<(f64, f64)> = (0..10).map(|i| (i as f64, i as f64)).collect();
         assert_eq!(decimate(&short, (0.0, 9.0), 100), short);
-        let mut long: Vec<(f64, f64)> = (0..5000).map(|i| (i as f64, 1.0)).collect();
+        let mut long: Vec<(f64, f64)> = (0..5000).map(|i| (i as f64, (i % 7) as f64)).collect();
         long[2500].1 = f64::NAN;
+        // a signal that starts and ends without a value: its first and last values
+        // are still drawn, where they are
+        long[0].1 = f64::NAN;
+        long[4999].1 = f64::NAN;
         let kept = decimate(&long, (0.0, 4999.0), 100);
         assert_eq!(runs(&kept).len(), 2, "a null stays a break in the line");
+        let drawn: Vec<&(f64, f64)> = kept.iter().filter(|p| p.1.is_finite()).collect();
+        assert_eq!(*drawn[0], long[1]);
+        assert_eq!(**drawn.last().unwrap(), long[4998]);
     }
 
     #[test]

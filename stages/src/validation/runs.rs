@@ -17,7 +17,9 @@ type CurveMeans = (f64, f64, f64);
 pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
     let mut table_6_2: Vec<(String, String, f64, CurveMeans)> = Vec::new();
     for id in truth.run_ids() {
-        let Some(truth) = truth.table(&format!("runs/{id}.parquet"))? else { continue };
+        let Some(truth) = truth.table(&format!("runs/{id}.parquet"))? else {
+            continue;
+        };
         let kind = format!("track_run@{id}");
         let (Some(odo), Some(forces), Some(sections), Some(summary)) = (
             lookup(&kind, "odometry"),
