@@ -4,6 +4,7 @@
 //! - a cold run into a scratch store (wall time, peak resident memory, each stage's
 //!   own time from the lock);
 //! - an up-to-date `run` end to end as a process;
+//! - the report redrawn from warm artifacts (a run where only it is stale);
 //! - the twin writing a whole campaign (survey, wheelset, six runs) as a process;
 //! - the vehicle simulation in this process on one thread, over the whole track at
 //!   2.5 m/s, against real time, with its steps, and how the cost moves with the
@@ -115,6 +116,9 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         out.push_str(&format!("  stage {name}: {}\n", stats_ms(times)));
     }
 
+    // files younger than the stat cache's racy window are rehashed on every run (see
+    // store.rs); a user's up-to-date run meets artifacts older than that
+    std::thread::sleep(crate::store::RACY_WINDOW + std::time::Duration::from_millis(500));
     let mut warm = Vec::new();
     for _ in 0..iterations {
         let t = Instant::now();
@@ -122,7 +126,39 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         warm.push(t.elapsed().as_secs_f64() * 1e3);
         anyhow::ensure!(o.status.success(), "up-to-date run failed");
     }
-    out.push_str(&format!("up-to-date run (as a process): {}\n", stats_ms(warm)));
+    out.push_str(&format!(
+        "up-to-date run (as a process, artifacts older than the stat cache's racy window): {}\n",
+        stats_ms(warm)
+    ));
+    // the report alone from warm artifacts: its page removed from the store, so that
+    // the run redraws it and finds everything else fresh
+    let reports: Vec<String> = p
+        .stages
+        .iter()
+        .filter(|s| s.kind.name == "report")
+        .map(|s| s.name.clone())
+        .collect();
+    if let Some(report) = reports.first() {
+        let mut times = Vec::new();
+        for _ in 0..5 {
+            let lock = crate::lock::read(&scratch.join("pipeline.lock"))?;
+            let page = lock
+                .stages
+                .get(report)
+                .and_then(|l| l.outputs.get("page"))
+                .ok_or_else(|| anyhow::anyhow!("the cold run recorded no report page"))?;
+            let store = crate::store::Store::new(scratch.join("artifacts"));
+            std::fs::remove_file(store.object_path_with(&page.hash, page.extension()))?;
+            let t = Instant::now();
+            let o = run().output()?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            anyhow::ensure!(o.status.success(), "report run failed: {}", String::from_utf8_lossy(&o.stderr));
+        }
+        out.push_str(&format!(
+            "report from warm artifacts (a run that redraws it alone, as a process): {}\n",
+            stats_ms(times)
+        ));
+    }
     // the twin writing a whole campaign, its six runs included, as a process
     let twin_out = scratch.join("twin");
     let mut twin = Vec::new();

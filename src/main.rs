@@ -156,13 +156,14 @@ fn open_with_system(path: &str) {
         if *opener == "gio" {
             cmd.arg("open");
         }
-        let spawned = cmd
+        // the opener hands the file to a browser and returns; a failure means none
+        let status = cmd
             .arg(path)
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
-            .spawn();
-        if spawned.is_ok() {
+            .status();
+        if status.is_ok_and(|s| s.success()) {
             return;
         }
     }

@@ -194,7 +194,7 @@ pub struct StatCache {
     dirty: bool,
 }
 
-const RACY_WINDOW: Duration = Duration::from_secs(3);
+pub const RACY_WINDOW: Duration = Duration::from_secs(3);
 
 impl StatCache {
     pub fn load(path: PathBuf) -> StatCache {

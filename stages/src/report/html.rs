@@ -215,6 +215,7 @@ table.keys td:first-child { white-space: nowrap; }
   body { max-width: none; padding: 0; font-size: 10pt; }
   nav, details.drawn { display: none; }
   h2 { break-before: page; }
+  main > section:first-child > h2 { break-before: auto; }
   a { color: inherit; text-decoration: none; }
 }
 "#;
