@@ -186,6 +186,14 @@ stages:
       runs: simulation@*.summary
       measured: track_run@*.summary
 
+  # How the second-curve force moves with each param the experiments vary: the speed
+  # here; with a `matrix:` sweep (README, "Sweeps") the friction coefficient, flange
+  # clearance and rail head radius the thesis leaves open.
+  sensitivity:
+    uses: sensitivity
+    inputs:
+      runs: simulation@*.summary
+
   # How well each stage recovered a twin campaign's truth (the checks of `wheelrail
   # validate`, as an artifact the report shows). Every truth file is optional: on a
   # campaign without truth the table is empty.

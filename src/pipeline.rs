@@ -83,7 +83,10 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         file: spec_path.display().to_string(),
         message: format!("cannot read the pipeline: {e}"),
     })?;
-    let raw = spec::parse(&file, &text)?;
+    let mut raw = spec::parse(&file, &text)?;
+    // `matrix:` entries become one entry per combination of their lists
+    let (experiments, entry_lines) = expand_experiments(&file, &text, &raw.experiments)?;
+    raw.experiments = experiments;
     let cwd = std::env::current_dir().unwrap_or_else(|_| root.clone());
     let (data_root, default_store) = match &loc.data {
         Some(d) => {
@@ -112,10 +115,19 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
             file: file.clone(),
             message: format!("experiments[{i}]: every experiment needs an `id` (text)"),
         })?;
-        if ids.contains(&id) {
+        if let Some(first) = ids.iter().position(|x| *x == id) {
             return Err(SpecError::Pipeline {
                 file: file.clone(),
-                message: format!("experiments[{i}]: duplicate id `{id}`"),
+                message: format!(
+                    "line {}: experiment id `{id}` is also the id of the entry on line {}; ids must be unique",
+                    entry_lines[i], entry_lines[first]
+                ),
+            });
+        }
+        if !spec::is_name(id) || id.contains('@') || id == "*" {
+            return Err(SpecError::Pipeline {
+                file: file.clone(),
+                message: format!("line {}: experiment id `{id}`: use letters, digits, `_` and `-`", entry_lines[i]),
             });
         }
         ids.push(id);
@@ -185,12 +197,16 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
             }
         }
         for (instance_name, experiment, raw_params) in variants {
-            let params = (kind.canonical_params)(&raw_params).map_err(|m| {
-                let m = match experiment {
-                    Some(id) => format!("experiment `{id}`: {m}"),
-                    None => m,
-                };
-                stage_err(name, "params", m)
+            let params = (kind.canonical_params)(&raw_params).map_err(|m| match experiment {
+                // an entry's own mistake (a vehicle override, say): its line
+                Some(id) => SpecError::Stage {
+                    file: file.clone(),
+                    line: ids.iter().position(|x| *x == id).map_or(1, |i| entry_lines[i]),
+                    stage: name.clone(),
+                    key: "experiments".into(),
+                    message: format!("experiment `{id}`: {m}"),
+                },
+                None => stage_err(name, "params", m),
             })?;
             let mut h = blake3::Hasher::new();
             canon::value(&mut h, &params);
@@ -427,6 +443,146 @@ impl Pipeline {
     pub fn data_path(&self, relative: &str) -> PathBuf {
         self.project.data_root.join(relative)
     }
+}
+
+/// The 1-based line of each item of the top-level `experiments:` list.
+fn experiment_item_lines(text: &str) -> Vec<usize> {
+    let lines: Vec<&str> = text.lines().collect();
+    let Some(start) = lines.iter().position(|l| l.starts_with("experiments:")) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut item_indent = None;
+    for (i, l) in lines.iter().enumerate().skip(start + 1) {
+        let t = l.trim_start();
+        if t.is_empty() || t.starts_with('#') {
+            continue;
+        }
+        let indent = l.len() - t.len();
+        if indent == 0 {
+            break;
+        }
+        if t.starts_with("- ") && item_indent.is_none_or(|d| d == indent) {
+            item_indent = Some(indent);
+            out.push(i + 1);
+        }
+    }
+    out
+}
+
+/// A value as part of an id: text as it is, a number with `p` for its point and `m`
+/// for its minus (ids name files and stage instances, where `.` would be ambiguous).
+fn id_part(v: &serde_yaml_ng::Value) -> Option<String> {
+    let text = match v {
+        serde_yaml_ng::Value::String(s) => s.clone(),
+        serde_yaml_ng::Value::Number(n) => n.to_string().replace('.', "p").replace('-', "m"),
+        serde_yaml_ng::Value::Bool(b) => b.to_string(),
+        _ => return None,
+    };
+    Some(
+        text.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect(),
+    )
+}
+
+/// The `experiments:` list with every `matrix:` entry expanded: the product of its
+/// lists, in the order written (the last list varies fastest), each combination one
+/// entry with the entry's other keys; a dotted key (`vehicle.friction_coefficient`)
+/// sets a nested one. Each generated id is the entry's `id` (or `sweep`) followed by
+/// its values (`mu-forward-mean_speed_m_s-1p5-friction_coefficient-0p25`). Returns the
+/// entries with the line each came from.
+fn expand_experiments(
+    file: &str,
+    text: &str,
+    raw: &[serde_yaml_ng::Mapping],
+) -> Result<(Vec<serde_yaml_ng::Mapping>, Vec<usize>), SpecError> {
+    use serde_yaml_ng::{Mapping, Value};
+    let item_lines = experiment_item_lines(text);
+    let mut entries = Vec::new();
+    let mut lines = Vec::new();
+    for (i, entry) in raw.iter().enumerate() {
+        let line = item_lines.get(i).copied().unwrap_or(1);
+        let err = |message: String| SpecError::Pipeline {
+            file: file.to_owned(),
+            message: format!("line {line}: experiments: {message}"),
+        };
+        let Some(matrix) = entry.get("matrix") else {
+            entries.push(entry.clone());
+            lines.push(line);
+            continue;
+        };
+        let Value::Mapping(matrix) = matrix else {
+            return Err(err("`matrix` takes a mapping of keys to lists of values".into()));
+        };
+        let mut base = entry.clone();
+        base.remove("matrix");
+        let prefix = match base.remove("id") {
+            None => "sweep".to_owned(),
+            Some(v) => id_part(&v).ok_or_else(|| err("a matrix entry's `id` is the prefix of its ids: text".into()))?,
+        };
+        let mut axes: Vec<(String, Vec<Value>)> = Vec::new();
+        for (k, v) in matrix {
+            let key = k.as_str().ok_or_else(|| err("matrix keys are text".into()))?.to_owned();
+            if key == "id" {
+                return Err(err("`id` cannot be swept: each entry's id is made from its values".into()));
+            }
+            let values = match v {
+                Value::Sequence(s) if !s.is_empty() => s.clone(),
+                _ => return Err(err(format!("matrix `{key}` takes a non-empty list of values"))),
+            };
+            if values.iter().any(|v| id_part(v).is_none()) {
+                return Err(err(format!("matrix `{key}`: values are text, numbers or booleans")));
+            }
+            axes.push((key, values));
+        }
+        let combinations: usize = axes.iter().map(|(_, v)| v.len()).product();
+        for n in 0..combinations {
+            let mut e = base.clone();
+            let mut id = prefix.clone();
+            let mut rest = n;
+            let mut picks = vec![0usize; axes.len()];
+            for (a, (_, values)) in axes.iter().enumerate().rev() {
+                picks[a] = rest % values.len();
+                rest /= values.len();
+            }
+            for ((key, values), &pick) in axes.iter().zip(&picks) {
+                let value = values[pick].clone();
+                let part = id_part(&value).expect("checked above");
+                let (label, target) = (key.rsplit('.').next().unwrap_or(key), key.split('.').collect::<Vec<_>>());
+                id.push('-');
+                if !matches!(value, Value::String(_)) {
+                    id.push_str(label);
+                    id.push('-');
+                }
+                id.push_str(&part);
+                // set the (possibly nested) key
+                let mut map = &mut e;
+                for seg in &target[..target.len() - 1] {
+                    let slot = map.entry(Value::from(*seg)).or_insert_with(|| Value::Mapping(Mapping::new()));
+                    map = match slot {
+                        Value::Mapping(m) => m,
+                        _ => return Err(err(format!("matrix `{key}`: `{seg}` is not a mapping in the entry"))),
+                    };
+                }
+                let leaf = Value::from(target[target.len() - 1]);
+                if map.contains_key(&leaf) {
+                    return Err(err(format!("`{key}` is both swept and fixed in the entry")));
+                }
+                map.insert(leaf, value);
+            }
+            e.insert("id".into(), Value::String(id));
+            entries.push(e);
+            lines.push(line);
+        }
+    }
+    Ok((entries, lines))
 }
 
 /// `{key}` in a reference replaced by the experiment entry's value for `key` (text or a

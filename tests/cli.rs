@@ -126,13 +126,14 @@ fn ran(stdout: &str) -> Vec<String> {
 }
 
 /// Every stage of the bundled pipeline, sorted.
-const ALL_STAGES: [&str; 22] = [
+const ALL_STAGES: [&str; 23] = [
     "bench_calibration",
     "fem_import",
     "geometry_fit",
     "irregularities",
     "report",
     "roughness",
+    "sensitivity",
     "simulation@exp1",
     "simulation@exp2",
     "simulation@exp3",
@@ -151,7 +152,7 @@ const ALL_STAGES: [&str; 22] = [
     "validation",
 ];
 /// Tables, plus the report's page and one SVG per figure.
-const ALL_OUTPUTS: usize = 88 + 1 + REPORT_FIGURES;
+const ALL_OUTPUTS: usize = 90 + 1 + REPORT_FIGURES;
 /// The report's figures on the bundled campaign: track, wheelset, six per run.
 const REPORT_FIGURES: usize = 10 + 8 + 6 * 6;
 
@@ -231,7 +232,7 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
     let out = p.ok(&["run"]);
     assert!(ran(&out).is_empty(), "{out}");
-    assert!(out.contains("0 run, 22 fresh"), "{out}");
+    assert!(out.contains("0 run, 23 fresh"), "{out}");
     assert!(out.contains("report: artifacts/report/page.html"), "{out}");
     assert!(p.run(&["status"]).status.success());
 }
@@ -296,6 +297,7 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
         "station_sync",
         "simulation_summary",
         "validation",
+        "sensitivity",
         "report",
     ];
     downstream.extend(
@@ -916,7 +918,10 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     );
     p.write("pipeline.yaml", &added);
     // the report draws every experiment; the validation has no truth for exp7
-    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["report", "simulation@exp7", "simulation_summary"]);
+    assert_eq!(
+        sorted(ran(&p.ok(&["run"]))),
+        ["report", "sensitivity", "simulation@exp7", "simulation_summary"]
+    );
     let table = p.ok(&["show", "simulation_summary.table_6_2"]);
     assert!(table.contains("exp7"), "{table}");
     // forward at 1.2 m/s is none of the thesis's runs: no thesis value, no nearest row;
@@ -948,7 +953,10 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
             "id: exp2, direction: forward, mean_speed_m_s: 2.1",
         ),
     );
-    assert_eq!(sorted(ran(&p.ok(&["run"]))), ["report", "simulation@exp2", "simulation_summary"]);
+    assert_eq!(
+        sorted(ran(&p.ok(&["run"]))),
+        ["report", "sensitivity", "simulation@exp2", "simulation_summary"]
+    );
     // one run by name, or all of a fanned-out stage by its base name
     assert!(p.ok(&["run", "simulation@exp3"]).contains("fresh    simulation@exp3"));
     assert!(p.ok(&["run", "simulation"]).contains("fresh    simulation@exp7"));
@@ -972,7 +980,14 @@ fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_su
     let out = p.ok(&["run"]);
     assert_eq!(
         sorted(ran(&out)),
-        ["report", "simulation@exp7", "simulation_summary", "track_run@exp7", "validation"],
+        [
+            "report",
+            "sensitivity",
+            "simulation@exp7",
+            "simulation_summary",
+            "track_run@exp7",
+            "validation"
+        ],
         "{out}"
     );
     // the same log gives the same measurement, and the simulation runs at its speed
@@ -1465,4 +1480,111 @@ fn a_campaign_without_runs_gets_no_report_and_the_error_names_the_stage() {
     assert!(lock["stages"]["simulation_summary"].is_mapping());
     assert!(lock["stages"]["report"].is_null());
     assert!(!p.path("artifacts/report").exists());
+}
+
+#[test]
+fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_its_entries_and_the_summaries() {
+    let p = Scratch::new("sweep");
+    let spec = p.read("pipeline.yaml");
+    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
+    let sweep = |mus: &str| {
+        spec.replace(
+            exp6,
+            &format!("{exp6}  - {{matrix: {{direction: [forward, backward], mean_speed_m_s: [1.5, 2.0, 2.5], vehicle.friction_coefficient: [{mus}]}}, id: mu}}\n"),
+        )
+    };
+    // the example: 2 x 3 x 4 = 24 entries, each id made from its values
+    p.write("pipeline.yaml", &sweep("0.25, 0.3, 0.35, 0.4"));
+    let dag = p.ok(&["dag"]);
+    let swept: Vec<&str> = dag.lines().filter(|l| l.starts_with("simulation@mu-")).collect();
+    assert_eq!(swept.len(), 24, "{dag}");
+    assert!(
+        dag.contains("simulation@mu-backward-mean_speed_m_s-2p5-friction_coefficient-0p35 (simulation)"),
+        "{dag}"
+    );
+    // no track_run for entries without a log
+    assert!(!dag.contains("track_run@mu-"), "{dag}");
+    // the override is a param of the run: checked, folded into the vehicle, keyed
+    let e = p.ok(&["explain", "simulation@mu-forward-mean_speed_m_s-1p5-friction_coefficient-0p4"]);
+    assert!(e.contains("kind simulation") && e.contains("* params"), "{e}");
+
+    // a mistyped override is refused with the entry's line, and nothing runs
+    let line = spec.lines().position(|l| l == exp6.trim_end()).unwrap() + 2;
+    p.write(
+        "pipeline.yaml",
+        &sweep("0.25").replace("vehicle.friction_coefficient", "vehicle.friction_coeficient"),
+    );
+    let out = p.run(&["run", "-q"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains(&format!("pipeline.yaml:{line}:"))
+            && err.contains("`vehicle.friction_coeficient` is not a param of the vehicle model"),
+        "{err}"
+    );
+    assert!(!p.path("pipeline.lock").exists());
+    // ids must be unique: two sweeps with one prefix and one value collide
+    let twice = sweep("0.25").replace(
+        "id: mu}\n",
+        "id: mu}\n  - {matrix: {direction: [forward], mean_speed_m_s: [1.5], vehicle.friction_coefficient: [0.25]}, id: mu}\n",
+    );
+    p.write("pipeline.yaml", &twice);
+    let err = text(&p.run(&["dag"]).stderr);
+    assert!(
+        err.contains("ids must be unique") && err.contains(&format!("line {}", line + 1)),
+        "{err}"
+    );
+
+    // a small sweep, run; then one more friction value: its entries and the summaries only
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(
+            exp6,
+            &format!("{exp6}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35]}}, id: mu}}\n"),
+        ),
+    );
+    p.ok(&["run", "-q"]);
+    let summary = p.ok(&["show", "simulation@mu-forward-mean_speed_m_s-2p0-friction_coefficient-0p25.summary"]);
+    let header: Vec<&str> = summary
+        .lines()
+        .find(|l| l.starts_with("experiment\t"))
+        .unwrap()
+        .split('\t')
+        .collect();
+    let row: Vec<&str> = summary.lines().last().unwrap().split('\t').collect();
+    let at = header.iter().position(|h| *h == "friction_coefficient").unwrap();
+    assert_eq!(row[at], "0.250000", "{summary}");
+    let table = p.ok(&["show", "sensitivity.by_param", "-n", "40"]);
+    assert!(table.contains("\"friction_coefficient\"\t\"forward\"\t0.250000\t1"), "{table}");
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(
+            exp6,
+            &format!("{exp6}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35, 0.45]}}, id: mu}}\n"),
+        ),
+    );
+    let out = p.ok(&["run"]);
+    assert_eq!(
+        sorted(ran(&out)),
+        [
+            "report",
+            "sensitivity",
+            "simulation@mu-forward-mean_speed_m_s-2p0-friction_coefficient-0p45",
+            "simulation_summary"
+        ],
+        "{out}"
+    );
+    // more friction, more lateral force in the second curve
+    let runs = p.ok(&["show", "sensitivity.by_param", "-n", "40"]);
+    let force = |mu: &str| -> f64 {
+        let row = runs
+            .lines()
+            .find(|l| l.starts_with(&format!("\"friction_coefficient\"\t\"forward\"\t{mu}")))
+            .unwrap_or_else(|| panic!("{mu} in {runs}"));
+        row.split('\t').nth(4).unwrap().parse().unwrap()
+    };
+    assert!(
+        force("0.250000") < force("0.350000") && force("0.350000") < force("0.450000"),
+        "{runs}"
+    );
 }

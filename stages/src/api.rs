@@ -309,6 +309,13 @@ pub trait Stage {
     const PROVENANCE: bool = false;
     type Params: DeserializeOwned + Serialize + Default;
 
+    /// Checks params beyond their types and puts them in canonical form, the one that
+    /// is keyed (the simulation folds an experiment's vehicle overrides into its
+    /// vehicle here). The default takes them as they are.
+    fn canonicalize(params: Self::Params) -> Result<Self::Params, String> {
+        Ok(params)
+    }
+
     fn run(params: &Self::Params, inputs: &Inputs) -> Result<StageOutput, StageError>;
 }
 
@@ -364,7 +371,7 @@ fn parse_params<S: Stage>(value: &serde_yaml_ng::Value) -> Result<S::Params, Str
 }
 
 fn canonical_params<S: Stage>(value: &serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String> {
-    let params = parse_params::<S>(value)?;
+    let params = S::canonicalize(parse_params::<S>(value)?)?;
     serde_yaml_ng::to_value(&params).map_err(|e| e.to_string())
 }
 

@@ -17,6 +17,7 @@ pub mod geometry_fit;
 pub mod irregularities;
 pub mod report;
 pub mod roughness;
+pub mod sensitivity;
 pub mod simulation;
 pub mod simulation_summary;
 pub mod station_sync;
@@ -37,6 +38,7 @@ pub fn registry() -> Vec<api::StageKind> {
         api::StageKind::of::<track_run::TrackRun>(),
         api::StageKind::of::<simulation::Simulation>(),
         api::StageKind::of::<simulation_summary::SimulationSummary>(),
+        api::StageKind::of::<sensitivity::Sensitivity>(),
         api::StageKind::of::<validation::Validation>(),
         api::StageKind::of::<report::Report>(),
     ]

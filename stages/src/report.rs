@@ -73,8 +73,6 @@ pub const RUN_FIGURES: &[&str] = &[
     "lateral_force",
     "lateral_force_apart",
 ];
-/// The figures of an experiment without a log (simulated only).
-pub const SIMULATED_RUN_FIGURES: &[&str] = &["velocity", "imu_box", "imu_frame", "normal_force", "lateral_force"];
 
 const IMU_QUANTITIES: [(&str, &str); 6] = [
     ("ax_m_s2", "a_x (m/s²)"),
@@ -1238,12 +1236,31 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
     page.section(
         "runs",
         "Runs on the track (chapter 6)",
-        "Each experiment measured (its logger, through <code>track_run</code>) against its simulation (<code>simulation</code>, at the run's measured speed), along the track; curves shaded. The instrumented wheel is the front left. An experiment without a log is drawn simulated only.",
+        "Each measured experiment (its logger, through <code>track_run</code>) against its simulation (<code>simulation</code>, at the run's measured speed), along the track; curves shaded. The instrumented wheel is the front left.",
     );
     let sim_forces = inputs.many_or_none("sim_forces");
     let sim_motion = inputs.many_or_none("sim_motion");
+    // experiments without a log (a sweep's, say) are in Table 6.2, not drawn one by one
+    let simulated_only: Vec<String> = sims
+        .iter()
+        .filter_map(|t| str_column(t, "experiment").ok()?.first().cloned())
+        .filter(|id| of_experiment(forces, id).is_none())
+        .collect();
+    if !simulated_only.is_empty() {
+        page.paragraph(&format!(
+            "Simulated only (no log), in Table 6.2 and not drawn here: {}.",
+            simulated_only
+                .iter()
+                .map(|id| format!("<code>{}</code>", escape(id)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
     for summary in sims {
         let id = str_column(summary, "experiment")?.first().cloned().unwrap_or_default();
+        if simulated_only.contains(&id) {
+            continue;
+        }
         let direction = str_column(summary, "direction")?.first().cloned().unwrap_or_default();
         let speed = f64_column(summary, "mean_speed_m_s")?.first().copied().unwrap_or(f64::NAN);
         let thesis_n = optional_i64_column(summary, "thesis_experiment")?.first().copied().flatten();

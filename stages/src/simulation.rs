@@ -35,6 +35,12 @@ pub struct Experiment {
     /// The run's logger directory under the data root (`runs/exp1`): an experiment with
     /// a log is a measured run (`track_run`), one without is simulation-only.
     pub log: Option<String>,
+    /// Overrides of the vehicle and contact params for this experiment alone
+    /// (`vehicle: {friction_coefficient: 0.4}`), checked as the stage's own; folded
+    /// into `vehicle` by `canonicalize`, so an override equal to the default keys the
+    /// same as none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<serde_yaml_ng::Mapping>,
 }
 
 impl Default for Experiment {
@@ -46,6 +52,7 @@ impl Default for Experiment {
             ramp_up_m: 3.0,
             ramp_down_m: 3.0,
             log: None,
+            vehicle: None,
         }
     }
 }
@@ -179,6 +186,26 @@ pub fn thesis_run(direction: Direction, mean_speed_m_s: f64) -> Option<ThesisRun
         .copied()
 }
 
+/// The vehicle params with an experiment's overrides: every key must be a param of the
+/// model, and the result must read as the model's params (types, array lengths).
+pub fn with_overrides(base: &VehicleParams, overrides: &serde_yaml_ng::Mapping) -> Result<VehicleParams, String> {
+    let serde_yaml_ng::Value::Mapping(mut merged) = serde_yaml_ng::to_value(base).map_err(|e| e.to_string())? else {
+        return Err("the vehicle params are not a mapping".into());
+    };
+    for (key, value) in overrides {
+        let name = key.as_str().unwrap_or("?");
+        if !merged.contains_key(key) {
+            let known: Vec<&str> = merged.keys().filter_map(|k| k.as_str()).collect();
+            return Err(format!(
+                "`vehicle.{name}` is not a param of the vehicle model; its params: {}",
+                known.join(", ")
+            ));
+        }
+        merged.insert(key.clone(), value.clone());
+    }
+    serde_yaml_ng::from_value(serde_yaml_ng::Value::Mapping(merged)).map_err(|e| format!("`vehicle`: {e}"))
+}
+
 const FORCE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "time_s" => "simulated time from the start",
     "s_front_m" => "track s of the front (instrumented) wheelset",
@@ -216,6 +243,9 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "second_curve_to_m" => "end of the averaging window",
     "mean_lateral_instrumented_n" => "average lateral force on the front-left wheel there",
     "max_flange_instrumented_n" => "largest flange normal force on the front-left wheel there",
+    "friction_coefficient" => "the wheel-rail friction coefficient of this run (a param the thesis leaves open)",
+    "flange_clearance_mm" => "the flange clearance of this run, wheelset centred",
+    "rail_head_radius_mm" => "the rail head's transverse radius of this run",
     "thesis_experiment" => "the thesis's run with this direction and speed (6.1.2); null where none matches",
     "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
     "thesis_lasers_n" => "its Table 6.2 lasers value",
@@ -279,6 +309,13 @@ impl Stage for Simulation {
         },
     ];
     type Params = Params;
+
+    fn canonicalize(mut params: Params) -> Result<Params, String> {
+        if let Some(overrides) = params.experiment.vehicle.take() {
+            params.vehicle = with_overrides(&params.vehicle, &overrides)?;
+        }
+        Ok(params)
+    }
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
         let invalid = |m: String| StageError::Invalid {
@@ -458,6 +495,10 @@ impl Stage for Simulation {
                 f64s("second_curve_to_m", vec![to]),
                 f64s("mean_lateral_instrumented_n", vec![mean_lateral]),
                 f64s("max_flange_instrumented_n", vec![max_flange]),
+                // the params the thesis leaves open, for sweeps over them (sensitivity)
+                f64s("friction_coefficient", vec![params.vehicle.friction_coefficient]),
+                f64s("flange_clearance_mm", vec![params.vehicle.flange_clearance_m * 1e3]),
+                f64s("rail_head_radius_mm", vec![params.vehicle.rail_head_radius_m * 1e3]),
                 optional_i64s("thesis_experiment", vec![thesis.map(|t| i64::from(t.experiment))]),
                 optional_f64s("thesis_simulation_n", vec![thesis.map(|t| t.simulation_n)]),
                 optional_f64s("thesis_lasers_n", vec![thesis.map(|t| t.lasers_n)]),
@@ -559,6 +600,33 @@ mod tests {
         i
     }
 
+    #[test]
+    fn an_experiment_s_vehicle_overrides_are_checked_and_folded_into_the_vehicle() {
+        let mut p = Params::default();
+        let mut over = serde_yaml_ng::Mapping::new();
+        over.insert("friction_coefficient".into(), 0.4.into());
+        p.experiment.vehicle = Some(over.clone());
+        let c = Simulation::canonicalize(p).unwrap();
+        assert_eq!(c.vehicle.friction_coefficient, 0.4);
+        assert!(c.experiment.vehicle.is_none(), "folded in, so that it keys once");
+        // an override equal to the default keys as none
+        let mut same = Params::default();
+        let mut default_mu = serde_yaml_ng::Mapping::new();
+        default_mu.insert("friction_coefficient".into(), 0.3.into());
+        same.experiment.vehicle = Some(default_mu);
+        assert_eq!(Simulation::canonicalize(same).unwrap(), Params::default());
+        let mut typo = serde_yaml_ng::Mapping::new();
+        typo.insert("friction".into(), 0.4.into());
+        let e = with_overrides(&VehicleParams::default(), &typo).unwrap_err();
+        assert!(
+            e.contains("`vehicle.friction` is not a param") && e.contains("friction_coefficient"),
+            "{e}"
+        );
+        let mut wrong = serde_yaml_ng::Mapping::new();
+        wrong.insert("wheelbase_m".into(), "long".into());
+        assert!(with_overrides(&VehicleParams::default(), &wrong).is_err());
+    }
+
     fn params(direction: Direction) -> Params {
         Params {
             experiment: Experiment {
@@ -568,6 +636,7 @@ mod tests {
                 ramp_up_m: 1.0,
                 ramp_down_m: 1.0,
                 log: None,
+                vehicle: None,
             },
             forward_run_s_m: [0.5, 25.0],
             backward_run_s_m: [25.0, 0.5],
