@@ -6,6 +6,7 @@
 
 mod audit;
 mod bench;
+mod cache;
 mod canon;
 mod digest;
 mod inspect;
@@ -46,6 +47,10 @@ struct Cli {
     /// Directory for artifacts/ and pipeline.lock.
     #[arg(long, global = true, env = "WHEELRAIL_STORE", value_name = "DIR")]
     store: Option<PathBuf>,
+    /// A shared result cache, s3://bucket[/prefix] (credentials from the AWS_*
+    /// variables): stale stages are looked up there first, and what runs is uploaded.
+    #[arg(long, global = true, env = "WHEELRAIL_CACHE", value_name = "URL")]
+    cache: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -76,6 +81,11 @@ enum Command {
         #[arg(short, long)]
         quiet: bool,
     },
+    /// Upload this store's results (every output the lock records, and each stage's
+    /// key record) to the --cache.
+    Push,
+    /// Fetch the results the lock records from the --cache into this store.
+    Pull,
     /// Which stages are stale, and which part of their key changed.
     Status,
     /// The stage graph, as text or Graphviz DOT.
@@ -174,7 +184,13 @@ fn jobs_or_default(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
 
+/// The cache named by --cache, if any.
+fn open_cache(url: Option<&str>) -> Result<Option<cache::Cache>> {
+    url.map(cache::Cache::open).transpose().map_err(anyhow::Error::from)
+}
+
 fn dispatch(cli: Cli) -> Result<ExitCode> {
+    let cli_cache = cli.cache.clone();
     let loc = Locations {
         root: cli.project.clone(),
         data: cli.data.clone(),
@@ -204,6 +220,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 jobs: jobs_or_default(jobs),
                 wait,
                 force: false,
+                cache: open_cache(cli_cache.as_deref())?,
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if std::env::var_os("WHEELRAIL_REPORT_PEAK_RSS").is_some() {
@@ -238,6 +255,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 jobs: jobs_or_default(jobs),
                 wait,
                 force: false,
+                cache: open_cache(cli_cache.as_deref())?,
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if let Some(first) = outcome.failures.first() {
@@ -251,6 +269,59 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 if open {
                     open_with_system(&page);
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Push => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            let c = open_cache(cli_cache.as_deref())?.ok_or_else(|| anyhow::anyhow!("push needs --cache s3://bucket[/prefix]"))?;
+            let store = store::Store::new(p.project.artifacts());
+            let (mut objects, mut records) = (0, 0);
+            for (name, l) in &lock.stages {
+                let record = cache::KeyRecord {
+                    stage: name.clone(),
+                    kind: l.kind.clone(),
+                    outputs: l.outputs.clone(),
+                    summary: Vec::new(),
+                };
+                objects += c.publish(&l.key, &record, &store).with_context(|| format!("pushing {name}"))?;
+                records += 1;
+            }
+            println!("pushed {objects} objects and {records} key records to {}", c.url());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Pull => {
+            let p = pipeline::load(&loc)?;
+            let lock = run::read_lock(&p)?;
+            let c = open_cache(cli_cache.as_deref())?.ok_or_else(|| anyhow::anyhow!("pull needs --cache s3://bucket[/prefix]"))?;
+            if lock.stages.is_empty() {
+                anyhow::bail!(
+                    "{} records no results: the lock names what to pull (it is committed; take the one of the machine that pushed)",
+                    p.project.display(&p.project.lock_path())
+                );
+            }
+            let store = store::Store::new(p.project.artifacts());
+            let _guard = store.lock(false)?;
+            let mut stats = store::StatCache::load(store.root().join(".stat-cache.json"));
+            let (mut fetched, mut present, mut missing) = (0, 0, Vec::new());
+            for (name, l) in &lock.stages {
+                for (out, o) in &l.outputs {
+                    if matches!(state::output_state(&store, &mut stats, o), state::OutputState::Intact) {
+                        present += 1;
+                    } else if c.fetch(o, &store)? {
+                        fetched += 1;
+                    } else {
+                        missing.push(format!("{name}.{out}"));
+                        continue;
+                    }
+                    store.set_view(name, out, &o.hash, o.extension())?;
+                }
+            }
+            stats.save();
+            println!("pulled {fetched} objects from {} ({present} already here)", c.url());
+            if !missing.is_empty() {
+                anyhow::bail!("the cache lacks {} of the lock's outputs: {}", missing.len(), missing.join(", "));
             }
             Ok(ExitCode::SUCCESS)
         }

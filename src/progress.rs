@@ -65,6 +65,25 @@ impl Progress {
         }
     }
 
+    /// A stage taken from the shared cache instead of being run.
+    pub fn cached(&self, stage: &str, url: &str, summary: &[String]) {
+        self.line(format!("cached   {stage} from {url}"));
+        for l in summary {
+            self.line(format!("         {l}"));
+        }
+        if let Some(b) = &self.bars {
+            b.overall.inc(1);
+        }
+    }
+
+    /// Something the user must see even with --quiet (the cache failing, say).
+    pub fn warn(&self, text: &str) {
+        match &self.bars {
+            Some(b) => b.multi.suspend(|| eprintln!("warning: {text}")),
+            None => eprintln!("warning: {text}"),
+        }
+    }
+
     pub fn start(&self, stage: &str, key: &Digest<StageKey>, reasons: &[Reason]) {
         let why: Vec<String> = reasons.iter().map(|r| r.to_string()).collect();
         match &self.bars {
@@ -129,8 +148,13 @@ impl Progress {
         if let Some(b) = &self.bars {
             b.overall.finish_and_clear();
         }
+        let cached = if o.cached.is_empty() {
+            String::new()
+        } else {
+            format!(", {} from the cache", o.cached.len())
+        };
         self.line(format!(
-            "{} run, {} fresh, {} failed",
+            "{} run, {} fresh{cached}, {} failed",
             o.executed.len(),
             o.fresh.len(),
             o.failures.len()

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::mpsc;
 use std::time::Instant;
 
+use crate::cache::{Cache, CacheError, KeyRecord, Lookup};
 use crate::digest::{Content, Digest};
 use crate::lock::{self, LockFile, LockedOutput, LockedStage};
 use crate::pipeline::{Instance, Pipeline};
@@ -41,13 +42,19 @@ pub struct Options {
     pub targets: Vec<String>,
     pub jobs: usize,
     pub wait: bool,
-    /// Rerun every stage even when fresh (used by `audit --reproduce`).
+    /// Rerun every stage even when fresh (used by `audit --reproduce`); the cache is
+    /// then not consulted either.
     pub force: bool,
+    /// The shared result cache: a stale stage's key is looked up there first, and what
+    /// runs here is uploaded.
+    pub cache: Option<Cache>,
 }
 
 pub struct Outcome {
     pub executed: Vec<String>,
     pub fresh: Vec<String>,
+    /// Taken from the shared cache.
+    pub cached: Vec<String>,
     pub failures: Vec<RunError>,
 }
 
@@ -79,6 +86,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let mut outcome = Outcome {
         executed: Vec::new(),
         fresh: Vec::new(),
+        cached: Vec::new(),
         failures: Vec::new(),
     };
     let mut pending: Vec<&Instance> = order.clone();
@@ -86,6 +94,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let mut running = 0usize;
     progress.begin(order.len());
     let jobs = opts.jobs.max(1);
+    // the cache, while it answers: the first failure to reach it turns it off for the run
+    let mut cache: Option<&Cache> = if opts.force { None } else { opts.cache.as_ref() };
 
     std::thread::scope(|scope| -> Result<(), RunError> {
         let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
@@ -139,6 +149,39 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     progress.fresh(&s.name);
                     continue;
                 }
+                if let Some(c) = cache {
+                    match c.lookup(&cur.key, &store) {
+                        Ok(Lookup::Hit(record)) if record.kind == s.kind.name && covers_declared(s, &record.outputs) => {
+                            publish(&store, &s.name, &record.outputs)?;
+                            produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                            progress.cached(&s.name, c.url(), &record.summary);
+                            lock_file.stages.insert(
+                                s.name.clone(),
+                                LockedStage {
+                                    kind: s.kind.name.to_owned(),
+                                    key: cur.key,
+                                    code: s.code,
+                                    params: s.params_digest,
+                                    params_value: s.params.clone(),
+                                    inputs: cur.inputs,
+                                    outputs: record.outputs,
+                                    legacy_wall_time_s: None,
+                                },
+                            );
+                            lock::write(&p.project.lock_path(), &lock_file)?;
+                            outcome.cached.push(s.name.clone());
+                            continue;
+                        }
+                        Ok(_) => {}
+                        Err(e @ CacheError::Corrupt { .. }) => {
+                            progress.warn(&format!("{e}; {} runs here and its outputs are uploaded again", s.name));
+                        }
+                        Err(e) => {
+                            progress.warn(&format!("{e}; running without the cache"));
+                            cache = None;
+                        }
+                    }
+                }
                 progress.start(&s.name, &cur.key, &reasons);
                 running += 1;
                 let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
@@ -154,6 +197,18 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     publish(&store, &inst.name, &done.outputs)?;
                     produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
+                    if let Some(c) = cache {
+                        let record = KeyRecord {
+                            stage: inst.name.clone(),
+                            kind: inst.kind.name.to_owned(),
+                            outputs: done.outputs.clone(),
+                            summary: done.summary.clone(),
+                        };
+                        if let Err(e) = c.publish(&cur.key, &record, &store) {
+                            progress.warn(&format!("{e}; not uploaded, and running without the cache"));
+                            cache = None;
+                        }
+                    }
                     lock_file.stages.insert(
                         inst.name.clone(),
                         LockedStage {
@@ -291,6 +346,12 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provena
         summary: out.summary,
         wall_time_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Whether a cached record has every output the stage declares by name.
+fn covers_declared(s: &Instance, outputs: &BTreeMap<String, LockedOutput>) -> bool {
+    let files = s.kind.files.iter().filter(|f| !f.is_family()).map(|f| f.name);
+    s.kind.outputs.iter().map(|o| o.name).chain(files).all(|n| outputs.contains_key(n))
 }
 
 /// Points a stage's views at its outputs, and drops views of outputs it no longer has.

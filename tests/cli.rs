@@ -1588,3 +1588,173 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
         "{runs}"
     );
 }
+
+/// A real S3-protocol server on loopback for the cache tests: moto (from PyPI, as DVC
+/// tests its S3 remote), started here and stopped on drop. None when moto is not
+/// installed, unless WHEELRAIL_REQUIRE_SERVICES is set (CI), where that is a failure.
+struct S3Server {
+    child: std::process::Child,
+    endpoint: String,
+}
+
+impl S3Server {
+    fn start() -> Option<S3Server> {
+        let required = std::env::var_os("WHEELRAIL_REQUIRE_SERVICES").is_some();
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let child = match Command::new("moto_server")
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+        {
+            Ok(c) => c,
+            Err(e) => {
+                assert!(!required, "moto_server cannot start ({e}); run scripts/install-test-services.sh");
+                eprintln!("skipped: no moto_server ({e}); scripts/install-test-services.sh installs it");
+                return None;
+            }
+        };
+        let server = S3Server {
+            child,
+            endpoint: format!("http://127.0.0.1:{port}"),
+        };
+        let t0 = std::time::Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(t0.elapsed() < Duration::from_secs(30), "moto_server did not listen on {port}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        Some(server)
+    }
+
+    /// Runs boto3 against the server (bucket creation, and a corrupted object).
+    fn python(&self, code: &str) {
+        let script = format!(
+            "import boto3\nc = boto3.client('s3', endpoint_url='{}', aws_access_key_id='test', aws_secret_access_key='test', region_name='us-east-1')\n{code}\n",
+            self.endpoint
+        );
+        let out = Command::new("python3").arg("-c").arg(&script).output().unwrap();
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+
+    fn stop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for S3Server {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+#[test]
+fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_lost_server() {
+    let Some(mut s3) = S3Server::start() else { return };
+    s3.python("c.create_bucket(Bucket='wheelrail')");
+    let p = Scratch::new("s3-cache");
+    let store = |name: &str| p.path(&format!("store-{name}")).display().to_string();
+    let with_cache = |name: &str, args: &[&str]| -> Output {
+        let store = store(name);
+        let mut all = vec!["--store", store.as_str(), "--cache", "s3://wheelrail/campaign"];
+        all.extend_from_slice(args);
+        p.cmd(&all)
+            .env("AWS_ACCESS_KEY_ID", "test")
+            .env("AWS_SECRET_ACCESS_KEY", "test-secret-never-printed")
+            .env("AWS_ENDPOINT_URL", &s3.endpoint)
+            .env("AWS_ALLOW_HTTP", "true")
+            .output()
+            .unwrap()
+    };
+    let lock_of = |name: &str| std::fs::read_to_string(p.path(&format!("store-{name}/pipeline.lock"))).unwrap();
+    let cached = |stdout: &str| stdout.lines().filter(|l| l.starts_with("cached   ")).count();
+
+    // machine A: every stage misses, runs, and is uploaded
+    let a = with_cache("a", &["run"]);
+    assert!(a.status.success(), "{}", text(&a.stderr));
+    assert_eq!(sorted(ran(&text(&a.stdout))), ALL_STAGES);
+    // machine B, an empty store: every stage is a hit, nothing runs, the same lock
+    let b = with_cache("b", &["run"]);
+    assert!(b.status.success(), "{}", text(&b.stderr));
+    let out = text(&b.stdout);
+    assert!(ran(&out).is_empty() && cached(&out) == ALL_STAGES.len(), "{out}");
+    assert_eq!(lock_of("a"), lock_of("b"));
+    assert!(with_cache("b", &["audit"]).status.success());
+    for o in [&a, &b] {
+        assert!(!text(&o.stdout).contains("test-secret") && !text(&o.stderr).contains("test-secret"));
+    }
+
+    // an object whose bytes do not hash to its name is refused, its stage runs here,
+    // and the good bytes go back; the next machine gets them
+    let lock: Value = serde_yaml_ng::from_str(&lock_of("a")).unwrap();
+    let hash = lock["stages"]["station_sync"]["outputs"]["centre_line"]["hash"].as_str().unwrap();
+    let object = format!("campaign/objects/{}.parquet", hash.trim_start_matches("blake3:"));
+    s3.python(&format!(
+        "c.put_object(Bucket='wheelrail', Key='{object}', Body=b'not the centre line')"
+    ));
+    let c = with_cache("c", &["run"]);
+    assert!(c.status.success(), "{}", text(&c.stderr));
+    let err = text(&c.stderr);
+    assert!(
+        err.contains("does not hash to its name; refused") && err.contains("station_sync runs here"),
+        "{err}"
+    );
+    assert_eq!(ran(&text(&c.stdout)), ["station_sync"]);
+    assert_eq!(lock_of("c"), lock_of("a"));
+    let d = with_cache("d", &["run"]);
+    assert_eq!(cached(&text(&d.stdout)), ALL_STAGES.len(), "{}", text(&d.stderr));
+
+    // a changed param: its stage misses and runs; what follows has the same inputs
+    // (early cutoff), so the same keys, and is a hit
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml")
+            .replace("duplicate_distance_mm: 20.0", "duplicate_distance_mm: 15.0"),
+    );
+    let e = with_cache("e", &["run"]);
+    assert!(e.status.success(), "{}", text(&e.stderr));
+    let out = text(&e.stdout);
+    assert_eq!(sorted(ran(&out)), ["report", "station_sync"], "{out}");
+    assert!(out.contains("cached   geometry_fit"), "{out}");
+
+    // push and pull move a store's results, as dvc push and pull do
+    let f = with_cache("f", &["pull"]);
+    assert!(!f.status.success(), "nothing to pull without a lock");
+    std::fs::create_dir_all(p.path("store-f")).unwrap();
+    std::fs::copy(p.path("store-a/pipeline.lock"), p.path("store-f/pipeline.lock")).unwrap();
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml")
+            .replace("duplicate_distance_mm: 15.0", "duplicate_distance_mm: 20.0"),
+    );
+    let pushed = with_cache("a", &["push"]);
+    assert!(text(&pushed.stdout).contains("key records"), "{}", text(&pushed.stderr));
+    let pulled = with_cache("f", &["pull"]);
+    assert!(pulled.status.success(), "{}", text(&pulled.stderr));
+    assert!(text(&pulled.stdout).contains("pulled"), "{}", text(&pulled.stdout));
+    let fresh = text(&p.run(&["--store", &store("f"), "run"]).stdout);
+    assert!(fresh.contains(&format!("0 run, {} fresh", ALL_STAGES.len())), "{fresh}");
+
+    // the server lost mid-run: a warning, and the analysis finishes here
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml").replace("settle_trim_s: 0.5", "settle_trim_s: 0.45"),
+    );
+    let store_g = store("g");
+    let run = p
+        .cmd(&["--store", &store_g, "--cache", "s3://wheelrail/campaign", "run", "-q"])
+        .env("AWS_ACCESS_KEY_ID", "test")
+        .env("AWS_SECRET_ACCESS_KEY", "test")
+        .env("AWS_ENDPOINT_URL", &s3.endpoint)
+        .env("AWS_ALLOW_HTTP", "true")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    s3.stop();
+    let g = run.wait_with_output().unwrap();
+    assert!(g.status.success(), "{}", text(&g.stderr));
+    assert!(text(&g.stderr).contains("running without the cache"), "{}", text(&g.stderr));
+    assert!(p.run(&["--store", &store_g, "status"]).status.success());
+}
