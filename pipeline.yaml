@@ -239,6 +239,9 @@ stages:
   # stages that made them. Each figure is also an SVG file (report/figure_*.svg).
   report:
     uses: report
+    # the simulations drawn run by run are those of the measured experiments (a sweep's
+    # entries are in Table 6.2 and the sensitivity)
+    requires: log
     inputs:
       centre_line: station_sync.centre_line
       horizontal: geometry_fit.horizontal
@@ -265,8 +268,10 @@ stages:
       run_forces: track_run@*.forces
       run_summary: track_run@*.summary
       run_sections: track_run@*.sections
-      sim_forces: simulation@*.forces
-      sim_motion: simulation@*.motion
+      sim_forces:
+        - simulation@{id}.forces
+      sim_motion:
+        - simulation@{id}.motion
       sim_summary: simulation@*.summary
       table_6_2: simulation_summary.table_6_2
       checks: validation.checks

@@ -52,10 +52,7 @@ pub fn value(h: &mut blake3::Hasher, v: &Value) {
             }
         }
         Value::Mapping(m) => {
-            let mut entries: Vec<(String, &Value)> = m
-                .iter()
-                .map(|(k, v)| (serde_yaml_ng::to_string(k).unwrap_or_default(), v))
-                .collect();
+            let mut entries: Vec<(String, &Value)> = m.iter().map(|(k, v)| (key_text(k), v)).collect();
             entries.sort_by(|a, b| a.0.cmp(&b.0));
             h.update(b"m");
             h.update(&(entries.len() as u64).to_le_bytes());
@@ -72,9 +69,48 @@ pub fn value(h: &mut blake3::Hasher, v: &Value) {
     }
 }
 
+/// A mapping key as YAML writes it (`name` then a newline), without running the emitter
+/// for the plain names params use; anything else goes through the emitter. The text is
+/// hashed, so both paths must agree (a test checks they do).
+fn key_text(k: &Value) -> String {
+    if let Value::String(s) = k {
+        let plain = s.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+            && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+            && !matches!(
+                s.to_ascii_lowercase().as_str(),
+                "true" | "false" | "null" | "yes" | "no" | "on" | "off" | "y" | "n"
+            );
+        if plain {
+            return format!("{s}\n");
+        }
+    }
+    serde_yaml_ng::to_string(k).unwrap_or_default()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plain_keys_read_as_the_emitter_writes_them() {
+        for k in [
+            "friction_coefficient",
+            "s_m",
+            "x",
+            "_a1",
+            "True",
+            "null",
+            "1a",
+            "a-b",
+            "a b",
+            "yes",
+            "Y",
+        ] {
+            let v = Value::String(k.into());
+            assert_eq!(key_text(&v), serde_yaml_ng::to_string(&v).unwrap(), "{k}");
+        }
+        assert_eq!(key_text(&Value::from(3)), serde_yaml_ng::to_string(&Value::from(3)).unwrap());
+    }
 
     fn digest(text: &str) -> blake3::Hash {
         let v: Value = serde_yaml_ng::from_str(text).unwrap();

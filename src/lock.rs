@@ -134,9 +134,44 @@ pub enum LockError {
     Parse(String, String),
 }
 
+/// A JSON copy of the parsed lock beside the artifacts, named by the lock text's hash:
+/// with a thousand experiments the YAML takes a quarter of a second to parse, and an
+/// up-to-date run should not pay that. Any mismatch reads the YAML, which is the truth.
+fn parsed_copy_path(lock_path: &Path) -> std::path::PathBuf {
+    lock_path.with_file_name("artifacts").join(".lock-parsed.json")
+}
+
+#[derive(Serialize, Deserialize)]
+struct ParsedCopy {
+    lock_blake3: String,
+    lock: LockFile,
+}
+
+fn save_parsed_copy(lock_path: &Path, text: &str, lock: &LockFile) {
+    let copy = ParsedCopy {
+        lock_blake3: blake3::hash(text.as_bytes()).to_hex().to_string(),
+        lock: lock.clone(),
+    };
+    let path = parsed_copy_path(lock_path);
+    if path.parent().is_some_and(|d| d.is_dir()) {
+        if let Ok(bytes) = serde_json::to_vec(&copy) {
+            // a lost copy only costs a YAML parse
+            let _ = atomic_write(&path, &bytes);
+        }
+    }
+}
+
 pub fn read(path: &Path) -> Result<LockFile, LockError> {
     match std::fs::read_to_string(path) {
         Ok(text) => {
+            let hash = blake3::hash(text.as_bytes()).to_hex().to_string();
+            if let Some(copy) = std::fs::read(parsed_copy_path(path))
+                .ok()
+                .and_then(|b| serde_json::from_slice::<ParsedCopy>(&b).ok())
+                .filter(|c| c.lock_blake3 == hash && c.lock.version == VERSION)
+            {
+                return Ok(copy.lock);
+            }
             let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;
             if lock.version != VERSION {
                 return Err(LockError::Parse(
@@ -144,6 +179,7 @@ pub fn read(path: &Path) -> Result<LockFile, LockError> {
                     format!("version {} (this wheelrail reads {VERSION})", lock.version),
                 ));
             }
+            save_parsed_copy(path, &text, &lock);
             Ok(lock)
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(LockFile::default()),
@@ -154,5 +190,7 @@ pub fn read(path: &Path) -> Result<LockFile, LockError> {
 pub fn write(path: &Path, lock: &LockFile) -> Result<(), LockError> {
     let mut text = String::from("# wheelrail pipeline.lock: written by `wheelrail run`; do not edit\n");
     text.push_str(&serde_yaml_ng::to_string(lock).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?);
-    atomic_write(path, text.as_bytes()).map_err(|e| LockError::Io(path.display().to_string(), e))
+    atomic_write(path, text.as_bytes()).map_err(|e| LockError::Io(path.display().to_string(), e))?;
+    save_parsed_copy(path, &text, lock);
+    Ok(())
 }

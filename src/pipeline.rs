@@ -137,14 +137,28 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     // the stage `requires`, if it names one)
     let fanned = |name: &str| declared.get(name).is_some_and(|s| s.foreach.is_some());
     let has_key = |entry: &serde_yaml_ng::Mapping, key: &str| entry.get(key).is_some_and(|v| !v.is_null());
-    let fan_ids = |stage: &spec::RawStage| -> Vec<&str> {
-        raw.experiments
-            .iter()
-            .zip(&ids)
-            .filter(|(entry, _)| stage.requires.as_deref().is_none_or(|k| has_key(entry, k)))
-            .map(|(_, id)| *id)
-            .collect()
-    };
+    // computed once per stage: a thousand experiments make every reference to a fan-out
+    // ask for these, and recomputing them is quadratic
+    let fan_ids_of: BTreeMap<&str, (Vec<&str>, std::collections::HashSet<&str>)> = raw
+        .stages
+        .0
+        .iter()
+        .map(|(name, stage)| {
+            let list: Vec<&str> = raw
+                .experiments
+                .iter()
+                .zip(&ids)
+                .filter(|(entry, _)| stage.requires.as_deref().is_none_or(|k| has_key(entry, k)))
+                .map(|(_, id)| *id)
+                .collect();
+            let set = list.iter().copied().collect();
+            (name.as_str(), (list, set))
+        })
+        .collect();
+    let fan_ids = |name: &str| -> &[&str] { fan_ids_of.get(name).map_or(&[], |(l, _)| l.as_slice()) };
+    let fans_to = |name: &str, id: &str| fan_ids_of.get(name).is_some_and(|(_, s)| s.contains(id));
+    let id_set: std::collections::HashSet<&str> = ids.iter().copied().collect();
+    let entry_of: std::collections::HashMap<&str, &serde_yaml_ng::Mapping> = ids.iter().copied().zip(raw.experiments.iter()).collect();
     let mut instances: Vec<Instance> = Vec::new();
     for (name, stage) in &raw.stages.0 {
         if !spec::is_name(name) || name.contains('@') {
@@ -160,18 +174,10 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         })?;
         // (instance name, experiment id, params as written plus the experiment entry)
         let mut variants: Vec<(String, Option<&str>, serde_yaml_ng::Value)> = Vec::new();
-        if stage.requires.is_some() && stage.foreach.is_none() {
-            return Err(stage_err(
-                name,
-                "requires",
-                "`requires` filters a fan-out: use it with `foreach: experiments`".into(),
-            ));
-        }
         match &stage.foreach {
             None => variants.push((name.clone(), None, stage.params.clone())),
             Some(f) if f == "experiments" => {
-                let wanted = fan_ids(stage);
-                for (entry, id) in raw.experiments.iter().zip(&ids).filter(|(_, id)| wanted.contains(id)) {
+                for (entry, id) in raw.experiments.iter().zip(&ids).filter(|(_, id)| fans_to(name, id)) {
                     let mut params = match &stage.params {
                         serde_yaml_ng::Value::Null => serde_yaml_ng::Mapping::new(),
                         serde_yaml_ng::Value::Mapping(m) => m.clone(),
@@ -230,11 +236,14 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 // reference per experiment that has every key it names
                 let mut texts: Vec<String> = Vec::new();
                 for text_ref in refs.refs() {
-                    let entry = experiment
-                        .and_then(|id| raw.experiments.iter().zip(&ids).find(|(_, i)| **i == id))
-                        .map(|(e, _)| e);
+                    let entry = experiment.and_then(|id| entry_of.get(id).copied());
                     if experiment.is_none() && decl.many && text_ref.contains('{') {
-                        for entry in &raw.experiments {
+                        // `requires` limits the expansion to the entries with that key
+                        let entries = raw
+                            .experiments
+                            .iter()
+                            .filter(|e| stage.requires.as_deref().is_none_or(|k| has_key(e, k)));
+                        for entry in entries {
                             if let Ok(t) = substitute(text_ref, Some(entry)) {
                                 texts.push(t);
                             }
@@ -292,7 +301,7 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                     if !decl.many {
                                         return Err(stage_err(name, slot, format!("`{text_ref}` names every run; input `{slot}` takes one")));
                                     }
-                                    fan_ids(upstream)
+                                    fan_ids(base)
                                         .iter()
                                         .map(|id| Reference::Output {
                                             stage: format!("{base}@{id}"),
@@ -301,10 +310,10 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                                         .collect()
                                 }
                                 (true, Some(id)) => {
-                                    if !ids.contains(&id) {
+                                    if !id_set.contains(id) {
                                         return Err(stage_err(name, slot, format!("`{text_ref}`: no experiment `{id}`")));
                                     }
-                                    match (fan_ids(upstream).contains(&id), optional) {
+                                    match (fans_to(base, id), optional) {
                                         (true, _) => vec![reference.clone()],
                                         (false, true) => Vec::new(),
                                         (false, false) => {
@@ -388,14 +397,25 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         let name = &instances[cycle.node_id()].name;
         return Err(stage_err(name, "inputs", format!("stage `{name}` is part of a cycle of inputs")));
     }
+    // the ready stage that comes first in the file, each time (a min-heap of the ready)
+    let mut waiting: Vec<usize> = instances.iter().map(|s| s.upstream.len()).collect();
+    let mut downstream: Vec<Vec<usize>> = vec![Vec::new(); instances.len()];
+    for (i, s) in instances.iter().enumerate() {
+        for u in &s.upstream {
+            downstream[index[u.as_str()]].push(i);
+        }
+    }
+    let mut ready: std::collections::BinaryHeap<std::cmp::Reverse<usize>> =
+        (0..instances.len()).filter(|&i| waiting[i] == 0).map(std::cmp::Reverse).collect();
     let mut order = Vec::with_capacity(instances.len());
-    let mut placed = vec![false; instances.len()];
-    while order.len() < instances.len() {
-        let next = (0..instances.len())
-            .find(|&i| !placed[i] && instances[i].upstream.iter().all(|u| placed[index[u.as_str()]]))
-            .expect("acyclic graph has a ready stage");
-        placed[next] = true;
+    while let Some(std::cmp::Reverse(next)) = ready.pop() {
         order.push(next);
+        for &d in &downstream[next] {
+            waiting[d] -= 1;
+            if waiting[d] == 0 {
+                ready.push(std::cmp::Reverse(d));
+            }
+        }
     }
     let stages = order.into_iter().map(|i| instances[i].clone()).collect();
     Ok(Pipeline { project, stages })

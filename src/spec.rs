@@ -85,7 +85,8 @@ pub struct RawStage {
     /// `experiments` fans the stage out, one instance per entry.
     #[serde(default)]
     pub foreach: Option<String>,
-    /// With `foreach`: only the entries that have this key (not null).
+    /// With `foreach`: only the entries that have this key (not null). Without it: a
+    /// `{key}` reference in a list expands over those entries only.
     #[serde(default)]
     pub requires: Option<String>,
 }
