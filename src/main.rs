@@ -142,15 +142,15 @@ fn main() -> ExitCode {
     }
 }
 
-/// The report pages the lock records, as paths of their views.
-fn report_pages(p: &pipeline::Pipeline) -> Result<Vec<String>> {
+/// The report pages the lock records: (stage, path of the page's view).
+fn report_pages(p: &pipeline::Pipeline) -> Result<Vec<(String, String)>> {
     let lock = run::read_lock(p)?;
     let store = store::Store::new(p.project.artifacts());
     Ok(p.stages
         .iter()
         .filter(|s| s.kind.name == "report")
         .filter_map(|s| lock.stages.get(&s.name).and_then(|l| l.outputs.get("page")).map(|o| (s, o)))
-        .map(|(s, o)| p.project.display(&store.view_path(&s.name, "page", o.extension())))
+        .map(|(s, o)| (s.name.clone(), p.project.display(&store.view_path(&s.name, "page", o.extension()))))
         .collect())
 }
 
@@ -234,8 +234,14 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 }
                 anyhow::bail!("{first}");
             }
-            for page in report_pages(&p)? {
-                println!("report: {page}");
+            // a run of some stages only may leave the report behind: say so
+            let current: Vec<&String> = outcome.executed.iter().chain(&outcome.fresh).chain(&outcome.cached).collect();
+            for (stage, page) in report_pages(&p)? {
+                if current.contains(&&stage) {
+                    println!("report: {page}");
+                } else {
+                    println!("report: {page} (not checked by this run; `wheelrail report` brings it up to date)");
+                }
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -264,7 +270,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 }
                 anyhow::bail!("{first}");
             }
-            for page in report_pages(&p)? {
+            for (_, page) in report_pages(&p)? {
                 println!("report: {page}");
                 if open {
                     open_with_system(&page);
