@@ -143,15 +143,14 @@ fn main() -> ExitCode {
 }
 
 /// The report pages the lock records: (stage, path of the page's view).
-fn report_pages(p: &pipeline::Pipeline) -> Result<Vec<(String, String)>> {
-    let lock = run::read_lock(p)?;
+fn report_pages(p: &pipeline::Pipeline, lock: &lock::LockFile) -> Vec<(String, String)> {
     let store = store::Store::new(p.project.artifacts());
-    Ok(p.stages
+    p.stages
         .iter()
         .filter(|s| s.kind.name == "report")
         .filter_map(|s| lock.stages.get(&s.name).and_then(|l| l.outputs.get("page")).map(|o| (s, o)))
         .map(|(s, o)| (s.name.clone(), p.project.display(&store.view_path(&s.name, "page", o.extension()))))
-        .collect())
+        .collect()
 }
 
 /// Hands a file to the desktop's opener; without one, says so (the path is printed).
@@ -236,7 +235,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             // a run of some stages only may leave the report behind: say so
             let current: Vec<&String> = outcome.executed.iter().chain(&outcome.fresh).chain(&outcome.cached).collect();
-            for (stage, page) in report_pages(&p)? {
+            for (stage, page) in report_pages(&p, &outcome.lock) {
                 if current.contains(&&stage) {
                     println!("report: {page}");
                 } else {
@@ -270,7 +269,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 }
                 anyhow::bail!("{first}");
             }
-            for (_, page) in report_pages(&p)? {
+            for (_, page) in report_pages(&p, &outcome.lock) {
                 println!("report: {page}");
                 if open {
                     open_with_system(&page);

@@ -417,7 +417,9 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
             }
         }
     }
-    let stages = order.into_iter().map(|i| instances[i].clone()).collect();
+    // moved, not cloned: with a thousand experiments the params are most of the time
+    let mut slots: Vec<Option<Instance>> = instances.into_iter().map(Some).collect();
+    let stages = order.into_iter().filter_map(|i| slots[i].take()).collect();
     Ok(Pipeline { project, stages })
 }
 

@@ -55,6 +55,8 @@ pub struct Outcome {
     pub fresh: Vec<String>,
     /// Taken from the shared cache.
     pub cached: Vec<String>,
+    /// The lock as the run left it.
+    pub lock: LockFile,
     pub failures: Vec<RunError>,
 }
 
@@ -67,7 +69,12 @@ struct Executed {
 pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
     let store = Store::new(p.project.artifacts());
     let _guard = store.lock(opts.wait)?;
-    store.clean_tmp(&p.project.store_root);
+    // temp files exist only where a run was killed: a clean end removes the marker
+    let dirty = store.root().join(".run-in-progress");
+    if dirty.exists() {
+        store.clean_tmp(&p.project.store_root);
+    }
+    let _ = std::fs::write(&dirty, b"");
     let mut lock_file = lock::read(&p.project.lock_path())?;
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
@@ -87,6 +94,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         executed: Vec::new(),
         fresh: Vec::new(),
         cached: Vec::new(),
+        lock: LockFile::default(),
         failures: Vec::new(),
     };
     let mut pending: Vec<&Instance> = order.clone();
@@ -244,7 +252,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         lock::write(&p.project.lock_path(), &lock_file)?;
     }
     stats.save();
+    let _ = std::fs::remove_file(&dirty);
     progress.end(&outcome);
+    outcome.lock = lock_file;
     Ok(outcome)
 }
 
@@ -361,7 +371,11 @@ fn publish(store: &Store, stage: &str, outputs: &BTreeMap<String, LockedOutput>)
         store.set_view(stage, name, &o.hash, o.extension())?;
         keep.push(format!("{name}.{}", o.extension()));
     }
-    store.prune_views(stage, &keep)
+    // only file families come and go (a figure per experiment); tables are declared
+    if outputs.values().any(|o| o.rows.is_none()) {
+        store.prune_views(stage, &keep)?;
+    }
+    Ok(())
 }
 
 pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars::prelude::DataFrame, TabularError> {
