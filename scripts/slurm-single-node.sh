@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# A real single-node SLURM cluster on this machine, for the SLURM executor's tests
-# (issue 12; the executor itself is not written yet). Installs Debian's slurm-wlm and
+# A real single-node SLURM cluster on this machine, for the SLURM executor's test
+# (`run --executor slurm`; CI runs this). Installs Debian's slurm-wlm and
 # munge when missing, writes a minimal slurm.conf without cgroups, and starts munged,
 # slurmctld and slurmd in the background. Idempotent: a running cluster is left alone.
 #   scripts/slurm-single-node.sh start   # (default) install, configure, start, wait

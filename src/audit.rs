@@ -151,6 +151,7 @@ pub fn reproduce(loc: &Locations, lock: &LockFile, jobs: usize) -> Result<AuditR
         wait: false,
         force: true,
         cache: None,
+        slurm: None,
     };
     let outcome = crate::run::run(&p, &opts, &Progress::new(true)).map_err(|e| e.to_string())?;
     let mut text = String::new();

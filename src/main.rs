@@ -17,6 +17,7 @@ mod progress;
 mod registry;
 mod run;
 mod run_record;
+mod slurm;
 mod spec;
 mod state;
 mod store;
@@ -55,6 +56,12 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Executor {
+    Local,
+    Slurm,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the stale stages (all, or the named ones and what they need).
@@ -68,6 +75,23 @@ enum Command {
         wait: bool,
         #[arg(short, long)]
         quiet: bool,
+        /// Where stages run: on this machine's threads, or each as a SLURM job (sbatch)
+        /// against the store, which the cluster must share.
+        #[arg(long, value_enum, default_value_t = Executor::Local)]
+        executor: Executor,
+        /// SLURM partition for the jobs (the cluster's default without it).
+        #[arg(long)]
+        partition: Option<String>,
+        /// Jobs in the SLURM queue at once.
+        #[arg(long, default_value_t = 16)]
+        max_jobs: usize,
+    },
+    /// Run one stage for a SLURM job (used by `run --executor slurm`).
+    #[command(hide = true)]
+    ExecStage {
+        stage: String,
+        #[arg(long)]
+        job: PathBuf,
     },
     /// Build what is stale up to the report, and say where it is (or open it).
     Report {
@@ -212,7 +236,15 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("  {} files written", summary.files.len());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Run { stages, jobs, wait, quiet } => {
+        Command::Run {
+            stages,
+            jobs,
+            wait,
+            quiet,
+            executor,
+            partition,
+            max_jobs,
+        } => {
             let p = pipeline::load(&loc)?;
             let opts = run::Options {
                 targets: stages,
@@ -220,6 +252,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 wait,
                 force: false,
                 cache: open_cache(cli_cache.as_deref())?,
+                slurm: (executor == Executor::Slurm).then_some(slurm::Options { partition, max_jobs }),
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if std::env::var_os("WHEELRAIL_REPORT_PEAK_RSS").is_some() {
@@ -261,6 +294,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 wait,
                 force: false,
                 cache: open_cache(cli_cache.as_deref())?,
+                slurm: None,
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if let Some(first) = outcome.failures.first() {
@@ -274,6 +308,35 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 if open {
                     open_with_system(&page);
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::ExecStage { stage, job } => {
+            let p = pipeline::load(&loc)?;
+            let s = p.get(&stage).ok_or_else(|| anyhow::anyhow!("no stage `{stage}` in the pipeline"))?;
+            let spec: slurm::JobSpec = serde_json::from_slice(&std::fs::read(&job).with_context(|| job.display().to_string())?)
+                .with_context(|| format!("{}: not a job spec", job.display()))?;
+            anyhow::ensure!(
+                spec.stage == stage,
+                "{} is the job of `{}`, not `{stage}`",
+                job.display(),
+                spec.stage
+            );
+            let lock = run::read_lock(&p)?;
+            let cur = state::Current {
+                key: spec.key,
+                inputs: spec.inputs,
+            };
+            let result = run::execute_job(&p, s, &cur, &lock)?;
+            let name = job
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("")
+                .replace(".job.json", ".result.json");
+            let out = job.with_file_name(name);
+            store::atomic_write(&out, &serde_json::to_vec_pretty(&result)?).with_context(|| out.display().to_string())?;
+            for l in &result.summary {
+                println!("{l}");
             }
             Ok(ExitCode::SUCCESS)
         }

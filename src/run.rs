@@ -36,6 +36,8 @@ pub enum RunError {
     Lock(#[from] lock::LockError),
     #[error("{0}")]
     Usage(String),
+    #[error(transparent)]
+    Slurm(#[from] crate::slurm::SlurmError),
 }
 
 pub struct Options {
@@ -48,6 +50,8 @@ pub struct Options {
     /// The shared result cache: a stale stage's key is looked up there first, and what
     /// runs here is uploaded.
     pub cache: Option<Cache>,
+    /// Run each stage as a SLURM job instead of on local threads.
+    pub slurm: Option<crate::slurm::Options>,
 }
 
 pub struct Outcome {
@@ -104,6 +108,10 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let jobs = opts.jobs.max(1);
     // the cache, while it answers: the first failure to reach it turns it off for the run
     let mut cache: Option<&Cache> = if opts.force { None } else { opts.cache.as_ref() };
+    let mut slurm = match &opts.slurm {
+        Some(o) => Some(crate::slurm::Slurm::new(o.clone(), &p.project)?),
+        None => None,
+    };
 
     std::thread::scope(|scope| -> Result<(), RunError> {
         let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
@@ -127,6 +135,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             // dispatch everything whose upstream is known
             let mut k = 0;
             while k < pending.len() {
+                if slurm.as_ref().is_some_and(|sl| !sl.has_room()) {
+                    break;
+                }
                 let s = pending[k];
                 if s.upstream.iter().any(|u| failed.contains(u)) {
                     failed.push(s.name.clone());
@@ -192,13 +203,32 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 progress.start(&s.name, &cur.key, &reasons);
                 running += 1;
-                let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
-                job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
+                match slurm.as_mut() {
+                    // the job works out its provenance from the lock, which has every upstream
+                    Some(sl) => sl.submit((*s).clone(), cur)?,
+                    None => {
+                        let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
+                        job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
+                    }
+                }
             }
             if running == 0 {
                 break;
             }
-            let (inst, cur, result) = done_rx.recv().expect("a worker reports");
+            let (inst, cur, result) = match slurm.as_mut() {
+                None => done_rx.recv().expect("a worker reports"),
+                Some(sl) => {
+                    let (inst, cur, r) = sl.wait_one(&store)?;
+                    let r = r
+                        .map(|j| Executed {
+                            outputs: j.outputs,
+                            summary: j.summary,
+                            wall_time_s: j.wall_time_s,
+                        })
+                        .map_err(RunError::from);
+                    (inst, cur, r)
+                }
+            };
             running -= 1;
             match result {
                 Ok(done) => {
@@ -256,6 +286,20 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     progress.end(&outcome);
     outcome.lock = lock_file;
     Ok(outcome)
+}
+
+/// One stage run in this process for a SLURM job (`exec-stage`): its key parts come
+/// from the coordinator, its provenance from the lock.
+pub fn execute_job(p: &Pipeline, s: &Instance, cur: &Current, lock: &LockFile) -> Result<crate::slurm::JobResult, RunError> {
+    let store = Store::new(p.project.artifacts());
+    let provenance = s.kind.provenance.then(|| provenance_of(s, cur, lock));
+    let done = execute(p, s, cur, provenance, &store)?;
+    Ok(crate::slurm::JobResult {
+        key: cur.key,
+        outputs: done.outputs,
+        summary: done.summary,
+        wall_time_s: done.wall_time_s,
+    })
 }
 
 /// The record a provenance-showing stage is handed: its key, and per input the hash

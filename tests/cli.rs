@@ -1758,3 +1758,106 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     assert!(text(&g.stderr).contains("running without the cache"), "{}", text(&g.stderr));
     assert!(p.run(&["--store", &store_g, "status"]).status.success());
 }
+
+/// Whether a SLURM cluster answers here (scripts/slurm-single-node.sh starts one); with
+/// WHEELRAIL_REQUIRE_SLURM set (CI, once the cluster is up), its absence is a failure.
+fn slurm_available() -> bool {
+    let up = Command::new("sinfo")
+        .args(["-h", "-o", "%T"])
+        .output()
+        .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).contains("idle"));
+    if !up {
+        assert!(
+            std::env::var_os("WHEELRAIL_REQUIRE_SLURM").is_none(),
+            "no idle SLURM node; run scripts/slurm-single-node.sh"
+        );
+        eprintln!("skipped: no SLURM cluster here (scripts/slurm-single-node.sh starts one)");
+    }
+    up
+}
+
+fn squeue_jobs(name_prefix: &str) -> Vec<String> {
+    let out = Command::new("squeue").args(["-h", "-o", "%i %j"]).output().unwrap();
+    text(&out.stdout)
+        .lines()
+        .filter(|l| l.split_whitespace().nth(1).is_some_and(|n| n.starts_with(name_prefix)))
+        .map(|l| l.split_whitespace().next().unwrap().to_owned())
+        .collect()
+}
+
+#[test]
+fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_failure() {
+    if !slurm_available() {
+        return;
+    }
+    let p = Scratch::new("slurm");
+    // the whole analysis as SLURM jobs against the store: the same lock, byte for byte
+    let out = p.run(&["run", "--executor", "slurm", "--max-jobs", "4"]);
+    assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
+    assert_eq!(sorted(ran(&text(&out.stdout))), ALL_STAGES);
+    let committed = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    assert!(
+        p.read("pipeline.lock") == committed,
+        "the SLURM run's lock differs from the local one"
+    );
+    assert!(p.ok(&["audit"]).contains("audit passed"));
+
+    // a job that fails: the stage's name, the job's state and its log
+    edit_csv(&p, "data/survey/sync_P.csv", |lines| lines.truncate(3));
+    let out = p.run(&["run", "--executor", "slurm", "station_sync"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("stage `station_sync`: SLURM job") && err.contains("ended FAILED") && err.contains("its log"),
+        "{err}"
+    );
+    assert!(p.lock()["stages"]["station_sync"]["key"].as_str().is_some(), "the old entry stays");
+
+    // a job cancelled from outside is a failure, never a result
+    let child = p
+        .cmd(&["run", "--executor", "slurm", "station_sync"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    let job = loop {
+        if let Some(j) = squeue_jobs("wr-station_sync").first() {
+            break j.clone();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "the job never showed in squeue");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    Command::new("scancel").arg(&job).status().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("ended CANCELLED") || err.contains("ended LOST"), "{err}");
+
+    // Ctrl-C cancels what was submitted
+    std::fs::copy(Path::new(ROOT).join("data/survey/sync_P.csv"), p.path("data/survey/sync_P.csv")).unwrap();
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml").replace("settle_trim_s: 0.5", "settle_trim_s: 0.45"),
+    );
+    let child = p
+        .cmd(&["run", "--executor", "slurm", "-q"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while squeue_jobs("wr-").is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no job showed in squeue");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("interrupted: cancelled"), "{}", text(&out.stderr));
+    let t0 = std::time::Instant::now();
+    while !squeue_jobs("wr-").is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "jobs left in the queue after Ctrl-C");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
