@@ -23,7 +23,7 @@ if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
   DEBIAN_FRONTEND=noninteractive apt-get install -y -q slurm-wlm munge >/dev/null
 fi
 
-if sinfo -h -o %T 2>/dev/null | grep -q idle; then
+if sinfo -h -o %T 2>/dev/null | grep -q idle && timeout 90 sbatch --wait --quiet --output=/dev/null --wrap true; then
   echo "slurm: already running"
   exit 0
 fi
@@ -69,8 +69,12 @@ nohup slurmctld -D >"$STATE/log/slurmctld.out" 2>&1 &
 nohup slurmd -D >"$STATE/log/slurmd.out" 2>&1 &
 for _ in $(seq 1 60); do
   if sinfo -h -o %T 2>/dev/null | grep -q idle; then
-    echo "slurm: node $HOST idle ($CPUS CPUs)"
-    exit 0
+    # a node that is idle but never starts a job would hang the tests: try one
+    if timeout 90 sbatch --wait --quiet --output=/dev/null --wrap true; then
+      echo "slurm: node $HOST idle ($CPUS CPUs), a job ran"
+      exit 0
+    fi
+    break
   fi
   sleep 1
 done

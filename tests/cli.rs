@@ -1765,7 +1765,13 @@ fn slurm_available() -> bool {
     let up = Command::new("sinfo")
         .args(["-h", "-o", "%T"])
         .output()
-        .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).contains("idle"));
+        .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).contains("idle"))
+        // and it runs a job within a minute and a half (a node that never does would
+        // hang the test rather than fail it)
+        && Command::new("timeout")
+            .args(["90", "sbatch", "--wait", "--quiet", "--output=/dev/null", "--wrap", "true"])
+            .status()
+            .is_ok_and(|s| s.success());
     if !up {
         assert!(
             std::env::var_os("WHEELRAIL_REQUIRE_SLURM").is_none(),
