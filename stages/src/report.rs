@@ -1270,33 +1270,30 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             None => format!("{id}: {direction} at {speed} m/s (no run of the thesis at this direction and speed)"),
         };
         page.heading(&format!("run-{id}"), &label);
-        let missing = |what: &str| StageError::Invalid {
-            artifact: format!("simulation@{id}"),
+        let missing = |stage: &str, what: &str| StageError::Invalid {
+            artifact: format!("{stage}@{id}"),
             message: format!("no {what} among the report's inputs"),
         };
-        let sf = of_experiment(sim_forces, &id).ok_or_else(|| missing("forces"))?;
-        let sm = of_experiment(sim_motion, &id).ok_or_else(|| missing("motion"))?;
-        let measured = match (of_experiment(odometry, &id), of_experiment(imu, &id), of_experiment(forces, &id)) {
-            (Some(o), Some(i), Some(f)) => Some((o, i, f)),
-            _ => None,
-        };
+        let sf = of_experiment(sim_forces, &id).ok_or_else(|| missing("simulation", "forces"))?;
+        let sm = of_experiment(sim_motion, &id).ok_or_else(|| missing("simulation", "motion"))?;
+        // an experiment with forces is a measured run: its odometry and IMUs are there too
+        let f = of_experiment(forces, &id).ok_or_else(|| missing("track_run", "forces"))?;
+        let o = of_experiment(odometry, &id).ok_or_else(|| missing("track_run", "odometry"))?;
+        let i = of_experiment(imu, &id).ok_or_else(|| missing("track_run", "imu"))?;
         let (sim_s, sim_speed) = (f64_column(sf, "s_front_m")?, f64_column(sf, "speed_m_s")?);
         let sim_motion_s = f64_column(sm, "s_front_m")?;
         // velocity
-        let mut series = Vec::new();
-        let mut sources: Vec<&Table> = Vec::new();
-        if let Some((o, _, _)) = measured {
-            series.push(Series::of(
+        let series = vec![
+            Series::of(
                 "measured (odometer)",
                 colour::MEASURED,
                 Style::Line,
                 &f64_column(o, "s_m")?,
                 &f64_column(o, "speed_m_s")?,
-            ));
-            sources.push(o);
-        }
-        series.push(Series::of("simulated", colour::SIMULATION, Style::Dashed, &sim_s, &sim_speed));
-        sources.push(sf);
+            ),
+            Series::of("simulated", colour::SIMULATION, Style::Dashed, &sim_s, &sim_speed),
+        ];
+        let sources = [o, sf];
         page.figure(
             &format!("{id}_velocity"),
             &format!(
@@ -1311,32 +1308,28 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             ("imu_box", "box", "imu_box", numbers.imu_box, 7, "instrumented wheelset (axle box)"),
             ("imu_frame", "frame", "imu_frame", numbers.imu_box.map(|n| n + 6), 13, "bogie frame"),
         ] {
+            let imu_s = f64_column(i, "s_m")?;
             let mut panels = Vec::new();
-            let mut sources: Vec<&Table> = Vec::new();
             for (q, y_label) in IMU_QUANTITIES {
-                let mut series = Vec::new();
-                if let Some((_, i, _)) = measured {
-                    series.push(Series::of(
+                let series = vec![
+                    Series::of(
                         "measured",
                         colour::MEASURED,
                         Style::Line,
-                        &f64_column(i, "s_m")?,
+                        &imu_s,
                         &f64_column(i, &format!("{columns_prefix}_{q}"))?,
-                    ));
-                }
-                series.push(Series::of(
-                    "simulated",
-                    colour::SIMULATION,
-                    Style::Line,
-                    &sim_motion_s,
-                    &f64_column(sm, &format!("{sim_prefix}_{q}"))?,
-                ));
+                    ),
+                    Series::of(
+                        "simulated",
+                        colour::SIMULATION,
+                        Style::Line,
+                        &sim_motion_s,
+                        &f64_column(sm, &format!("{sim_prefix}_{q}"))?,
+                    ),
+                ];
                 panels.push(panel(y_label, series));
             }
-            if let Some((_, i, _)) = measured {
-                sources.push(i);
-            }
-            sources.push(sm);
+            let sources = [i, sm];
             let numbers_text = match first {
                 Some(n) => format!("<b>Figures 6.{n}-6.{}.</b>", n + 5),
                 None => format!("<b>As Figures 6.{like}-6.{}.</b>", like + 5),
@@ -1357,31 +1350,19 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             )?;
         }
         // normal force
-        let mut series = Vec::new();
-        let mut sources: Vec<&Table> = Vec::new();
         let sim_normal = f64_column(sf, "front_left_normal_n")?;
         let sim_lateral = f64_column(sf, "front_left_lateral_n")?;
-        let measured_forces = match measured {
-            Some((_, _, f)) => {
-                let s = f64_column(f, "s_m")?;
-                let nan = |v: Vec<Option<f64>>| -> Vec<f64> { v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect() };
-                let normal = nan(optional_f64_column(f, "normal_suspension_n")?);
-                let gauges = nan(optional_f64_column(f, "lateral_gauges_n")?);
-                let lasers = nan(optional_f64_column(f, "lateral_lasers_n")?);
-                series.push(Series::of(
-                    "suspension (vertical lasers)",
-                    colour::MEASURED,
-                    Style::Line,
-                    &s,
-                    &normal,
-                ));
-                sources.push(f);
-                Some((s, gauges, lasers))
-            }
-            None => None,
-        };
-        series.push(Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_normal));
-        sources.push(sf);
+        let s = f64_column(f, "s_m")?;
+        // a null (a saturated or rejected sample) breaks the line
+        let nan = |v: Vec<Option<f64>>| -> Vec<f64> { v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect() };
+        let normal = nan(optional_f64_column(f, "normal_suspension_n")?);
+        let gauges = nan(optional_f64_column(f, "lateral_gauges_n")?);
+        let lasers = nan(optional_f64_column(f, "lateral_lasers_n")?);
+        let series = vec![
+            Series::of("suspension (vertical lasers)", colour::MEASURED, Style::Line, &s, &normal),
+            Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_normal),
+        ];
+        let sources = [f, sf];
         page.figure(
             &format!("{id}_normal_force"),
             &format!(
@@ -1391,30 +1372,16 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             &line_chart("s (m)", vec![panel("normal force (N)", series)], &track.curves, PANEL_PX),
             &sources,
         )?;
-        // lateral force, together and apart
-        let mut together = Vec::new();
-        let mut apart = Vec::new();
-        if let Some((s, gauges, lasers)) = &measured_forces {
-            // the noisier lasers first, under the gauges
-            together.push(Series::of("lasers", colour::LASERS, Style::Line, s, lasers));
-            together.push(Series::of("strain gauges", colour::GAUGES, Style::Line, s, gauges));
-            apart.push(panel(
-                "strain gauges (N)",
-                vec![Series::of("strain gauges", colour::GAUGES, Style::Line, s, gauges)],
-            ));
-            apart.push(panel(
-                "lasers (N)",
-                vec![Series::of("lasers", colour::LASERS, Style::Line, s, lasers)],
-            ));
-        }
-        together.push(Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral));
-        apart.insert(
-            0,
-            panel(
-                "simulated (N)",
-                vec![Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral)],
-            ),
-        );
+        // lateral force, together and apart; the noisier lasers first, under the gauges
+        let simulated = Series::of("simulated", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral);
+        let by_gauges = Series::of("strain gauges", colour::GAUGES, Style::Line, &s, &gauges);
+        let by_lasers = Series::of("lasers", colour::LASERS, Style::Line, &s, &lasers);
+        let together = vec![by_lasers.clone(), by_gauges.clone(), simulated.clone()];
+        let apart = vec![
+            panel("simulated (N)", vec![simulated]),
+            panel("strain gauges (N)", vec![by_gauges]),
+            panel("lasers (N)", vec![by_lasers]),
+        ];
         page.figure(
             &format!("{id}_lateral_force"),
             &format!(
@@ -1424,21 +1391,19 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             &line_chart("s (m)", vec![panel("lateral force (N)", together)], &track.curves, 280),
             &sources,
         )?;
-        if measured_forces.is_some() {
-            let chart = Chart {
-                shared_y: true,
-                ..line_chart("s (m)", apart, &track.curves, SMALL_PANEL_PX + 10)
-            };
-            page.figure(
-                &format!("{id}_lateral_force_apart"),
-                &format!(
-                    "{} The same lateral forces, each on its own chart, on one scale.",
-                    number(numbers.normal.map(|n| n + 2), 22)
-                ),
-                &chart,
-                &sources,
-            )?;
-        }
+        let chart = Chart {
+            shared_y: true,
+            ..line_chart("s (m)", apart, &track.curves, SMALL_PANEL_PX + 10)
+        };
+        page.figure(
+            &format!("{id}_lateral_force_apart"),
+            &format!(
+                "{} The same lateral forces, each on its own chart, on one scale.",
+                number(numbers.normal.map(|n| n + 2), 22)
+            ),
+            &chart,
+            &sources,
+        )?;
         // the run in numbers
         if let (Some(sum), Some(sec)) = (of_experiment(summaries, &id), of_experiment(sections, &id)) {
             let mut t = HtmlTable::new(
