@@ -141,17 +141,25 @@ fn parsed_copy_path(lock_path: &Path) -> std::path::PathBuf {
     lock_path.with_file_name("artifacts").join(".lock-parsed.json")
 }
 
-#[derive(Serialize, Deserialize)]
+/// Read as `ParsedCopy`, written from a borrow (`ParsedCopyOf`): the same fields.
+#[derive(Deserialize)]
 struct ParsedCopy {
     lock_blake3: String,
     lock: LockFile,
 }
 
-fn save_parsed_copy(lock_path: &Path, text: &str, lock: &LockFile) {
-    let copy = ParsedCopy {
-        lock_blake3: blake3::hash(text.as_bytes()).to_hex().to_string(),
-        lock: lock.clone(),
-    };
+#[derive(Serialize)]
+struct ParsedCopyOf<'a> {
+    lock_blake3: &'a str,
+    lock: &'a LockFile,
+}
+
+fn text_hash(text: &str) -> String {
+    blake3::hash(text.as_bytes()).to_hex().to_string()
+}
+
+fn save_parsed_copy(lock_path: &Path, lock_blake3: &str, lock: &LockFile) {
+    let copy = ParsedCopyOf { lock_blake3, lock };
     let path = parsed_copy_path(lock_path);
     if path.parent().is_some_and(|d| d.is_dir()) {
         if let Ok(bytes) = serde_json::to_vec(&copy) {
@@ -164,7 +172,7 @@ fn save_parsed_copy(lock_path: &Path, text: &str, lock: &LockFile) {
 pub fn read(path: &Path) -> Result<LockFile, LockError> {
     match std::fs::read_to_string(path) {
         Ok(text) => {
-            let hash = blake3::hash(text.as_bytes()).to_hex().to_string();
+            let hash = text_hash(&text);
             if let Some(copy) = std::fs::read(parsed_copy_path(path))
                 .ok()
                 .and_then(|b| serde_json::from_slice::<ParsedCopy>(&b).ok())
@@ -179,7 +187,7 @@ pub fn read(path: &Path) -> Result<LockFile, LockError> {
                     format!("version {} (this wheelrail reads {VERSION})", lock.version),
                 ));
             }
-            save_parsed_copy(path, &text, &lock);
+            save_parsed_copy(path, &hash, &lock);
             Ok(lock)
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(LockFile::default()),
@@ -191,6 +199,6 @@ pub fn write(path: &Path, lock: &LockFile) -> Result<(), LockError> {
     let mut text = String::from("# wheelrail pipeline.lock: written by `wheelrail run`; do not edit\n");
     text.push_str(&serde_yaml_ng::to_string(lock).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?);
     atomic_write(path, text.as_bytes()).map_err(|e| LockError::Io(path.display().to_string(), e))?;
-    save_parsed_copy(path, &text, lock);
+    save_parsed_copy(path, &text_hash(&text), lock);
     Ok(())
 }

@@ -166,6 +166,17 @@ fn main() -> ExitCode {
     }
 }
 
+/// A run's failures: every one but the first on stderr, the first as the error.
+fn fail_on(outcome: &run::Outcome) -> Result<()> {
+    if let Some(first) = outcome.failures.first() {
+        for f in &outcome.failures[1..] {
+            eprintln!("error: {f}");
+        }
+        anyhow::bail!("{first}");
+    }
+    Ok(())
+}
+
 /// The report pages the lock records: (stage, path of the page's view).
 fn report_pages(p: &pipeline::Pipeline, lock: &lock::LockFile) -> Vec<(String, String)> {
     let store = store::Store::new(p.project.artifacts());
@@ -260,12 +271,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     eprintln!("peak_rss_mb {mb:.1}");
                 }
             }
-            if let Some(first) = outcome.failures.first() {
-                for f in &outcome.failures[1..] {
-                    eprintln!("error: {f}");
-                }
-                anyhow::bail!("{first}");
-            }
+            fail_on(&outcome)?;
             // a run of some stages only may leave the report behind: say so
             let current: Vec<&String> = outcome.executed.iter().chain(&outcome.fresh).chain(&outcome.cached).collect();
             for (stage, page) in report_pages(&p, &outcome.lock) {
@@ -297,12 +303,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 slurm: None,
             };
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
-            if let Some(first) = outcome.failures.first() {
-                for f in &outcome.failures[1..] {
-                    eprintln!("error: {f}");
-                }
-                anyhow::bail!("{first}");
-            }
+            fail_on(&outcome)?;
             for (_, page) in report_pages(&p, &outcome.lock) {
                 println!("report: {page}");
                 if open {

@@ -174,19 +174,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             publish(&store, &s.name, &record.outputs)?;
                             produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                             progress.cached(&s.name, c.url(), &record.summary);
-                            lock_file.stages.insert(
-                                s.name.clone(),
-                                LockedStage {
-                                    kind: s.kind.name.to_owned(),
-                                    key: cur.key,
-                                    code: s.code,
-                                    params: s.params_digest,
-                                    params_value: s.params.clone(),
-                                    inputs: cur.inputs,
-                                    outputs: record.outputs,
-                                    legacy_wall_time_s: None,
-                                },
-                            );
+                            lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs));
                             lock::write(&p.project.lock_path(), &lock_file)?;
                             outcome.cached.push(s.name.clone());
                             continue;
@@ -247,21 +235,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             cache = None;
                         }
                     }
-                    lock_file.stages.insert(
-                        inst.name.clone(),
-                        LockedStage {
-                            kind: inst.kind.name.to_owned(),
-                            key: cur.key,
-                            code: inst.code,
-                            params: inst.params_digest,
-                            params_value: inst.params.clone(),
-                            inputs: cur.inputs,
-                            outputs: done.outputs,
-                            legacy_wall_time_s: None,
-                        },
-                    );
-                    lock::write(&p.project.lock_path(), &lock_file)?;
                     record.finished(&inst.name, cur.key, done.wall_time_s);
+                    lock_file.stages.insert(inst.name.clone(), locked(&inst, cur, done.outputs));
+                    lock::write(&p.project.lock_path(), &lock_file)?;
                     outcome.executed.push(inst.name.clone());
                 }
                 Err(e) => {
@@ -400,6 +376,21 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provena
         summary: out.summary,
         wall_time_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The lock entry of a stage that ran (here, as a SLURM job, or in another store that
+/// shared it through the cache) under these key parts.
+fn locked(s: &Instance, cur: Current, outputs: BTreeMap<String, LockedOutput>) -> LockedStage {
+    LockedStage {
+        kind: s.kind.name.to_owned(),
+        key: cur.key,
+        code: s.code,
+        params: s.params_digest,
+        params_value: s.params.clone(),
+        inputs: cur.inputs,
+        outputs,
+        legacy_wall_time_s: None,
+    }
 }
 
 /// Whether a cached record has every output the stage declares by name.
