@@ -10,7 +10,7 @@
 //!   2.5 m/s, against real time, with its steps, and how the cost moves with the
 //!   output rate and with the irregularities switched off.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
@@ -51,6 +51,34 @@ pub fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Times `iterations` up-to-date runs, in ms. Files younger than the stat cache's racy
+/// window are rehashed on every run (see store.rs); a user's up-to-date run meets
+/// artifacts older than that, so the runs wait it out first.
+fn up_to_date_runs_ms(run: impl Fn() -> Command, iterations: usize) -> anyhow::Result<Vec<f64>> {
+    std::thread::sleep(crate::store::RACY_WINDOW + std::time::Duration::from_millis(500));
+    let mut times = Vec::new();
+    for _ in 0..iterations {
+        let t = Instant::now();
+        let o = run().output()?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(o.status.success(), "up-to-date run failed: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    Ok(times)
+}
+
+/// `wheelrail -C ROOT --data DATA --store STORE run -q`, as a process.
+fn run_process(exe: &Path, root: &Path, data: &Path, store: &Path) -> Command {
+    let mut c = Command::new(exe);
+    c.arg("-C")
+        .arg(root)
+        .arg("--data")
+        .arg(data)
+        .arg("--store")
+        .arg(store)
+        .args(["run", "-q"]);
+    c
+}
+
 pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
     let mut out = String::new();
     let exe = std::env::current_exe()?;
@@ -77,17 +105,7 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
 
     let scratch = std::env::temp_dir().join(format!("wheelrail-bench-{}", std::process::id()));
     // `wheelrail run -q` on the campaign, into the scratch store
-    let run = || {
-        let mut c = Command::new(&exe);
-        c.arg("-C")
-            .arg(&root)
-            .arg("--data")
-            .arg(&p.project.data_root)
-            .arg("--store")
-            .arg(&scratch)
-            .args(["run", "-q"]);
-        c
-    };
+    let run = || run_process(&exe, &root, &p.project.data_root, &scratch);
     let mut cold = Vec::new();
     let mut peak = 0.0f64;
     let mut per_stage: std::collections::BTreeMap<String, Vec<f64>> = std::collections::BTreeMap::new();
@@ -116,16 +134,7 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         out.push_str(&format!("  stage {name}: {}\n", stats_ms(times)));
     }
 
-    // files younger than the stat cache's racy window are rehashed on every run (see
-    // store.rs); a user's up-to-date run meets artifacts older than that
-    std::thread::sleep(crate::store::RACY_WINDOW + std::time::Duration::from_millis(500));
-    let mut warm = Vec::new();
-    for _ in 0..iterations {
-        let t = Instant::now();
-        let o = run().output()?;
-        warm.push(t.elapsed().as_secs_f64() * 1e3);
-        anyhow::ensure!(o.status.success(), "up-to-date run failed");
-    }
+    let warm = up_to_date_runs_ms(run, iterations)?;
     out.push_str(&format!(
         "up-to-date run (as a process, artifacts older than the stat cache's racy window): {}\n",
         stats_ms(warm)
@@ -247,5 +256,72 @@ fn simulation(artifacts: &std::path::Path) -> anyhow::Result<String> {
             get("jacobians"),
         ));
     }
+    Ok(out)
+}
+
+/// The project's pipeline with a sweep of `entries` more experiments (simulated only):
+/// one `matrix:` list of friction coefficients, inserted after the last experiment.
+fn with_sweep(text: &str, entries: usize) -> anyhow::Result<String> {
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines
+        .iter()
+        .position(|l| l.trim_end() == "experiments:")
+        .ok_or_else(|| anyhow::anyhow!("pipeline.yaml has no `experiments:` list to add a sweep to"))?;
+    let last = (start + 1..lines.len())
+        .take_while(|&i| lines[i].is_empty() || lines[i].starts_with(' ') || lines[i].starts_with('#'))
+        .filter(|&i| lines[i].starts_with("  - "))
+        .last()
+        .ok_or_else(|| anyhow::anyhow!("pipeline.yaml: `experiments:` has no one-line entries to add a sweep after"))?;
+    let values: Vec<String> = (0..entries)
+        .map(|i| format!("{:.6}", 0.2 + 0.2 * i as f64 / (entries.max(2) - 1) as f64))
+        .collect();
+    let entry = format!(
+        "  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [{}]}}, id: bench}}",
+        values.join(", ")
+    );
+    let mut out: Vec<&str> = lines[..=last].to_vec();
+    out.push(&entry);
+    out.extend(&lines[last + 1..]);
+    Ok(out.join("\n") + "\n")
+}
+
+/// `bench --sweep N`: the engine with N more experiments. A scratch project holds the
+/// pipeline with the sweep added (the campaign is this one's); one cold run fills its
+/// store, then up-to-date runs are timed as processes.
+pub fn bench_sweep(p: &Pipeline, entries: usize, iterations: usize) -> anyhow::Result<String> {
+    let exe = std::env::current_exe()?;
+    let scratch = std::env::temp_dir().join(format!("wheelrail-bench-sweep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch)?;
+    let spec = std::fs::read_to_string(p.project.root.join("pipeline.yaml"))?;
+    std::fs::write(scratch.join("pipeline.yaml"), with_sweep(&spec, entries)?)?;
+    let store = scratch.join("store");
+    let run = || run_process(&exe, &scratch, &p.project.data_root, &store);
+    let t = Instant::now();
+    let o = run().env("WHEELRAIL_REPORT_PEAK_RSS", "1").output()?;
+    let cold_s = t.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        o.status.success(),
+        "cold run of the sweep failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let peak = String::from_utf8_lossy(&o.stderr)
+        .lines()
+        .find_map(|l| l.strip_prefix("peak_rss_mb ").map(str::to_owned))
+        .unwrap_or_else(|| "?".into());
+    let lock_path = store.join("pipeline.lock");
+    let stages = crate::lock::read(&lock_path)?.stages.len();
+    let lock_mb = std::fs::metadata(&lock_path)?.len() as f64 / 1e6;
+    let mut out = format!(
+        "sweep of {entries} experiments beyond the project's ({stages} stages, lock {lock_mb:.1} MB):\n  cold run (as a process): {cold_s:.1} s, peak resident memory {peak} MB\n"
+    );
+    let mut warm = up_to_date_runs_ms(run, iterations + 1)?;
+    // the first hashes what the cold run wrote, for the stat cache
+    let first = warm.remove(0);
+    out.push_str(&format!(
+        "  first up-to-date run (hashes the cold run's outputs into the stat cache): {first:.0} ms\n  up-to-date run (as a process): {}\n",
+        stats_ms(warm)
+    ));
+    let _ = std::fs::remove_dir_all(&scratch);
     Ok(out)
 }

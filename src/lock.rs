@@ -16,12 +16,14 @@ use crate::store::atomic_write;
 
 pub const VERSION: u32 = 1;
 
+/// `P`, the recorded params' form: parsed as read from the YAML, or kept as JSON text
+/// when read from the parsed copy (`ParamsValue`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LockFile {
+pub struct LockFile<P = ParamsValue> {
     pub version: u32,
-    #[serde(default)]
-    pub stages: BTreeMap<String, LockedStage>,
+    #[serde(default = "BTreeMap::new")]
+    pub stages: BTreeMap<String, LockedStage<P>>,
 }
 
 impl Default for LockFile {
@@ -35,12 +37,12 @@ impl Default for LockFile {
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LockedStage {
+pub struct LockedStage<P = ParamsValue> {
     pub kind: String,
     pub key: Digest<StageKey>,
     pub code: Digest<Code>,
     pub params: Digest<Params>,
-    pub params_value: serde_yaml_ng::Value,
+    pub params_value: P,
     pub inputs: Vec<LockedInput>,
     pub outputs: BTreeMap<String, LockedOutput>,
     /// Locks written before timings moved to the run record carry one: accepted so
@@ -50,7 +52,46 @@ pub struct LockedStage {
     pub legacy_wall_time_s: Option<serde::de::IgnoredAny>,
 }
 
-impl LockedStage {
+/// A stage's params as the lock records them. Only a stale stage's reasons read them
+/// (which params changed), so the parsed copy keeps them as JSON text, parsed when
+/// asked: with a thousand experiments they are most of the lock, and an up-to-date run
+/// needs only their digests.
+#[derive(Debug, Clone)]
+pub enum ParamsValue {
+    Parsed(serde_yaml_ng::Value),
+    Json(Box<serde_json::value::RawValue>),
+}
+
+impl ParamsValue {
+    pub fn value(&self) -> std::borrow::Cow<'_, serde_yaml_ng::Value> {
+        match self {
+            ParamsValue::Parsed(v) => std::borrow::Cow::Borrowed(v),
+            // the copy was written from a parsed value, so it parses; were it damaged,
+            // only the list of changed params would read "(all)"
+            ParamsValue::Json(raw) => std::borrow::Cow::Owned(serde_json::from_str(raw.get()).unwrap_or_default()),
+        }
+    }
+}
+
+impl From<serde_yaml_ng::Value> for ParamsValue {
+    fn from(v: serde_yaml_ng::Value) -> Self {
+        ParamsValue::Parsed(v)
+    }
+}
+
+impl Serialize for ParamsValue {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.value().serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for ParamsValue {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        serde_yaml_ng::Value::deserialize(d).map(ParamsValue::Parsed)
+    }
+}
+
+impl<P> LockedStage<P> {
     /// The key that follows from the entry's recorded parts, with the input indices
     /// of the stage's current bindings; None when the recorded inputs no longer match
     /// the bindings one to one.
@@ -145,7 +186,33 @@ fn parsed_copy_path(lock_path: &Path) -> std::path::PathBuf {
 #[derive(Deserialize)]
 struct ParsedCopy {
     lock_blake3: String,
-    lock: LockFile,
+    lock: LockFile<Box<serde_json::value::RawValue>>,
+}
+
+impl From<LockFile<Box<serde_json::value::RawValue>>> for LockFile {
+    fn from(copy: LockFile<Box<serde_json::value::RawValue>>) -> Self {
+        let stages = copy
+            .stages
+            .into_iter()
+            .map(|(name, l)| {
+                let stage = LockedStage {
+                    kind: l.kind,
+                    key: l.key,
+                    code: l.code,
+                    params: l.params,
+                    params_value: ParamsValue::Json(l.params_value),
+                    inputs: l.inputs,
+                    outputs: l.outputs,
+                    legacy_wall_time_s: None,
+                };
+                (name, stage)
+            })
+            .collect();
+        LockFile {
+            version: copy.version,
+            stages,
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -169,16 +236,32 @@ fn save_parsed_copy(lock_path: &Path, lock_blake3: &str, lock: &LockFile) {
     }
 }
 
+/// The parsed copy, if it is the copy of the lock text with this hash.
+fn read_parsed_copy(lock_path: &Path, lock_blake3: &str) -> Option<LockFile> {
+    std::fs::read(parsed_copy_path(lock_path))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<ParsedCopy>(&b).ok())
+        .filter(|c| c.lock_blake3 == lock_blake3 && c.lock.version == VERSION)
+        .map(|c| c.lock.into())
+}
+
+/// As `read`, with the lock's hash from the stat cache where it knows the file: an
+/// up-to-date run then reads only the parsed copy, not the YAML as well.
+pub fn read_with_stats(path: &Path, stats: &mut crate::store::StatCache) -> Result<LockFile, LockError> {
+    if let Ok((hash, _)) = stats.hash_file(path) {
+        if let Some(lock) = read_parsed_copy(path, &hash.hex()) {
+            return Ok(lock);
+        }
+    }
+    read(path)
+}
+
 pub fn read(path: &Path) -> Result<LockFile, LockError> {
     match std::fs::read_to_string(path) {
         Ok(text) => {
             let hash = text_hash(&text);
-            if let Some(copy) = std::fs::read(parsed_copy_path(path))
-                .ok()
-                .and_then(|b| serde_json::from_slice::<ParsedCopy>(&b).ok())
-                .filter(|c| c.lock_blake3 == hash && c.lock.version == VERSION)
-            {
-                return Ok(copy.lock);
+            if let Some(lock) = read_parsed_copy(path, &hash) {
+                return Ok(lock);
             }
             let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;
             if lock.version != VERSION {

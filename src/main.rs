@@ -12,6 +12,7 @@ mod digest;
 mod inspect;
 mod key;
 mod lock;
+mod params_memo;
 mod pipeline;
 mod progress;
 mod registry;
@@ -143,6 +144,10 @@ enum Command {
         /// Up-to-date runs to time.
         #[arg(long, default_value_t = 50)]
         iterations: usize,
+        /// Instead: add N simulated experiments (a friction sweep) in a scratch copy of
+        /// the project, run it cold, and time its up-to-date runs.
+        #[arg(long, value_name = "N")]
+        sweep: Option<usize>,
     },
     /// Write a raw campaign and its truth with the digital twin.
     Twin {
@@ -281,6 +286,10 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     println!("report: {page} (not checked by this run; `wheelrail report` brings it up to date)");
                 }
             }
+            // freeing a thousand experiments' pipeline and lock takes milliseconds, and
+            // the process ends here
+            std::mem::forget(outcome);
+            std::mem::forget(p);
             Ok(ExitCode::SUCCESS)
         }
         Command::Report { open, jobs, wait, quiet } => {
@@ -394,9 +403,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { iterations } => {
+        Command::Bench { iterations, sweep } => {
             let p = pipeline::load(&loc)?;
-            print!("{}", bench::bench(&p, iterations.max(1))?);
+            match sweep {
+                Some(n) => print!("{}", bench::bench_sweep(&p, n.max(1), iterations.max(1))?),
+                None => print!("{}", bench::bench(&p, iterations.max(1))?),
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Status => {

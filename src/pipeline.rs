@@ -9,6 +9,7 @@ use petgraph::graphmap::DiGraphMap;
 
 use crate::canon;
 use crate::digest::{Code, Digest, Params};
+use crate::params_memo::ParamsMemo;
 use crate::registry::{self, StageKind};
 use crate::spec::{self, Reference, SpecError};
 
@@ -45,7 +46,12 @@ pub struct Binding {
 pub struct Instance {
     pub name: String,
     pub kind: StageKind,
-    pub params: serde_yaml_ng::Value,
+    /// The params as the spec writes them (a fan-out's with its experiment entry).
+    pub written_params: serde_yaml_ng::Value,
+    /// Their canonical form (`params()`), made on first use where the digest came from
+    /// the memo (params_memo.rs).
+    canonical_params: std::sync::OnceLock<serde_yaml_ng::Value>,
+    /// Digest of the canonical form: the params part of the key.
     pub params_digest: Digest<Params>,
     pub code: Digest<Code>,
     pub inputs: Vec<Binding>,
@@ -110,12 +116,13 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     };
 
     let mut ids: Vec<&str> = Vec::new();
+    let mut first_entry: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
     for (i, e) in raw.experiments.iter().enumerate() {
         let id = e.get("id").and_then(|v| v.as_str()).ok_or_else(|| SpecError::Pipeline {
             file: file.clone(),
             message: format!("experiments[{i}]: every experiment needs an `id` (text)"),
         })?;
-        if let Some(first) = ids.iter().position(|x| *x == id) {
+        if let Some(&first) = first_entry.get(id) {
             return Err(SpecError::Pipeline {
                 file: file.clone(),
                 message: format!(
@@ -130,6 +137,7 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 message: format!("line {}: experiment id `{id}`: use letters, digits, `_` and `-`", entry_lines[i]),
             });
         }
+        first_entry.insert(id, i);
         ids.push(id);
     }
     let declared: BTreeMap<&str, &spec::RawStage> = raw.stages.0.iter().map(|(n, s)| (n.as_str(), s)).collect();
@@ -159,6 +167,7 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     let fans_to = |name: &str, id: &str| fan_ids_of.get(name).is_some_and(|(_, s)| s.contains(id));
     let id_set: std::collections::HashSet<&str> = ids.iter().copied().collect();
     let entry_of: std::collections::HashMap<&str, &serde_yaml_ng::Mapping> = ids.iter().copied().zip(raw.experiments.iter()).collect();
+    let mut memo = ParamsMemo::load(&project.artifacts());
     let mut instances: Vec<Instance> = Vec::new();
     for (name, stage) in &raw.stages.0 {
         if !spec::is_name(name) || name.contains('@') {
@@ -202,8 +211,27 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 ))
             }
         }
-        for (instance_name, experiment, raw_params) in variants {
-            let params = (kind.canonical_params)(&raw_params).map_err(|m| match experiment {
+        let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
+            .parse()
+            .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
+        // the canonical form of the variants the memo does not know, on every core
+        let memo_keys: Vec<String> = variants.iter().map(|(_, _, w)| ParamsMemo::key(kind.name, &code, w)).collect();
+        let unknown: Vec<&serde_yaml_ng::Value> = variants
+            .iter()
+            .zip(&memo_keys)
+            .filter(|(_, k)| memo.get(k).is_none())
+            .map(|((_, _, w), _)| w)
+            .collect();
+        let mut computed = canonicalize_all(kind.canonical_params, &unknown).into_iter();
+        for ((instance_name, experiment, written), memo_key) in variants.into_iter().zip(memo_keys) {
+            let canonical = match memo.get(&memo_key) {
+                Some(digest) => Ok((None, digest)),
+                None => computed
+                    .next()
+                    .expect("one canonical form per unknown variant")
+                    .map(|(v, d)| (Some(v), d)),
+            };
+            let (params, params_digest) = canonical.map_err(|m| match experiment {
                 // an entry's own mistake (a vehicle override, say): its line
                 Some(id) => SpecError::Stage {
                     file: file.clone(),
@@ -214,9 +242,7 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 },
                 None => stage_err(name, "params", m),
             })?;
-            let mut h = blake3::Hasher::new();
-            canon::value(&mut h, &params);
-            let params_digest = Digest::from_hasher(&h);
+            memo.record(memo_key, params_digest);
             let mut inputs = Vec::new();
             for (slot, refs) in &stage.inputs {
                 let decl = kind.inputs.iter().find(|d| d.slot == slot).ok_or_else(|| {
@@ -369,13 +395,11 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 .collect();
             upstream.sort();
             upstream.dedup();
-            let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
-                .parse()
-                .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
             instances.push(Instance {
                 name: instance_name,
                 kind: kind.clone(),
-                params,
+                written_params: written,
+                canonical_params: params.map(std::sync::OnceLock::from).unwrap_or_default(),
                 params_digest,
                 code,
                 inputs,
@@ -420,7 +444,58 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     // moved, not cloned: with a thousand experiments the params are most of the time
     let mut slots: Vec<Option<Instance>> = instances.into_iter().map(Some).collect();
     let stages = order.into_iter().filter_map(|i| slots[i].take()).collect();
+    memo.save();
     Ok(Pipeline { project, stages })
+}
+
+type Canonical = Result<(serde_yaml_ng::Value, Digest<Params>), String>;
+
+/// Each variant's params in canonical form, with their digest, on every core: with a
+/// thousand experiments this is most of loading the pipeline, and each is on its own.
+/// The results keep the variants' order.
+fn canonicalize_all(
+    canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
+    raw: &[&serde_yaml_ng::Value],
+) -> Vec<Canonical> {
+    let one = |v: &serde_yaml_ng::Value| -> Canonical {
+        let params = canonical_params(v)?;
+        let mut h = blake3::Hasher::new();
+        canon::value(&mut h, &params);
+        Ok((params, Digest::from_hasher(&h)))
+    };
+    // threads only pay off from a few dozen variants
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(raw.len() / 32)
+        .max(1);
+    if threads == 1 {
+        return raw.iter().map(|v| one(v)).collect();
+    }
+    let chunk = raw.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = raw
+            .chunks(chunk)
+            .map(|part| scope.spawn(move || part.iter().map(|v| one(v)).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+            .collect()
+    })
+}
+
+impl Instance {
+    /// The params in canonical form: the ones keyed, recorded and handed to the stage.
+    /// They were checked when the pipeline was loaded, here or by an earlier
+    /// invocation of this binary (the memo), so making them again does not fail in
+    /// practice; if it did, the error says which stage.
+    pub fn params(&self) -> Result<&serde_yaml_ng::Value, String> {
+        if let Some(v) = self.canonical_params.get() {
+            return Ok(v);
+        }
+        let v = (self.kind.canonical_params)(&self.written_params).map_err(|m| format!("stage `{}`, params: {m}", self.name))?;
+        Ok(self.canonical_params.get_or_init(|| v))
+    }
 }
 
 impl Pipeline {

@@ -4,7 +4,7 @@
 //! dependants are skipped. A stage that reruns and gives the same bytes leaves its
 //! dependants fresh (their keys hash input contents).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::sync::mpsc;
 use std::time::Instant;
 
@@ -36,6 +36,9 @@ pub enum RunError {
     Lock(#[from] lock::LockError),
     #[error("{0}")]
     Usage(String),
+    /// A stage's params that no longer take their canonical form (see `Instance::params`).
+    #[error("{0}")]
+    Params(String),
     #[error(transparent)]
     Slurm(#[from] crate::slurm::SlurmError),
 }
@@ -79,13 +82,14 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         store.clean_tmp(&p.project.store_root);
     }
     let _ = std::fs::write(&dirty, b"");
-    let mut lock_file = lock::read(&p.project.lock_path())?;
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut lock_file = lock::read_with_stats(&p.project.lock_path(), &mut stats)?;
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
-    let wanted = if opts.targets.is_empty() {
+    // sets, not lists: a thousand experiments make every lookup here quadratic
+    let wanted: HashSet<String> = if opts.targets.is_empty() {
         p.stages.iter().map(|s| s.name.clone()).collect()
     } else {
-        p.closure(&opts.targets).map_err(RunError::Usage)?
+        p.closure(&opts.targets).map_err(RunError::Usage)?.into_iter().collect()
     };
     let order: Vec<&Instance> = p.stages.iter().filter(|s| wanted.contains(&s.name)).collect();
     // hash every data file first: a missing input fails the run before anything runs
@@ -102,7 +106,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         failures: Vec::new(),
     };
     let mut pending: Vec<&Instance> = order.clone();
-    let mut failed: Vec<String> = Vec::new();
+    let mut failed: HashSet<String> = HashSet::new();
     let mut running = 0usize;
     progress.begin(order.len());
     let jobs = opts.jobs.max(1);
@@ -140,7 +144,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 let s = pending[k];
                 if s.upstream.iter().any(|u| failed.contains(u)) {
-                    failed.push(s.name.clone());
+                    failed.insert(s.name.clone());
                     progress.skipped(&s.name);
                     pending.remove(k);
                     continue;
@@ -174,7 +178,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             publish(&store, &s.name, &record.outputs)?;
                             produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                             progress.cached(&s.name, c.url(), &record.summary);
-                            lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs));
+                            lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs)?);
                             lock::write(&p.project.lock_path(), &lock_file)?;
                             outcome.cached.push(s.name.clone());
                             continue;
@@ -236,13 +240,13 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         }
                     }
                     record.finished(&inst.name, cur.key, done.wall_time_s);
-                    lock_file.stages.insert(inst.name.clone(), locked(&inst, cur, done.outputs));
+                    lock_file.stages.insert(inst.name.clone(), locked(&inst, cur, done.outputs)?);
                     lock::write(&p.project.lock_path(), &lock_file)?;
                     outcome.executed.push(inst.name.clone());
                 }
                 Err(e) => {
                     progress.failed(&inst.name, &e);
-                    failed.push(inst.name.clone());
+                    failed.insert(inst.name.clone());
                     outcome.failures.push(e);
                 }
             }
@@ -251,9 +255,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         Ok(())
     })?;
     // stages no longer in the pipeline leave the lock
-    let names: Vec<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
+    let names: HashSet<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
     let before = lock_file.stages.len();
-    lock_file.stages.retain(|n, _| names.contains(&n.as_str()));
+    lock_file.stages.retain(|n, _| names.contains(n.as_str()));
     if lock_file.stages.len() != before {
         lock::write(&p.project.lock_path(), &lock_file)?;
     }
@@ -325,7 +329,7 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provena
         })?;
         inputs.slots.entry(b.slot.clone()).or_default().push(Table { source: label, frame });
     }
-    let out = (s.kind.run)(&s.params, &inputs).map_err(|error| RunError::Stage {
+    let out = (s.kind.run)(s.params().map_err(RunError::Params)?, &inputs).map_err(|error| RunError::Stage {
         stage: s.name.clone(),
         error: Box::new(error),
     })?;
@@ -380,17 +384,17 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provena
 
 /// The lock entry of a stage that ran (here, as a SLURM job, or in another store that
 /// shared it through the cache) under these key parts.
-fn locked(s: &Instance, cur: Current, outputs: BTreeMap<String, LockedOutput>) -> LockedStage {
-    LockedStage {
+fn locked(s: &Instance, cur: Current, outputs: BTreeMap<String, LockedOutput>) -> Result<LockedStage, RunError> {
+    Ok(LockedStage {
         kind: s.kind.name.to_owned(),
         key: cur.key,
         code: s.code,
         params: s.params_digest,
-        params_value: s.params.clone(),
+        params_value: s.params().map_err(RunError::Params)?.clone().into(),
         inputs: cur.inputs,
         outputs,
         legacy_wall_time_s: None,
-    }
+    })
 }
 
 /// Whether a cached record has every output the stage declares by name.

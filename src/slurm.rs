@@ -174,7 +174,13 @@ impl Slurm {
             command: "job spec".into(),
             message: format!("{}: {e}", spec_path.display()),
         })?;
-        let mut words = vec![quote(&self.exe.display().to_string())];
+        // polars sizes its pool from the host's cores; a job keeps to the CPUs SLURM
+        // gave it (the bytes do not depend on the thread count)
+        let mut words = vec![
+            "POLARS_MAX_THREADS=\"${POLARS_MAX_THREADS:-${SLURM_CPUS_ON_NODE:-1}}\"".to_owned(),
+            "exec".to_owned(),
+            quote(&self.exe.display().to_string()),
+        ];
         words.extend(self.locate.iter().map(|w| quote(w)));
         words.extend([
             "exec-stage".into(),

@@ -140,7 +140,10 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
     }
     if l.params != s.params_digest {
         out.push(Reason::Params {
-            changed: changed_params(&l.params_value, &s.params),
+            changed: match s.params() {
+                Ok(now) => changed_params(&l.params_value.value(), now),
+                Err(_) => vec!["(all)".into()],
+            },
         });
     }
     if let Some(now) = now {

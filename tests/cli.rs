@@ -1587,6 +1587,30 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
         force("0.250000") < force("0.350000") && force("0.350000") < force("0.450000"),
         "{runs}"
     );
+
+    // the canonical params' digests are remembered (params_memo.rs): the memo gives the
+    // keys a fresh canonicalization gives, and never hides a bad param
+    let memo = p.path("artifacts/.params-memo.json");
+    assert!(memo.exists(), "an invocation on an existing store writes the memo");
+    let stage = "simulation@mu-forward-mean_speed_m_s-2p0-friction_coefficient-0p45";
+    let with_memo = p.ok(&["explain", stage]);
+    std::fs::remove_file(&memo).unwrap();
+    assert_eq!(p.ok(&["explain", stage]), with_memo);
+    assert!(memo.exists());
+    let status = p.run(&["status"]);
+    assert_eq!(status.status.code(), Some(0), "{}", text(&status.stdout));
+    let spec_now = p.read("pipeline.yaml");
+    p.write(
+        "pipeline.yaml",
+        &spec_now.replace("vehicle.friction_coefficient", "vehicle.friction_coeficient"),
+    );
+    let out = p.run(&["run", "-q"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains(&format!("pipeline.yaml:{line}:")),
+        "{}",
+        text(&out.stderr)
+    );
 }
 
 /// A real S3-protocol server on loopback for the cache tests: moto (from PyPI, as DVC
@@ -1759,7 +1783,7 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     assert!(p.run(&["--store", &store_g, "status"]).status.success());
 }
 
-/// Whether a SLURM cluster answers here (scripts/slurm-single-node.sh starts one); with
+/// Whether a SLURM cluster answers here (scripts/slurm-local.sh starts one); with
 /// WHEELRAIL_REQUIRE_SLURM set (CI, once the cluster is up), its absence is a failure.
 fn slurm_available() -> bool {
     let up = Command::new("sinfo")
@@ -1775,9 +1799,9 @@ fn slurm_available() -> bool {
     if !up {
         assert!(
             std::env::var_os("WHEELRAIL_REQUIRE_SLURM").is_none(),
-            "no idle SLURM node; run scripts/slurm-single-node.sh"
+            "no idle SLURM node; run scripts/slurm-local.sh"
         );
-        eprintln!("skipped: no SLURM cluster here (scripts/slurm-single-node.sh starts one)");
+        eprintln!("skipped: no SLURM cluster here (scripts/slurm-local.sh starts one)");
     }
     up
 }

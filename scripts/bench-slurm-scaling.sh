@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Benchmark (never a test): how a sweep's wall time falls with the number of SLURM
+# nodes. Starts a cluster of several slurmd on this host (scripts/slurm-local.sh
+# --nodes), runs the bundled analysis locally into one scratch store per node count,
+# then adds a sweep of simulations and times `run --executor slurm` over partition nK
+# (the first K nodes, one CPU each), against the local executor on the same work.
+#   scripts/bench-slurm-scaling.sh [--nodes "1 2 4"] [--sweep 16] [--bin PATH]
+# Several slurmd on one host share its cores: past the host's core count the nodes
+# are not independent machines, and the figures say so.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+NODE_COUNTS="1 2 4"
+SWEEP=16
+BIN=${CARGO_TARGET_DIR:-target}/release/wheelrail
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --nodes) NODE_COUNTS=$2; shift ;;
+    --sweep) SWEEP=$2; shift ;;
+    --bin) BIN=$2; shift ;;
+    *) echo "usage: $0 [--nodes \"1 2 4\"] [--sweep N] [--bin PATH]" >&2; exit 2 ;;
+  esac
+  shift
+done
+[[ -x "$BIN" ]] || { echo "no binary at $BIN: cargo build --release first" >&2; exit 2; }
+BIN=$(realpath "$BIN")
+MAX=0
+for k in $NODE_COUNTS; do ((k > MAX)) && MAX=$k; done
+bash scripts/slurm-local.sh start --nodes "$MAX"
+
+# the store must be on a path every node sees: here, this host's disk
+WORK=${BENCH_DIR:-/tmp/wheelrail-bench-slurm}
+rm -rf "$WORK" && mkdir -p "$WORK/base" "$WORK/sweep"
+DATA=$(realpath data)
+cp pipeline.yaml "$WORK/base/"
+# the sweep: SWEEP friction coefficients, forward at 2.0 m/s, simulated only
+VALUES=$(python3 -c "print(', '.join(f'{0.2 + 0.2 * i / max(1, $SWEEP - 1):.4f}' for i in range($SWEEP)))")
+awk -v entry="  - {matrix: {direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [$VALUES]}, id: bench}" '
+  { print } /^  - \{id: exp6,/ { print entry }' pipeline.yaml >"$WORK/sweep/pipeline.yaml"
+grep -q "id: bench}" "$WORK/sweep/pipeline.yaml" || { echo "could not add the sweep to pipeline.yaml" >&2; exit 1; }
+
+seconds() { python3 -c "import time; print(f'{time.time():.3f}')"; }
+row() { printf '%-34s %8s s\n' "$1" "$2"; }
+echo
+echo "sweep of $SWEEP simulations (forward, 2.0 m/s, friction 0.20..0.40), then simulation_summary, sensitivity, report"
+echo "host: $(nproc) cores; nodes are slurmd on this host, one CPU each"
+prepare() { # a store holding the bundled analysis, run locally
+  "$BIN" -C "$WORK/base" --data "$DATA" --store "$1" run -q >/dev/null
+}
+prepare "$WORK/store-local"
+t0=$(seconds)
+"$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/store-local" run -q >/dev/null
+t1=$(seconds)
+row "local executor (--jobs $(nproc))" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")"
+for k in $NODE_COUNTS; do
+  prepare "$WORK/store-$k"
+  t0=$(seconds)
+  "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/store-$k" run -q --executor slurm --partition "n$k" --max-jobs "$((2 * k))" >/dev/null
+  t1=$(seconds)
+  row "slurm, $k node(s)" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")"
+  if ! cmp -s "$WORK/store-local/pipeline.lock" "$WORK/store-$k/pipeline.lock"; then
+    echo "  the lock differs from the local executor's" >&2
+    exit 1
+  fi
+done
+echo "(every lock byte-identical to the local executor's)"

@@ -1,0 +1,164 @@
+//! Canonical params digests remembered between invocations. Putting a stage's params
+//! in canonical form (parsed against its types, a sweep entry's vehicle overrides
+//! folded in, every default filled) is most of loading a pipeline with a thousand
+//! experiments, and an up-to-date run needs only the digests. The canonical form is a
+//! pure function of the params as written, the stage kind and this binary, so an entry
+//! is keyed by the first two and the whole memo by the binary's identity (its path,
+//! size and modification time: any rebuild discards it). Only successes are
+//! remembered: a bad param is reported every time. A lost or stale memo costs the
+//! canonicalization, never a wrong key.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::canon;
+use crate::digest::{Code, Digest, Params};
+use crate::store::atomic_write;
+
+#[derive(Serialize, Deserialize)]
+struct MemoFile {
+    binary: String,
+    /// `blake3(kind, code, params as written)` -> digest of the canonical params.
+    entries: HashMap<String, Digest<Params>>,
+}
+
+pub struct ParamsMemo {
+    /// None where the store does not exist yet: nothing is written there.
+    path: Option<PathBuf>,
+    binary: String,
+    known: HashMap<String, Digest<Params>>,
+    now: HashMap<String, Digest<Params>>,
+}
+
+/// This executable, as precisely as a stat tells: a rebuild changes its mtime.
+fn binary_identity() -> Option<String> {
+    let exe = std::env::current_exe().ok()?;
+    let meta = std::fs::metadata(&exe).ok()?;
+    let mtime = meta.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?;
+    Some(format!(
+        "{} {} {} {}",
+        env!("CARGO_PKG_VERSION"),
+        exe.display(),
+        meta.len(),
+        mtime.as_nanos()
+    ))
+}
+
+impl ParamsMemo {
+    /// The memo of the store under `artifacts`; empty when it is missing, unreadable or
+    /// another binary's.
+    pub fn load(artifacts: &Path) -> ParamsMemo {
+        let binary = binary_identity();
+        let path = artifacts.join(".params-memo.json");
+        let known = match &binary {
+            Some(b) => std::fs::read(&path)
+                .ok()
+                .and_then(|bytes| serde_json::from_slice::<MemoFile>(&bytes).ok())
+                .filter(|m| &m.binary == b)
+                .map(|m| m.entries)
+                .unwrap_or_default(),
+            None => HashMap::new(),
+        };
+        ParamsMemo {
+            // without a binary identity nothing is remembered
+            path: (artifacts.is_dir() && binary.is_some()).then_some(path),
+            binary: binary.unwrap_or_default(),
+            known,
+            now: HashMap::new(),
+        }
+    }
+
+    pub fn key(kind: &str, code: &Digest<Code>, written: &serde_yaml_ng::Value) -> String {
+        let mut h = blake3::Hasher::new();
+        canon::str(&mut h, kind);
+        h.update(code.as_bytes());
+        canon::value(&mut h, written);
+        h.finalize().to_hex().to_string()
+    }
+
+    pub fn get(&self, key: &str) -> Option<Digest<Params>> {
+        self.known.get(key).copied()
+    }
+
+    /// Remembers a digest of this pipeline's; the memo written keeps only these.
+    pub fn record(&mut self, key: String, digest: Digest<Params>) {
+        self.now.insert(key, digest);
+    }
+
+    /// Writes the memo when it changed (a lost write only costs a canonicalization).
+    pub fn save(self) {
+        let Some(path) = self.path else { return };
+        if self.now == self.known {
+            return;
+        }
+        let file = MemoFile {
+            binary: self.binary,
+            entries: self.now,
+        };
+        if let Ok(bytes) = serde_json::to_vec(&file) {
+            let _ = atomic_write(&path, &bytes);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn yaml(text: &str) -> serde_yaml_ng::Value {
+        serde_yaml_ng::from_str(text).unwrap()
+    }
+
+    fn code(byte: u8) -> Digest<Code> {
+        format!("blake3:{}", hex(&[byte; 32])).parse().unwrap()
+    }
+
+    fn hex(b: &[u8]) -> String {
+        b.iter().map(|x| format!("{x:02x}")).collect()
+    }
+
+    #[test]
+    fn the_key_moves_with_the_kind_the_code_and_the_written_params_not_their_spelling() {
+        let base = ParamsMemo::key("simulation", &code(1), &yaml("{a: 1, b: {c: 0.3}}"));
+        assert_eq!(base, ParamsMemo::key("simulation", &code(1), &yaml("{b: {c: 0.30}, a: 1}")));
+        assert_ne!(base, ParamsMemo::key("simulation", &code(2), &yaml("{a: 1, b: {c: 0.3}}")));
+        assert_ne!(base, ParamsMemo::key("report", &code(1), &yaml("{a: 1, b: {c: 0.3}}")));
+        assert_ne!(base, ParamsMemo::key("simulation", &code(1), &yaml("{a: 1, b: {c: 0.4}}")));
+    }
+
+    #[test]
+    fn a_saved_memo_reads_back_keeps_only_this_pipeline_s_entries_and_another_binary_s_is_ignored() {
+        let dir = std::env::temp_dir().join(format!("wheelrail-memo-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let digest = |b: u8| -> Digest<Params> { format!("blake3:{}", hex(&[b; 32])).parse().unwrap() };
+        let mut memo = ParamsMemo::load(&dir);
+        assert!(memo.get("a").is_none());
+        memo.record("a".into(), digest(7));
+        memo.record("b".into(), digest(8));
+        memo.save();
+        let mut memo = ParamsMemo::load(&dir);
+        assert_eq!(memo.get("a"), Some(digest(7)));
+        // the next pipeline has only `b`: `a` is not written again
+        memo.record("b".into(), digest(8));
+        memo.save();
+        let memo = ParamsMemo::load(&dir);
+        assert_eq!((memo.get("a"), memo.get("b")), (None, Some(digest(8))));
+        // a memo written by another build of the binary is not trusted
+        let path = dir.join(".params-memo.json");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let other = text.replace(&binary_identity().unwrap().replace('\\', "\\\\"), "wheelrail 0.0.0 /elsewhere 1 2");
+        assert_ne!(other, text);
+        std::fs::write(&path, other).unwrap();
+        assert_eq!(ParamsMemo::load(&dir).get("b"), None);
+        // a store that does not exist yet gets no memo written
+        let missing = dir.join("not-yet");
+        let mut memo = ParamsMemo::load(&missing);
+        memo.record("a".into(), digest(1));
+        memo.save();
+        assert!(!missing.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
