@@ -5,6 +5,8 @@
 # then adds a sweep of simulations and times `run --executor slurm` over partition nK
 # (the first K nodes, one CPU each), against the local executor on the same work.
 #   scripts/bench-slurm-scaling.sh [--nodes "1 2 4"] [--sweep 16] [--bin PATH]
+# Each node count is timed twice: with SLURM's default scheduler parameters (a batch
+# job may wait up to 3 s to start, batch_sched_delay) and with batch_sched_delay=0.
 # Several slurmd on one host share its cores: past the host's core count the nodes
 # are not independent machines, and the figures say so.
 set -euo pipefail
@@ -25,7 +27,6 @@ done
 BIN=$(realpath "$BIN")
 MAX=0
 for k in $NODE_COUNTS; do ((k > MAX)) && MAX=$k; done
-bash scripts/slurm-local.sh start --nodes "$MAX"
 
 # the store must be on a path every node sees: here, this host's disk
 WORK=${BENCH_DIR:-/tmp/wheelrail-bench-slurm}
@@ -39,7 +40,7 @@ awk -v entry="  - {matrix: {direction: [forward], mean_speed_m_s: [2.0], vehicle
 grep -q "id: bench}" "$WORK/sweep/pipeline.yaml" || { echo "could not add the sweep to pipeline.yaml" >&2; exit 1; }
 
 seconds() { python3 -c "import time; print(f'{time.time():.3f}')"; }
-row() { printf '%-34s %8s s\n' "$1" "$2"; }
+row() { printf '%-48s %8s s\n' "$1" "$2"; }
 echo
 echo "sweep of $SWEEP simulations (forward, 2.0 m/s, friction 0.20..0.40), then simulation_summary, sensitivity, report"
 echo "host: $(nproc) cores; nodes are slurmd on this host, one CPU each"
@@ -51,15 +52,23 @@ t0=$(seconds)
 "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/store-local" run -q >/dev/null
 t1=$(seconds)
 row "local executor (--jobs $(nproc))" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")"
-for k in $NODE_COUNTS; do
-  prepare "$WORK/store-$k"
-  t0=$(seconds)
-  "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/store-$k" run -q --executor slurm --partition "n$k" --max-jobs "$((2 * k))" >/dev/null
-  t1=$(seconds)
-  row "slurm, $k node(s)" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")"
-  if ! cmp -s "$WORK/store-local/pipeline.lock" "$WORK/store-$k/pipeline.lock"; then
-    echo "  the lock differs from the local executor's" >&2
-    exit 1
+for sched in default batch_sched_delay=0; do
+  if [[ $sched == default ]]; then
+    bash scripts/slurm-local.sh start --nodes "$MAX" >/dev/null
+  else
+    bash scripts/slurm-local.sh start --nodes "$MAX" --scheduler-parameters "$sched" >/dev/null
   fi
+  for k in $NODE_COUNTS; do
+    prepare "$WORK/store-$k"
+    t0=$(seconds)
+    "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/store-$k" run -q --executor slurm --partition "n$k" --max-jobs "$((2 * k))" >/dev/null
+    t1=$(seconds)
+    row "slurm ($sched), $k node(s)" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")"
+    if ! cmp -s "$WORK/store-local/pipeline.lock" "$WORK/store-$k/pipeline.lock"; then
+      echo "  the lock differs from the local executor's" >&2
+      exit 1
+    fi
+    rm -rf "$WORK/store-$k"
+  done
 done
 echo "(every lock byte-identical to the local executor's)"

@@ -9,6 +9,9 @@
 #                                        # N slurmd on this host (wr1..wrN, one CPU each,
 #                                        # ports 17001..), partitions n1..nN holding the
 #                                        # first K nodes, and `all` (default)
+#   scripts/slurm-local.sh start --scheduler-parameters batch_sched_delay=0
+#                                        # SchedulerParameters for the cluster (the
+#                                        # default waits up to 3 s to start a batch job)
 #   scripts/slurm-local.sh stop
 set -euo pipefail
 STATE=${SLURM_TEST_STATE:-/tmp/wheelrail-slurm}
@@ -26,6 +29,7 @@ stop() {
 
 ACTION=start
 NODES=0
+SCHED_PARAMS=
 while [[ $# -gt 0 ]]; do
   case "$1" in
     start | stop) ACTION=$1 ;;
@@ -33,8 +37,12 @@ while [[ $# -gt 0 ]]; do
       NODES=${2:?--nodes needs a count}
       shift
       ;;
+    --scheduler-parameters)
+      SCHED_PARAMS=${2:?--scheduler-parameters needs a value}
+      shift
+      ;;
     *)
-      echo "usage: $0 [start|stop] [--nodes N]" >&2
+      echo "usage: $0 [start|stop] [--nodes N] [--scheduler-parameters P]" >&2
       exit 2
       ;;
   esac
@@ -78,10 +86,14 @@ else
   NODE_LINES+="PartitionName=all Nodes=wr[1-$NODES] Default=YES MaxTime=INFINITE State=UP"
   SPOOL=$STATE/spool/%n
 fi
+if [[ -n "$SCHED_PARAMS" ]]; then
+  NODE_LINES="SchedulerParameters=$SCHED_PARAMS
+$NODE_LINES"
+fi
 
 WANT=$((NODES == 0 ? 1 : NODES))
 idle_nodes() { sinfo -h -N -o '%N %T' 2>/dev/null | grep -c ' idle$' || true; }
-if [[ -f "$CONF" && "$(grep -E '^(NodeName|PartitionName)=' "$CONF")" == "$NODE_LINES" ]] &&
+if [[ -f "$CONF" && "$(grep -E '^(SchedulerParameters|NodeName|PartitionName)=' "$CONF")" == "$NODE_LINES" ]] &&
   (($(idle_nodes) >= WANT)) && timeout 90 sbatch --wait --quiet --output=/dev/null --wrap true; then
   echo "slurm: already running"
   exit 0
