@@ -52,23 +52,26 @@ pub struct LockedStage<P = ParamsValue> {
     pub legacy_wall_time_s: Option<serde::de::IgnoredAny>,
 }
 
-/// A stage's params as the lock records them. Only a stale stage's reasons read them
-/// (which params changed), so the parsed copy keeps them as JSON text, parsed when
-/// asked: with a thousand experiments they are most of the lock, and an up-to-date run
-/// needs only their digests.
+/// A stage's params as the lock records them. Only a stale stage's reasons and a write
+/// of the lock read them, so the parsed copy keeps them as JSON text, parsed once when
+/// first asked: with a thousand experiments they are most of the lock, and an
+/// up-to-date run needs only their digests.
 #[derive(Debug, Clone)]
 pub enum ParamsValue {
     Parsed(serde_yaml_ng::Value),
-    Json(Box<serde_json::value::RawValue>),
+    Json {
+        text: Box<serde_json::value::RawValue>,
+        parsed: std::sync::OnceLock<serde_yaml_ng::Value>,
+    },
 }
 
 impl ParamsValue {
-    pub fn value(&self) -> std::borrow::Cow<'_, serde_yaml_ng::Value> {
+    pub fn value(&self) -> &serde_yaml_ng::Value {
         match self {
-            ParamsValue::Parsed(v) => std::borrow::Cow::Borrowed(v),
-            // the copy was written from a parsed value, so it parses; were it damaged,
-            // only the list of changed params would read "(all)"
-            ParamsValue::Json(raw) => std::borrow::Cow::Owned(serde_json::from_str(raw.get()).unwrap_or_default()),
+            ParamsValue::Parsed(v) => v,
+            // serde_json checked the text when it read the copy, and any JSON is a
+            // YAML value: the default is never taken
+            ParamsValue::Json { text, parsed } => parsed.get_or_init(|| serde_json::from_str(text.get()).unwrap_or_default()),
         }
     }
 }
@@ -200,7 +203,10 @@ impl From<LockFile<Box<serde_json::value::RawValue>>> for LockFile {
                     key: l.key,
                     code: l.code,
                     params: l.params,
-                    params_value: ParamsValue::Json(l.params_value),
+                    params_value: ParamsValue::Json {
+                        text: l.params_value,
+                        parsed: std::sync::OnceLock::new(),
+                    },
                     inputs: l.inputs,
                     outputs: l.outputs,
                     legacy_wall_time_s: None,

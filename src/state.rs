@@ -141,7 +141,7 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
     if l.params != s.params_digest {
         out.push(Reason::Params {
             changed: match s.params() {
-                Ok(now) => changed_params(&l.params_value.value(), now),
+                Ok(now) => changed_params(l.params_value.value(), now),
                 Err(_) => vec!["(all)".into()],
             },
         });

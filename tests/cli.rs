@@ -263,6 +263,19 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     assert_eq!(ran(&out), ["station_sync", "report"]);
     assert!(out.contains("fresh    geometry_fit"), "{out}");
     assert_eq!(p.key_of("survey_ingest"), ingest_key);
+    // back to the param as committed: the lock, read through its parsed copy (params
+    // kept as JSON text) and written whole again, is the committed one byte for byte
+    let committed = std::fs::read(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml")
+            .replace("duplicate_distance_mm: 15.0", "duplicate_distance_mm: 20.0"),
+    );
+    p.ok(&["run", "-q"]);
+    assert!(
+        std::fs::read(p.path("pipeline.lock")).unwrap() == committed,
+        "the lock differs from the committed one"
+    );
 }
 
 #[test]
