@@ -117,7 +117,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         None => None,
     };
 
-    std::thread::scope(|scope| -> Result<(), RunError> {
+    let mut writer = LockWriter::new(p.project.lock_path());
+    let ran = std::thread::scope(|scope| -> Result<(), RunError> {
         let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
         let job_rx = std::sync::Arc::new(std::sync::Mutex::new(job_rx));
         let (done_tx, done_rx) = mpsc::channel::<(Instance, Current, Result<Executed, RunError>)>();
@@ -179,7 +180,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                             progress.cached(&s.name, c.url(), &record.summary);
                             lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs)?);
-                            lock::write(&p.project.lock_path(), &lock_file)?;
+                            writer.changed(&lock_file)?;
                             outcome.cached.push(s.name.clone());
                             continue;
                         }
@@ -196,8 +197,14 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 progress.start(&s.name, &cur.key, &reasons);
                 running += 1;
                 match slurm.as_mut() {
-                    // the job works out its provenance from the lock, which has every upstream
-                    Some(sl) => sl.submit((*s).clone(), cur)?,
+                    // the job works out its provenance from the lock, which must then
+                    // hold every upstream on disk
+                    Some(sl) => {
+                        if s.kind.provenance {
+                            writer.flush(&lock_file)?;
+                        }
+                        sl.submit((*s).clone(), cur)?
+                    }
                     None => {
                         let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
                         job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
@@ -207,10 +214,14 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             if running == 0 {
                 break;
             }
-            let (inst, cur, result) = match slurm.as_mut() {
-                None => done_rx.recv().expect("a worker reports"),
-                Some(sl) => {
-                    let (inst, cur, r) = sl.wait_one(&store)?;
+            // wait for a stage to end, or until the lock is due to be written
+            let ended = match slurm.as_mut() {
+                None => match done_rx.recv_timeout(writer.due_in()) {
+                    Ok(ended) => Some(ended),
+                    Err(mpsc::RecvTimeoutError::Timeout) => None,
+                    Err(mpsc::RecvTimeoutError::Disconnected) => panic!("the workers ended with stages running"),
+                },
+                Some(sl) => sl.wait_one(&store, Instant::now() + writer.due_in())?.map(|(inst, cur, r)| {
                     let r = r
                         .map(|j| Executed {
                             outputs: j.outputs,
@@ -219,7 +230,11 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         })
                         .map_err(RunError::from);
                     (inst, cur, r)
-                }
+                }),
+            };
+            let Some((inst, cur, result)) = ended else {
+                writer.flush(&lock_file)?;
+                continue;
             };
             running -= 1;
             match result {
@@ -241,7 +256,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     }
                     record.finished(&inst.name, cur.key, done.wall_time_s);
                     lock_file.stages.insert(inst.name.clone(), locked(&inst, cur, done.outputs)?);
-                    lock::write(&p.project.lock_path(), &lock_file)?;
+                    writer.changed(&lock_file)?;
                     outcome.executed.push(inst.name.clone());
                 }
                 Err(e) => {
@@ -253,7 +268,10 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         }
         drop(job_tx);
         Ok(())
-    })?;
+    });
+    // what finished is recorded, whatever stopped the run
+    writer.flush(&lock_file)?;
+    ran?;
     // stages no longer in the pipeline leave the lock
     let names: HashSet<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
     let before = lock_file.stages.len();
@@ -266,6 +284,56 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     progress.end(&outcome);
     outcome.lock = lock_file;
     Ok(outcome)
+}
+
+/// Writes the lock as stages finish, at most once per `LOCK_WRITE_INTERVAL` and at the
+/// end of the run. With a thousand experiments the lock is megabytes of YAML, and
+/// writing it after every stage took a core for a quarter of a cold run. A run killed
+/// in between loses at most that interval's finished stages from the lock (they run
+/// again), never the lock itself: each write is whole or not at all.
+struct LockWriter {
+    path: std::path::PathBuf,
+    written: Option<Instant>,
+    dirty: bool,
+}
+
+const LOCK_WRITE_INTERVAL: std::time::Duration = std::time::Duration::from_secs(1);
+
+impl LockWriter {
+    fn new(path: std::path::PathBuf) -> LockWriter {
+        LockWriter {
+            path,
+            written: None,
+            dirty: false,
+        }
+    }
+
+    /// The lock changed: written now if the last write is old enough.
+    fn changed(&mut self, lock: &LockFile) -> Result<(), lock::LockError> {
+        self.dirty = true;
+        if self.due_in().is_zero() {
+            self.flush(lock)?;
+        }
+        Ok(())
+    }
+
+    /// How long a change may wait to be written (a long time when nothing waits).
+    fn due_in(&self) -> std::time::Duration {
+        match (self.dirty, self.written) {
+            (false, _) => std::time::Duration::from_secs(3600),
+            (true, None) => std::time::Duration::ZERO,
+            (true, Some(t)) => LOCK_WRITE_INTERVAL.saturating_sub(t.elapsed()),
+        }
+    }
+
+    fn flush(&mut self, lock: &LockFile) -> Result<(), lock::LockError> {
+        if self.dirty {
+            lock::write(&self.path, lock)?;
+            self.dirty = false;
+            self.written = Some(Instant::now());
+        }
+        Ok(())
+    }
 }
 
 /// One stage run in this process for a SLURM job (`exec-stage`): its key parts come

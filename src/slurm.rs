@@ -227,9 +227,14 @@ impl Slurm {
         out.split_whitespace().find_map(|w| w.strip_prefix("JobState=")).map(str::to_owned)
     }
 
-    /// Waits until one submitted job has ended; returns its stage and what it gave.
+    /// Waits until one submitted job has ended, or until `until` (None then); returns
+    /// its stage and what it gave.
     #[allow(clippy::type_complexity)]
-    pub fn wait_one(&mut self, store: &Store) -> Result<(Instance, Current, Result<JobResult, SlurmError>), SlurmError> {
+    pub fn wait_one(
+        &mut self,
+        store: &Store,
+        until: std::time::Instant,
+    ) -> Result<Option<(Instance, Current, Result<JobResult, SlurmError>)>, SlurmError> {
         loop {
             if self.interrupted.load(Ordering::SeqCst) {
                 return Err(SlurmError::Interrupted(self.cancel_all()));
@@ -274,7 +279,10 @@ impl Slurm {
                         log: tail,
                     })
                 };
-                return Ok((s.instance, s.current, result));
+                return Ok(Some((s.instance, s.current, result)));
+            }
+            if std::time::Instant::now() >= until {
+                return Ok(None);
             }
             std::thread::sleep(Duration::from_millis(250));
         }
