@@ -254,19 +254,23 @@ fn read_parsed_copy(lock_path: &Path, lock_blake3: &str) -> Option<LockFile> {
 /// As `read`, with the lock's hash from the stat cache where it knows the file: an
 /// up-to-date run then reads only the parsed copy, not the YAML as well.
 pub fn read_with_stats(path: &Path, stats: &mut crate::store::StatCache) -> Result<LockFile, LockError> {
-    if let Ok((hash, _)) = stats.hash_file(path) {
-        if let Some(lock) = read_parsed_copy(path, &hash.hex()) {
-            return Ok(lock);
-        }
+    match stats.hash_file(path) {
+        // the copy is not of this text: the YAML, without looking at the copy again
+        Ok((hash, _)) => read_parsed_copy(path, &hash.hex()).map_or_else(|| read_yaml(path, false), Ok),
+        Err(_) => read(path),
     }
-    read(path)
 }
 
 pub fn read(path: &Path) -> Result<LockFile, LockError> {
+    read_yaml(path, true)
+}
+
+/// The lock from its YAML, or from the parsed copy first when `try_copy`.
+fn read_yaml(path: &Path, try_copy: bool) -> Result<LockFile, LockError> {
     match std::fs::read_to_string(path) {
         Ok(text) => {
             let hash = text_hash(&text);
-            if let Some(lock) = read_parsed_copy(path, &hash) {
+            if let Some(lock) = try_copy.then(|| read_parsed_copy(path, &hash)).flatten() {
                 return Ok(lock);
             }
             let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;

@@ -47,7 +47,7 @@ pub struct Instance {
     pub name: String,
     pub kind: StageKind,
     /// The params as the spec writes them (a fan-out's with its experiment entry).
-    pub written_params: serde_yaml_ng::Value,
+    written_params: serde_yaml_ng::Value,
     /// Their canonical form (`params()`), made on first use where the digest came from
     /// the memo (params_memo.rs).
     canonical_params: std::sync::OnceLock<serde_yaml_ng::Value>,
@@ -216,15 +216,16 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
             .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
         // the canonical form of the variants the memo does not know, on every core
         let memo_keys: Vec<String> = variants.iter().map(|(_, _, w)| ParamsMemo::key(kind.name, &code, w)).collect();
+        let known: Vec<Option<Digest<Params>>> = memo_keys.iter().map(|k| memo.get(k)).collect();
         let unknown: Vec<&serde_yaml_ng::Value> = variants
             .iter()
-            .zip(&memo_keys)
-            .filter(|(_, k)| memo.get(k).is_none())
+            .zip(&known)
+            .filter(|(_, k)| k.is_none())
             .map(|((_, _, w), _)| w)
             .collect();
         let mut computed = canonicalize_all(kind.canonical_params, &unknown).into_iter();
-        for ((instance_name, experiment, written), memo_key) in variants.into_iter().zip(memo_keys) {
-            let canonical = match memo.get(&memo_key) {
+        for ((instance_name, experiment, written), (memo_key, known)) in variants.into_iter().zip(memo_keys.into_iter().zip(known)) {
+            let canonical = match known {
                 Some(digest) => Ok((None, digest)),
                 None => computed
                     .next()

@@ -269,16 +269,16 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         drop(job_tx);
         Ok(())
     });
+    if ran.is_ok() {
+        // stages no longer in the pipeline leave the lock
+        let names: HashSet<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
+        let before = lock_file.stages.len();
+        lock_file.stages.retain(|n, _| names.contains(n.as_str()));
+        writer.dirty |= lock_file.stages.len() != before;
+    }
     // what finished is recorded, whatever stopped the run
     writer.flush(&lock_file)?;
     ran?;
-    // stages no longer in the pipeline leave the lock
-    let names: HashSet<&str> = p.stages.iter().map(|s| s.name.as_str()).collect();
-    let before = lock_file.stages.len();
-    lock_file.stages.retain(|n, _| names.contains(n.as_str()));
-    if lock_file.stages.len() != before {
-        lock::write(&p.project.lock_path(), &lock_file)?;
-    }
     stats.save();
     let _ = std::fs::remove_file(&dirty);
     progress.end(&outcome);
@@ -287,8 +287,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
 }
 
 /// Writes the lock as stages finish, at most once per `LOCK_WRITE_INTERVAL` and at the
-/// end of the run. With a thousand experiments the lock is megabytes of YAML, and
-/// writing it after every stage took a core for a quarter of a cold run. A run killed
+/// end of the run. With a thousand experiments the lock is megabytes of YAML (about
+/// 120 ms to write at 1000 stages), and writing it after every stage made a cold run's
+/// cost grow with the square of its stages. A run killed
 /// in between loses at most that interval's finished stages from the lock (they run
 /// again), never the lock itself: each write is whole or not at all.
 struct LockWriter {
