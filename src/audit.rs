@@ -150,6 +150,7 @@ pub fn reproduce(loc: &Locations, lock: &LockFile, jobs: usize) -> Result<AuditR
         jobs,
         wait: false,
         force: true,
+        force_stages: Default::default(),
         cache: None,
         slurm: None,
     };

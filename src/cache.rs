@@ -10,14 +10,12 @@
 //! AWS variables (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION, AWS_ENDPOINT_URL,
 //! AWS_ALLOW_HTTP) and are never printed.
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
 use object_store::aws::AmazonS3Builder;
 use object_store::path::Path as ObjectPath;
 use object_store::{BackoffConfig, ClientOptions, ObjectStore, PutPayload, RetryConfig};
-use serde::{Deserialize, Serialize};
 
 use crate::digest::{Content, Digest, StageKey};
 use crate::lock::LockedOutput;
@@ -37,16 +35,7 @@ pub enum CacheError {
     Local(String),
 }
 
-/// What a stage run under a key produced, as the cache keeps it.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct KeyRecord {
-    pub stage: String,
-    pub kind: String,
-    pub outputs: BTreeMap<String, LockedOutput>,
-    #[serde(default)]
-    pub summary: Vec<String>,
-}
+pub use crate::store::KeyRecord;
 
 /// The outcome of looking a key up.
 pub enum Lookup {
@@ -203,6 +192,56 @@ impl Cache {
             }
         }
         Ok(Lookup::Hit(record))
+    }
+
+    /// Every object under `dir/` of the prefix (`objects`, `keys`): its name relative to
+    /// the prefix and its bytes.
+    pub fn list(&self, dir: &str) -> Result<Vec<(String, u64)>, CacheError> {
+        use futures::TryStreamExt;
+        let base = self.path(dir);
+        let strip = if self.prefix.is_empty() {
+            String::new()
+        } else {
+            format!("{}/", self.prefix)
+        };
+        let metas: Vec<object_store::ObjectMeta> = self
+            .runtime
+            .block_on(self.store.list(Some(&base)).try_collect())
+            .map_err(|e| self.unreachable(e))?;
+        Ok(metas
+            .into_iter()
+            .map(|m| {
+                let name = m.location.to_string();
+                (name.strip_prefix(&strip).unwrap_or(&name).to_owned(), m.size)
+            })
+            .collect())
+    }
+
+    /// Deletes the named objects (names relative to the prefix), many requests at once.
+    pub fn delete(&self, names: &[String]) -> Result<usize, CacheError> {
+        use futures::{StreamExt, TryStreamExt};
+        let paths: Vec<object_store::Result<ObjectPath>> = names.iter().map(|n| Ok(self.path(n))).collect();
+        let deleted: Vec<ObjectPath> = self
+            .runtime
+            .block_on(self.store.delete_stream(futures::stream::iter(paths).boxed()).try_collect())
+            .map_err(|e| self.unreachable(e))?;
+        Ok(deleted.len())
+    }
+
+    /// The record of a key when the cache holds it and every object it names, without
+    /// fetching anything (`run -n`).
+    pub fn peek(&self, key: &Digest<StageKey>) -> Result<Option<KeyRecord>, CacheError> {
+        let name = Self::key_name(key);
+        let Some(bytes) = self.get(&name)? else { return Ok(None) };
+        let Ok(record) = serde_json::from_slice::<KeyRecord>(&bytes) else {
+            return Ok(None);
+        };
+        for o in record.outputs.values() {
+            if !self.exists(&Self::object_name(o))? {
+                return Ok(None);
+            }
+        }
+        Ok(Some(record))
     }
 
     /// Uploads a stage's outputs (those the cache lacks) and then its key record, so

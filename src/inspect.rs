@@ -166,7 +166,7 @@ fn float_cell(v: f64) -> String {
     }
 }
 
-fn cell(c: &Column, row: usize) -> String {
+pub fn cell(c: &Column, row: usize) -> String {
     match c.dtype() {
         DataType::Float64 => c
             .f64()

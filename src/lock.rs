@@ -273,13 +273,7 @@ fn read_yaml(path: &Path, try_copy: bool) -> Result<LockFile, LockError> {
             if let Some(lock) = try_copy.then(|| read_parsed_copy(path, &hash)).flatten() {
                 return Ok(lock);
             }
-            let lock: LockFile = serde_yaml_ng::from_str(&text).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?;
-            if lock.version != VERSION {
-                return Err(LockError::Parse(
-                    path.display().to_string(),
-                    format!("version {} (this wheelrail reads {VERSION})", lock.version),
-                ));
-            }
+            let lock = parse(&text, &path.display().to_string())?;
             save_parsed_copy(path, &hash, &lock);
             Ok(lock)
         }
@@ -288,9 +282,27 @@ fn read_yaml(path: &Path, try_copy: bool) -> Result<LockFile, LockError> {
     }
 }
 
-pub fn write(path: &Path, lock: &LockFile) -> Result<(), LockError> {
+/// A lock from its text (`label` names it in errors: a path, or `REV:pipeline.lock`).
+pub fn parse(text: &str, label: &str) -> Result<LockFile, LockError> {
+    let lock: LockFile = serde_yaml_ng::from_str(text).map_err(|e| LockError::Parse(label.to_owned(), e.to_string()))?;
+    if lock.version != VERSION {
+        return Err(LockError::Parse(
+            label.to_owned(),
+            format!("version {} (this wheelrail reads {VERSION})", lock.version),
+        ));
+    }
+    Ok(lock)
+}
+
+/// The lock's text as `write` puts it.
+pub fn text(lock: &LockFile) -> Result<String, LockError> {
     let mut text = String::from("# wheelrail pipeline.lock: written by `wheelrail run`; do not edit\n");
-    text.push_str(&serde_yaml_ng::to_string(lock).map_err(|e| LockError::Parse(path.display().to_string(), e.to_string()))?);
+    text.push_str(&serde_yaml_ng::to_string(lock).map_err(|e| LockError::Parse("pipeline.lock".into(), e.to_string()))?);
+    Ok(text)
+}
+
+pub fn write(path: &Path, lock: &LockFile) -> Result<(), LockError> {
+    let text = text(lock)?;
     atomic_write(path, text.as_bytes()).map_err(|e| LockError::Io(path.display().to_string(), e))?;
     save_parsed_copy(path, &text_hash(&text), lock);
     Ok(())

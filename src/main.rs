@@ -8,14 +8,18 @@ mod audit;
 mod bench;
 mod cache;
 mod canon;
+mod diff;
 mod digest;
+mod gc;
 mod inspect;
 mod key;
 mod lock;
+mod merge_lock;
 mod params_memo;
 mod pipeline;
 mod progress;
 mod registry;
+mod revision;
 mod run;
 mod run_record;
 mod slurm;
@@ -23,6 +27,7 @@ mod spec;
 mod state;
 mod store;
 mod tabular;
+mod trace;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -90,6 +95,15 @@ enum Command {
         /// Jobs in the SLURM queue at once.
         #[arg(long, default_value_t = 16)]
         max_jobs: usize,
+        /// Dry run: per stage kind, how many stages would run, come from the local
+        /// run-cache or the --cache, or are fresh. Nothing is written.
+        #[arg(short = 'n', long)]
+        dry_run: bool,
+        /// Rerun this stage even if it is fresh, without taking it from a cache; what
+        /// depends on it reruns only if its bytes change. Repeatable; a fanned-out
+        /// stage's base name (`simulation`) forces all its runs.
+        #[arg(long, value_name = "STAGE")]
+        force: Vec<String>,
     },
     /// Run one stage for a SLURM job (used by `run --executor slurm`).
     #[command(hide = true)]
@@ -166,6 +180,47 @@ enum Command {
         /// the project, run it cold, and time its up-to-date runs.
         #[arg(long, value_name = "N")]
         sweep: Option<usize>,
+    },
+    /// List the objects and key records no kept lock references, with their bytes; delete
+    /// them with --delete. Kept: the working tree's lock and those of --keep revisions.
+    Gc {
+        /// Also keep what the lock at this git revision references. Repeatable.
+        #[arg(long, value_name = "REV")]
+        keep: Vec<String>,
+        /// Also keep what the lock at every git tag references.
+        #[arg(long)]
+        keep_tags: bool,
+        /// Delete what is listed (without it, nothing is deleted). With --cache, also
+        /// in the S3 prefix.
+        #[arg(long)]
+        delete: bool,
+        /// Print only the totals, not each object.
+        #[arg(short, long)]
+        quiet: bool,
+    },
+    /// What changed between two locks: params, code, outputs, and the changed cells of
+    /// the summary tables (Table 6.2, the validation checks, sensitivities, calibration).
+    Diff {
+        /// The older side: a git revision (default HEAD).
+        rev_a: Option<String>,
+        /// The newer side: a git revision (default: the working tree's lock).
+        rev_b: Option<String>,
+        /// As JSON.
+        #[arg(long, conflicts_with = "md")]
+        json: bool,
+        /// As Markdown tables (for a pull request).
+        #[arg(long)]
+        md: bool,
+    },
+    /// Git's merge driver for pipeline.lock: merges stage by stage and writes over OURS
+    /// (README, "Branches": `git config merge.wheelrail-lock.driver ...`).
+    MergeLock {
+        /// The common ancestor's lock (git's %O).
+        base: PathBuf,
+        /// Our lock, overwritten with the merge (git's %A).
+        ours: PathBuf,
+        /// Their lock (git's %B).
+        theirs: PathBuf,
     },
     /// Write a raw campaign and its truth with the digital twin.
     Twin {
@@ -284,16 +339,28 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             executor,
             partition,
             max_jobs,
+            dry_run,
+            force,
         } => {
             let p = pipeline::load(&loc)?;
+            let force_stages: std::collections::HashSet<String> = p.expand(&force).map_err(anyhow::Error::msg)?.into_iter().collect();
+            let mut targets = stages;
+            if !targets.is_empty() {
+                targets.extend(force_stages.iter().cloned());
+            }
             let opts = run::Options {
-                targets: stages,
+                targets,
                 jobs: jobs_or_default(jobs),
                 wait,
                 force: false,
+                force_stages,
                 cache: open_cache(cli_cache.as_deref())?,
                 slurm: (executor == Executor::Slurm).then_some(slurm::Options { partition, max_jobs }),
             };
+            if dry_run {
+                print!("{}", run::plan(&p, &opts)?.text());
+                return Ok(ExitCode::SUCCESS);
+            }
             let outcome = run::run(&p, &opts, &progress::Progress::new(quiet))?;
             if std::env::var_os("WHEELRAIL_REPORT_PEAK_RSS").is_some() {
                 if let Some(mb) = bench::peak_rss_mb() {
@@ -302,7 +369,13 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             fail_on(&outcome)?;
             // a run of some stages only may leave the report behind: say so
-            let current: Vec<&String> = outcome.executed.iter().chain(&outcome.fresh).chain(&outcome.cached).collect();
+            let current: Vec<&String> = outcome
+                .executed
+                .iter()
+                .chain(&outcome.fresh)
+                .chain(&outcome.cached)
+                .chain(&outcome.reused)
+                .collect();
             for (stage, page) in report_pages(&p, &outcome.lock) {
                 if current.contains(&&stage) {
                     println!("report: {page}");
@@ -332,6 +405,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 jobs: jobs_or_default(jobs),
                 wait,
                 force: false,
+                force_stages: Default::default(),
                 cache: open_cache(cli_cache.as_deref())?,
                 slurm: None,
             };
@@ -424,6 +498,40 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("pulled {fetched} objects from {} ({present} already here)", c.url());
             if !missing.is_empty() {
                 anyhow::bail!("the cache lacks {} of the lock's outputs: {}", missing.len(), missing.join(", "));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Gc {
+            keep,
+            keep_tags,
+            delete,
+            quiet,
+        } => {
+            let p = pipeline::load(&loc)?;
+            let cache = open_cache(cli_cache.as_deref())?;
+            let opts = gc::Options { keep, keep_tags, delete };
+            print!("{}", gc::gc(&p, &opts, cache.as_ref(), !quiet)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Diff { rev_a, rev_b, json, md } => {
+            let p = pipeline::load(&loc)?;
+            let cache = open_cache(cli_cache.as_deref())?;
+            let a = diff::Side::Rev(rev_a.unwrap_or_else(|| "HEAD".into()));
+            let b = rev_b.map_or(diff::Side::WorkingTree, diff::Side::Rev);
+            let d = diff::diff(&p, a, b, cache.as_ref()).map_err(anyhow::Error::msg)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&d)?);
+            } else if md {
+                print!("{}", d.markdown());
+            } else {
+                print!("{}", d.text());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::MergeLock { base, ours, theirs } => {
+            let m = merge_lock::merge_files(&base, &ours, &theirs)?;
+            for s in &m.both_changed {
+                eprintln!("merge-lock: `{s}` changed on both sides: ours kept; `wheelrail run` recomputes it");
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -504,6 +504,30 @@ impl Pipeline {
         self.stages.iter().find(|s| s.name == name)
     }
 
+    /// The stages a name stands for: itself, or every run of a fanned-out stage named by
+    /// its base (`simulation` for `simulation@exp1` ...).
+    pub fn expand(&self, names: &[String]) -> Result<Vec<String>, String> {
+        let mut out = Vec::new();
+        for name in names {
+            if self.get(name).is_some() {
+                out.push(name.clone());
+                continue;
+            }
+            let runs: Vec<String> = self
+                .stages
+                .iter()
+                .filter(|s| s.name.split_once('@').is_some_and(|(b, _)| b == name))
+                .map(|s| s.name.clone())
+                .collect();
+            if runs.is_empty() {
+                let names: Vec<&str> = self.stages.iter().map(|s| s.name.as_str()).collect();
+                return Err(format!("no stage `{name}` in the pipeline; stages: {}", names.join(", ")));
+            }
+            out.extend(runs);
+        }
+        Ok(out)
+    }
+
     /// The named stages and everything upstream of them, in pipeline order.
     pub fn closure(&self, targets: &[String]) -> Result<Vec<String>, String> {
         let mut want: Vec<String> = Vec::new();

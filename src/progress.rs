@@ -76,6 +76,17 @@ impl Progress {
         }
     }
 
+    /// A stage taken from this store's key records: run before under the same key.
+    pub fn reused(&self, stage: &str, key: &Digest<StageKey>, summary: &[String]) {
+        self.line(format!("reused   {stage}@{} from the run-cache", key.short()));
+        for l in summary {
+            self.line(format!("         {l}"));
+        }
+        if let Some(b) = &self.bars {
+            b.overall.inc(1);
+        }
+    }
+
     /// Something the user must see even with --quiet (the cache failing, say).
     pub fn warn(&self, text: &str) {
         match &self.bars {
@@ -153,8 +164,13 @@ impl Progress {
         } else {
             format!(", {} from the cache", o.cached.len())
         };
+        let reused = if o.reused.is_empty() {
+            String::new()
+        } else {
+            format!(", {} from the run-cache", o.reused.len())
+        };
         self.line(format!(
-            "{} run, {} fresh{cached}, {} failed",
+            "{} run, {} fresh{cached}{reused}, {} failed",
             o.executed.len(),
             o.fresh.len(),
             o.failures.len()

@@ -6,7 +6,7 @@
 
 use std::collections::{BTreeMap, HashSet};
 use std::sync::mpsc;
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
 
 use crate::cache::{Cache, CacheError, KeyRecord, Lookup};
 use crate::digest::{Content, Digest};
@@ -18,6 +18,7 @@ use crate::spec::Reference;
 use crate::state::{self, Current, InputError, Produced};
 use crate::store::{StatCache, Store, StoreError};
 use crate::tabular::{self, TabularError};
+use crate::trace::{self, Trace};
 use stages::api::{InputProvenance, Inputs, Producer, Provenance, StageError, Table};
 
 #[derive(Debug, thiserror::Error)]
@@ -50,9 +51,12 @@ pub struct Options {
     pub targets: Vec<String>,
     pub jobs: usize,
     pub wait: bool,
-    /// Rerun every stage even when fresh (used by `audit --reproduce`); the cache is
+    /// Rerun every stage even when fresh (used by `audit --reproduce`); the caches are
     /// then not consulted either.
     pub force: bool,
+    /// Stages to rerun even when fresh, without consulting the caches (`--force`); what
+    /// depends on them reruns only if their bytes change.
+    pub force_stages: HashSet<String>,
     /// The shared result cache: a stale stage's key is looked up there first, and what
     /// runs here is uploaded.
     pub cache: Option<Cache>,
@@ -65,6 +69,8 @@ pub struct Outcome {
     pub fresh: Vec<String>,
     /// Taken from the shared cache.
     pub cached: Vec<String>,
+    /// Taken from this store's key records (the local run-cache).
+    pub reused: Vec<String>,
     /// The lock as the run left it.
     pub lock: LockFile,
     pub failures: Vec<RunError>,
@@ -74,6 +80,9 @@ struct Executed {
     outputs: BTreeMap<String, LockedOutput>,
     summary: Vec<String>,
     wall_time_s: f64,
+    /// Where it ran, when it is not this host (`slurm:<job id>`).
+    place: Option<String>,
+    peak_rss_mb: Option<f64>,
 }
 
 pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
@@ -88,6 +97,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
     let mut lock_file = lock::read_with_stats(&p.project.lock_path(), &mut stats)?;
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
+    let trace = Trace::open(store.root());
     // sets, not lists: a thousand experiments make every lookup here quadratic
     let wanted: HashSet<String> = if opts.targets.is_empty() {
         p.stages.iter().map(|s| s.name.clone()).collect()
@@ -105,6 +115,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         executed: Vec::new(),
         fresh: Vec::new(),
         cached: Vec::new(),
+        reused: Vec::new(),
         lock: LockFile::default(),
         failures: Vec::new(),
     };
@@ -121,6 +132,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     };
 
     let mut writer = LockWriter::new(p.project.lock_path());
+    // when each dispatched stage started, for its trace line
+    let mut started: BTreeMap<String, SystemTime> = BTreeMap::new();
     let ran = std::thread::scope(|scope| -> Result<(), RunError> {
         let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
         let job_rx = std::sync::Arc::new(std::sync::Mutex::new(job_rx));
@@ -150,6 +163,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 if s.upstream.iter().any(|u| failed.contains(u)) {
                     failed.insert(s.name.clone());
                     progress.skipped(&s.name);
+                    trace_now(&trace, &s.name, None, trace::Status::Skipped);
                     pending.remove(k);
                     continue;
                 }
@@ -168,20 +182,36 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 };
                 let reasons = state::reasons(s, Some(&cur), lock_file.stages.get(&s.name), &store, &mut stats);
                 pending.remove(k);
-                if reasons.is_empty() && !opts.force {
+                let forced = opts.force || opts.force_stages.contains(&s.name);
+                if reasons.is_empty() && !forced {
                     let l = &lock_file.stages[&s.name];
                     publish(&store, &s.name, &l.outputs)?;
                     produced.insert(s.name.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     outcome.fresh.push(s.name.clone());
                     progress.fresh(&s.name);
+                    trace_now(&trace, &s.name, Some(&l.key), trace::Status::Fresh);
                     continue;
                 }
-                if let Some(c) = cache {
+                // an earlier result under this very key, in this store: taken as it is
+                if let Some(record) = (!forced).then(|| run_cache_hit(&store, &mut stats, s, &cur.key)).flatten() {
+                    publish(&store, &s.name, &record.outputs)?;
+                    produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    progress.reused(&s.name, &cur.key, &record.summary);
+                    trace_now(&trace, &s.name, Some(&cur.key), trace::Status::RunCache);
+                    lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs)?);
+                    writer.changed(&lock_file)?;
+                    outcome.reused.push(s.name.clone());
+                    continue;
+                }
+                if let Some(c) = cache.filter(|_| !forced) {
                     match c.lookup(&cur.key, &store) {
                         Ok(Lookup::Hit(record)) if record.kind == s.kind.name && covers_declared(s, &record.outputs) => {
                             publish(&store, &s.name, &record.outputs)?;
                             produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                             progress.cached(&s.name, c.url(), &record.summary);
+                            trace_now(&trace, &s.name, Some(&cur.key), trace::Status::Cache);
+                            // the local run-cache knows it from now on
+                            let _ = store.put_key_record(&cur.key, &record);
                             lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs)?);
                             writer.changed(&lock_file)?;
                             outcome.cached.push(s.name.clone());
@@ -198,6 +228,22 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     }
                 }
                 progress.start(&s.name, &cur.key, &reasons);
+                let why = if forced && reasons.is_empty() {
+                    vec!["forced".to_owned()]
+                } else {
+                    state::reason_phrases(&reasons)
+                };
+                trace.log(
+                    &s.name,
+                    &[format!(
+                        "run {} of {} under key {} ({})",
+                        trace.run_id(),
+                        s.name,
+                        cur.key.hex(),
+                        why.join("; ")
+                    )],
+                );
+                started.insert(s.name.clone(), SystemTime::now());
                 running += 1;
                 match slurm.as_mut() {
                     // the job works out its provenance from the lock, which must then
@@ -230,6 +276,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                             outputs: j.outputs,
                             summary: j.summary,
                             wall_time_s: j.wall_time_s,
+                            place: Some(format!("slurm:{}", j.job_id)),
+                            peak_rss_mb: j.peak_rss_mb,
                         })
                         .map_err(RunError::from);
                     (inst, cur, r)
@@ -240,19 +288,36 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 continue;
             };
             running -= 1;
+            let start = started.remove(&inst.name).unwrap_or_else(SystemTime::now);
             match result {
                 Ok(done) => {
                     publish(&store, &inst.name, &done.outputs)?;
                     produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
+                    trace.line(&trace::Line {
+                        stage: &inst.name,
+                        key: Some(&cur.key),
+                        status: trace::Status::Ran,
+                        place: done.place.as_deref(),
+                        start,
+                        end: SystemTime::now(),
+                        peak_rss_mb: done.peak_rss_mb,
+                    });
+                    let mut log = vec![format!("run {} of {} under key {}", trace.run_id(), inst.name, cur.key.hex())];
+                    log.extend(done.summary.iter().cloned());
+                    log.push(format!("done in {:.2} s", done.wall_time_s));
+                    trace.log(&inst.name, &log);
+                    let key_record = KeyRecord {
+                        stage: inst.name.clone(),
+                        kind: inst.kind.name.to_owned(),
+                        outputs: done.outputs.clone(),
+                        summary: done.summary.clone(),
+                    };
+                    if let Err(e) = store.put_key_record(&cur.key, &key_record) {
+                        progress.warn(&format!("{e}; the run-cache will not know this result"));
+                    }
                     if let Some(c) = cache {
-                        let record = KeyRecord {
-                            stage: inst.name.clone(),
-                            kind: inst.kind.name.to_owned(),
-                            outputs: done.outputs.clone(),
-                            summary: done.summary.clone(),
-                        };
-                        if let Err(e) = c.publish(&cur.key, &record, &store) {
+                        if let Err(e) = c.publish(&cur.key, &key_record, &store) {
                             progress.warn(&format!("{e}; not uploaded, and running without the cache"));
                             cache = None;
                         }
@@ -264,6 +329,22 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 Err(e) => {
                     progress.failed(&inst.name, &e);
+                    trace.line(&trace::Line {
+                        stage: &inst.name,
+                        key: Some(&cur.key),
+                        status: trace::Status::Failed,
+                        place: None,
+                        start,
+                        end: SystemTime::now(),
+                        peak_rss_mb: crate::bench::peak_rss_mb(),
+                    });
+                    trace.log(
+                        &inst.name,
+                        &[
+                            format!("run {} of {} under key {}", trace.run_id(), inst.name, cur.key.hex()),
+                            format!("FAILED: {e}"),
+                        ],
+                    );
                     failed.insert(inst.name.clone());
                     outcome.failures.push(e);
                 }
@@ -287,6 +368,103 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     progress.end(&outcome);
     outcome.lock = lock_file;
     Ok(outcome)
+}
+
+/// What a run would do, per stage kind (`run -n`): how many stages would run, come
+/// from the local run-cache or the shared cache, or are fresh. Reads only: nothing is
+/// written, no lock is taken. A stage downstream of one that would run counts as
+/// running (its inputs are not known yet; it may turn out fresh if they keep their
+/// bytes).
+pub struct Plan {
+    /// kind -> [run, run-cache, cache, fresh]
+    pub kinds: BTreeMap<String, [usize; 4]>,
+    /// Of those that would run, how many only because an upstream stage runs.
+    pub downstream: usize,
+}
+
+impl Plan {
+    pub fn text(&self) -> String {
+        let mut out = format!("{:<28} {:>6} {:>10} {:>6} {:>6}\n", "kind", "run", "run-cache", "cache", "fresh");
+        let mut total = [0usize; 4];
+        for (kind, n) in &self.kinds {
+            out.push_str(&format!("{kind:<28} {:>6} {:>10} {:>6} {:>6}\n", n[0], n[1], n[2], n[3]));
+            for (t, v) in total.iter_mut().zip(n) {
+                *t += v;
+            }
+        }
+        out.push_str(&format!(
+            "dry run: {} would run, {} from the run-cache, {} from the cache, {} fresh; nothing written\n",
+            total[0], total[1], total[2], total[3]
+        ));
+        if self.downstream > 0 {
+            out.push_str(&format!(
+                "({} of those that run wait on an upstream stage that runs: they may turn out fresh if it gives the same bytes)\n",
+                self.downstream
+            ));
+        }
+        out
+    }
+}
+
+pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
+    let store = Store::new(p.project.artifacts());
+    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let lock_file = lock::read(&p.project.lock_path())?;
+    let wanted: HashSet<String> = if opts.targets.is_empty() {
+        p.stages.iter().map(|s| s.name.clone()).collect()
+    } else {
+        p.closure(&opts.targets).map_err(RunError::Usage)?.into_iter().collect()
+    };
+    let mut produced = Produced::new();
+    let mut running: HashSet<String> = HashSet::new();
+    let mut plan = Plan {
+        kinds: BTreeMap::new(),
+        downstream: 0,
+    };
+    let outputs_of = |o: &BTreeMap<String, LockedOutput>| o.iter().map(|(n, o)| (n.clone(), o.hash)).collect();
+    for s in p.stages.iter().filter(|s| wanted.contains(&s.name)) {
+        for u in s.upstream.iter().filter(|u| !wanted.contains(*u)) {
+            if let Some(l) = lock_file.stages.get(u) {
+                produced.insert(u.clone(), outputs_of(&l.outputs));
+            }
+        }
+        let counts = plan.kinds.entry(s.kind.name.to_owned()).or_default();
+        let cur = if s.upstream.iter().any(|u| running.contains(u)) {
+            None
+        } else {
+            state::current(p, s, &produced, &lock_file, &mut stats)?
+        };
+        let Some(cur) = cur else {
+            counts[0] += 1;
+            plan.downstream += 1;
+            running.insert(s.name.clone());
+            continue;
+        };
+        let forced = opts.force || opts.force_stages.contains(&s.name);
+        let reasons = state::reasons(s, Some(&cur), lock_file.stages.get(&s.name), &store, &mut stats);
+        if reasons.is_empty() && !forced {
+            counts[3] += 1;
+            produced.insert(s.name.clone(), outputs_of(&lock_file.stages[&s.name].outputs));
+            continue;
+        }
+        if !forced {
+            if let Some(r) = run_cache_hit(&store, &mut stats, s, &cur.key) {
+                counts[1] += 1;
+                produced.insert(s.name.clone(), outputs_of(&r.outputs));
+                continue;
+            }
+            if let Some(r) = opts.cache.as_ref().and_then(|c| c.peek(&cur.key).ok().flatten()) {
+                if r.kind == s.kind.name && covers_declared(s, &r.outputs) {
+                    counts[2] += 1;
+                    produced.insert(s.name.clone(), outputs_of(&r.outputs));
+                    continue;
+                }
+            }
+        }
+        counts[0] += 1;
+        running.insert(s.name.clone());
+    }
+    Ok(plan)
 }
 
 /// Writes the lock as stages finish, at most once per `LOCK_WRITE_INTERVAL` and at the
@@ -351,6 +529,8 @@ pub fn execute_job(p: &Pipeline, s: &Instance, cur: &Current, lock: &LockFile) -
         outputs: done.outputs,
         summary: done.summary,
         wall_time_s: done.wall_time_s,
+        job_id: std::env::var("SLURM_JOB_ID").unwrap_or_default(),
+        peak_rss_mb: crate::bench::peak_rss_mb(),
     })
 }
 
@@ -467,6 +647,9 @@ fn execute_caught(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<
         outputs,
         summary: out.summary,
         wall_time_s: started.elapsed().as_secs_f64(),
+        place: None,
+        // the process's peak so far: stages share it when they run in parallel
+        peak_rss_mb: crate::bench::peak_rss_mb(),
     })
 }
 
@@ -483,6 +666,33 @@ fn locked(s: &Instance, cur: Current, outputs: BTreeMap<String, LockedOutput>) -
         outputs,
         legacy_wall_time_s: None,
     })
+}
+
+/// A trace line for a stage that took no time (fresh, skipped, taken from a cache).
+fn trace_now(trace: &Trace, stage: &str, key: Option<&Digest<crate::digest::StageKey>>, status: trace::Status) {
+    let now = SystemTime::now();
+    trace.line(&trace::Line {
+        stage,
+        key,
+        status,
+        place: None,
+        start: now,
+        end: now,
+        peak_rss_mb: None,
+    });
+}
+
+/// This store's record of `key`, when it is of the stage's kind, names every output
+/// the stage declares, and every object it names is intact.
+fn run_cache_hit(store: &Store, stats: &mut StatCache, s: &Instance, key: &Digest<crate::digest::StageKey>) -> Option<KeyRecord> {
+    let record = store.key_record(key)?;
+    let usable = record.kind == s.kind.name
+        && covers_declared(s, &record.outputs)
+        && record
+            .outputs
+            .values()
+            .all(|o| matches!(state::output_state(store, stats, o), state::OutputState::Intact));
+    usable.then_some(record)
 }
 
 /// Whether a cached record has every output the stage declares by name.

@@ -39,6 +39,11 @@ pub struct JobResult {
     pub outputs: BTreeMap<String, LockedOutput>,
     pub summary: Vec<String>,
     pub wall_time_s: f64,
+    /// The job's SLURM id and its process's peak resident memory, for the trace.
+    #[serde(default)]
+    pub job_id: String,
+    #[serde(default)]
+    pub peak_rss_mb: Option<f64>,
 }
 
 #[derive(Debug, Clone)]

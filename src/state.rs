@@ -228,29 +228,47 @@ pub fn output_state(store: &Store, stats: &mut StatCache, o: &LockedOutput) -> O
     }
 }
 
-fn changed_params(old: &serde_yaml_ng::Value, new: &serde_yaml_ng::Value) -> Vec<String> {
-    let (Some(o), Some(n)) = (old.as_mapping(), new.as_mapping()) else {
+pub fn changed_params(old: &serde_yaml_ng::Value, new: &serde_yaml_ng::Value) -> Vec<String> {
+    if old.as_mapping().is_none() || new.as_mapping().is_none() {
         return vec!["(all)".into()];
+    }
+    let mut changed = Vec::new();
+    changed_under("", old, new, &mut changed);
+    changed
+}
+
+/// The changed leaves of two params mappings, by dotted path (`vehicle.friction_coefficient
+/// 0.3 -> 0.35`): a nested mapping is walked, anything else compared whole.
+fn changed_under(prefix: &str, old: &serde_yaml_ng::Value, new: &serde_yaml_ng::Value, out: &mut Vec<String>) {
+    let inline = |x: &serde_yaml_ng::Value| match x {
+        serde_yaml_ng::Value::Mapping(_) | serde_yaml_ng::Value::Sequence(_) => serde_json::to_string(x).unwrap_or_default(),
+        _ => serde_yaml_ng::to_string(x).unwrap_or_default().trim().to_owned(),
     };
-    let key = |k: &serde_yaml_ng::Value| k.as_str().unwrap_or("?").to_owned();
-    let mut changed: Vec<String> = n
-        .iter()
-        .filter(|(k, v)| o.get(*k) != Some(*v))
-        .map(|(k, v)| {
-            let was = o
-                .get(k)
-                .map(|x| serde_yaml_ng::to_string(x).unwrap_or_default().trim().to_owned())
-                .unwrap_or_else(|| "unset".into());
-            let now = serde_yaml_ng::to_string(v).unwrap_or_default().trim().to_owned();
-            format!("{} {was} -> {now}", key(k))
-        })
-        .collect();
-    changed.extend(
+    let (Some(o), Some(n)) = (old.as_mapping(), new.as_mapping()) else {
+        if old != new {
+            out.push(format!("{prefix} {} -> {}", inline(old), inline(new)));
+        }
+        return;
+    };
+    let path = |k: &serde_yaml_ng::Value| {
+        let k = k.as_str().unwrap_or("?");
+        if prefix.is_empty() {
+            k.to_owned()
+        } else {
+            format!("{prefix}.{k}")
+        }
+    };
+    for (k, v) in n {
+        match o.get(k) {
+            Some(was) => changed_under(&path(k), was, v, out),
+            None => out.push(format!("{} unset -> {}", path(k), inline(v))),
+        }
+    }
+    out.extend(
         o.iter()
             .filter(|(k, _)| !n.contains_key(*k))
-            .map(|(k, _)| format!("{} removed", key(k))),
+            .map(|(k, _)| format!("{} removed", path(k))),
     );
-    changed
 }
 
 /// Freshness of every stage of the pipeline, in pipeline order, for `status`.

@@ -14,7 +14,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
-use crate::digest::{Content, Digest};
+use crate::digest::{Content, Digest, StageKey};
+use crate::lock::LockedOutput;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -119,6 +120,28 @@ impl Store {
         self.root.join("objects").join(format!("{}.{extension}", hash.hex()))
     }
 
+    /// The key record of a stage key: the local run-cache, laid out as the S3 cache's.
+    pub fn key_record_path(&self, key: &Digest<StageKey>) -> PathBuf {
+        self.root.join("keys").join(format!("{}.json", key.hex()))
+    }
+
+    /// Records what a stage produced under `key` (written whole or not at all).
+    pub fn put_key_record(&self, key: &Digest<StageKey>, record: &KeyRecord) -> Result<(), StoreError> {
+        let path = self.key_record_path(key);
+        let bytes = serde_json::to_vec_pretty(record).map_err(|e| StoreError::Io {
+            path: path.display().to_string(),
+            source: std::io::Error::other(e),
+        })?;
+        atomic_write(&path, &bytes).map_err(io(&path))
+    }
+
+    /// The key record of `key`, if this store has a readable one (an unreadable record
+    /// is no record: it only costs a run).
+    pub fn key_record(&self, key: &Digest<StageKey>) -> Option<KeyRecord> {
+        let bytes = fs::read(self.key_record_path(key)).ok()?;
+        serde_json::from_slice(&bytes).ok()
+    }
+
     pub fn view_path(&self, stage: &str, output: &str, extension: &str) -> PathBuf {
         self.root.join(stage).join(format!("{output}.{extension}"))
     }
@@ -175,6 +198,19 @@ impl Store {
         }
         Ok(())
     }
+}
+
+/// What a stage run under a key produced: its outputs' hashes, rows, bytes and media
+/// types, and its summary lines. Kept per key in the store (`keys/<key>.json`, the
+/// local run-cache) and in the S3 cache under the same name.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeyRecord {
+    pub stage: String,
+    pub kind: String,
+    pub outputs: BTreeMap<String, LockedOutput>,
+    #[serde(default)]
+    pub summary: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]

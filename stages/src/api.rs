@@ -320,6 +320,9 @@ pub trait Stage {
     /// Whether the stage is handed `Inputs::provenance`; its producers' keys then
     /// join its own key, so that what it shows of them is never stale.
     const PROVENANCE: bool = false;
+    /// Outputs small enough to compare cell by cell (`wheelrail diff`): the summary
+    /// tables a reader of results looks at.
+    const SUMMARY_OUTPUTS: &'static [&'static str] = &[];
     type Params: DeserializeOwned + Serialize + Default;
 
     /// Checks params beyond their types and puts them in canonical form, the one that
@@ -343,6 +346,7 @@ pub struct StageKind {
     pub outputs: &'static [OutputDecl],
     pub files: &'static [FileDecl],
     pub provenance: bool,
+    pub summary_outputs: &'static [&'static str],
     /// Parses params against the typed struct (unknown keys are errors) and returns
     /// them with every default filled in: the canonical form that goes into the key.
     pub canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
@@ -360,6 +364,7 @@ impl StageKind {
             outputs: S::OUTPUTS,
             files: S::FILES,
             provenance: S::PROVENANCE,
+            summary_outputs: S::SUMMARY_OUTPUTS,
             canonical_params: canonical_params::<S>,
             run: run_erased::<S>,
         }

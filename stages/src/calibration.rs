@@ -460,6 +460,7 @@ impl Stage for Calibration {
             doc: "bench_calibration.contact_point? (how the gauges' estimate moves with the contact point across the tread, thesis Fig. 3.28)",
         },
     ];
+    const SUMMARY_OUTPUTS: &'static [&'static str] = &["identified", "fit", "fit_runs"];
     const OUTPUTS: &'static [OutputDecl] = &[
         OutputDecl {
             name: "identified",

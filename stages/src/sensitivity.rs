@@ -72,6 +72,7 @@ impl Stage for Sensitivity {
         optional: false,
         doc: "simulation@*.summary and simulation_3d@*.summary",
     }];
+    const SUMMARY_OUTPUTS: &'static [&'static str] = &["by_param", "runs"];
     const OUTPUTS: &'static [OutputDecl] = &[
         OutputDecl {
             name: "by_param",

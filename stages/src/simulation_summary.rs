@@ -75,6 +75,7 @@ impl Stage for SimulationSummary {
             doc: "track_run@*.summary (the experiments with a log)",
         },
     ];
+    const SUMMARY_OUTPUTS: &'static [&'static str] = &["table_6_2"];
     const OUTPUTS: &'static [OutputDecl] = &[OutputDecl {
         name: "table_6_2",
         doc: "one row per experiment",

@@ -645,6 +645,7 @@ impl Stage for Validation {
             doc: "the campaign's truth files (`data/truth/...?`), each optional",
         },
     ];
+    const SUMMARY_OUTPUTS: &'static [&'static str] = &["checks"];
     const OUTPUTS: &'static [OutputDecl] = &[OutputDecl {
         name: "checks",
         doc: "one row per check, in the order `wheelrail validate` prints them",
