@@ -186,6 +186,10 @@ impl Cache {
             name: name.clone(),
             message: e.to_string(),
         })?;
+        // made by another build: its bytes may differ from what this one makes
+        if record.build != Some(crate::digest::this_build()) {
+            return Ok(Lookup::Miss);
+        }
         for o in record.outputs.values() {
             if !self.fetch(o, store)? {
                 return Ok(Lookup::Miss);

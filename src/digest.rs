@@ -15,6 +15,19 @@ pub enum StageKey {}
 pub enum Code {}
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Params {}
+/// What built the stages: the crates they link and the compiler (stages/build.rs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Build {}
+
+/// This binary's build identity, as a digest.
+pub fn this_build() -> Digest<Build> {
+    static BUILD: std::sync::OnceLock<Digest<Build>> = std::sync::OnceLock::new();
+    *BUILD.get_or_init(|| {
+        format!("blake3:{}", stages::fingerprint::BUILD)
+            .parse()
+            .expect("build.rs writes a blake3 hex digest")
+    })
+}
 
 pub struct Digest<K> {
     bytes: [u8; 32],

@@ -69,7 +69,23 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
         s.code,
         locked.map(|l| format!("  (lock {})", l.code)).unwrap_or_default()
     );
-    let _ = writeln!(out, "          module {} + shared [{}]", s.kind.module, s.kind.shared.join(", "));
+    let _ = writeln!(out, "          sources {}", s.kind.sources().join(", "));
+    let build = crate::digest::this_build();
+    let same_build = locked.is_some_and(|l| l.build == build);
+    let _ = writeln!(
+        out,
+        "{}build   {}{}",
+        mark(same_build),
+        build,
+        locked.map(|l| format!("  (lock {})", l.build)).unwrap_or_default()
+    );
+    let rustc = stages::fingerprint::BUILD_RUSTC.lines().next().unwrap_or("rustc");
+    let _ = writeln!(
+        out,
+        "          {rustc}, {}, {} crates from Cargo.lock",
+        stages::fingerprint::BUILD_TARGET,
+        stages::fingerprint::BUILD_CRATES.len()
+    );
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);
     let _ = writeln!(
         out,

@@ -3,11 +3,13 @@
 //! kept in the lock so that `status` and `explain` can say which one changed.
 
 use crate::canon;
-use crate::digest::{Code, Content, Digest, Params, StageKey};
+use crate::digest::{Build, Code, Content, Digest, Params, StageKey};
 
 pub struct KeyParts<'a> {
     pub kind: &'a str,
     pub code: Digest<Code>,
+    /// The crates the stages link and the compiler: another build, another key.
+    pub build: Digest<Build>,
     pub params: Digest<Params>,
     /// (slot, index, content hash) in binding order.
     pub inputs: Vec<(&'a str, usize, Digest<Content>)>,
@@ -20,9 +22,10 @@ pub struct KeyParts<'a> {
 impl KeyParts<'_> {
     pub fn key(&self) -> Digest<StageKey> {
         let mut h = blake3::Hasher::new();
-        h.update(b"wheelrail-stage-key-v1\0");
+        h.update(b"wheelrail-stage-key-v2\0");
         canon::str(&mut h, self.kind);
         h.update(self.code.as_bytes());
+        h.update(self.build.as_bytes());
         h.update(self.params.as_bytes());
         h.update(&(self.inputs.len() as u64).to_le_bytes());
         for (slot, index, hash) in &self.inputs {
@@ -54,11 +57,21 @@ mod tests {
         let base = KeyParts {
             kind: "k",
             code: Digest::of_bytes(b"c"),
+            build: Digest::of_bytes(b"b"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
             producers: Vec::new(),
         };
         let k = base.key();
+        let other_build = KeyParts {
+            kind: "k",
+            code: Digest::of_bytes(b"c"),
+            build: Digest::of_bytes(b"another compiler"),
+            params: Digest::of_bytes(b"p"),
+            inputs: vec![("x", 0, a), ("x", 1, b)],
+            producers: Vec::new(),
+        };
+        assert_ne!(k, other_build.key());
         let swapped = KeyParts {
             inputs: vec![("x", 0, b), ("x", 1, a)],
             ..base
@@ -67,6 +80,7 @@ mod tests {
         let other_code = KeyParts {
             kind: "k",
             code: Digest::of_bytes(b"c2"),
+            build: Digest::of_bytes(b"b"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
             producers: Vec::new(),
@@ -75,6 +89,7 @@ mod tests {
         let other_kind = KeyParts {
             kind: "k2",
             code: Digest::of_bytes(b"c"),
+            build: Digest::of_bytes(b"b"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
             producers: Vec::new(),
@@ -83,6 +98,7 @@ mod tests {
         let with_producers = KeyParts {
             kind: "k",
             code: Digest::of_bytes(b"c"),
+            build: Digest::of_bytes(b"b"),
             params: Digest::of_bytes(b"p"),
             inputs: vec![("x", 0, a), ("x", 1, b)],
             producers: vec![Some(Digest::of_bytes(b"k1")), None],

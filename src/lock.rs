@@ -9,7 +9,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::digest::{Code, Content, Digest, Params, StageKey};
+use crate::digest::{Build, Code, Content, Digest, Params, StageKey};
 use crate::key::KeyParts;
 use crate::pipeline::Binding;
 use crate::store::atomic_write;
@@ -41,6 +41,10 @@ pub struct LockedStage<P = ParamsValue> {
     pub kind: String,
     pub key: Digest<StageKey>,
     pub code: Digest<Code>,
+    /// The build that ran it (the crates the stages link, the compiler). A lock from
+    /// before the build joined the key reads with none, and every stage is stale.
+    #[serde(default = "no_build")]
+    pub build: Digest<Build>,
     pub params: Digest<Params>,
     pub params_value: P,
     pub inputs: Vec<LockedInput>,
@@ -94,6 +98,10 @@ impl<'de> Deserialize<'de> for ParamsValue {
     }
 }
 
+fn no_build() -> Digest<Build> {
+    Digest::of_bytes(b"no build recorded")
+}
+
 impl<P> LockedStage<P> {
     /// The key that follows from the entry's recorded parts, with the input indices
     /// of the stage's current bindings; None when the recorded inputs no longer match
@@ -105,6 +113,7 @@ impl<P> LockedStage<P> {
         let parts = KeyParts {
             kind: &self.kind,
             code: self.code,
+            build: self.build,
             params: self.params,
             inputs: self
                 .inputs
@@ -202,6 +211,7 @@ impl From<LockFile<Box<serde_json::value::RawValue>>> for LockFile {
                     kind: l.kind,
                     key: l.key,
                     code: l.code,
+                    build: l.build,
                     params: l.params,
                     params_value: ParamsValue::Json {
                         text: l.params_value,

@@ -460,6 +460,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     kind: l.kind.clone(),
                     outputs: l.outputs.clone(),
                     summary: Vec::new(),
+                    build: Some(l.build),
                 };
                 objects += c.publish(&l.key, &record, &store).with_context(|| format!("pushing {name}"))?;
                 records += 1;

@@ -206,6 +206,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 if let Some(c) = cache.filter(|_| !forced) {
                     match c.lookup(&cur.key, &store) {
                         Ok(Lookup::Hit(record)) if record.kind == s.kind.name && covers_declared(s, &record.outputs) => {
+                            // (a record of another build is a miss: `lookup` checks it)
                             publish(&store, &s.name, &record.outputs)?;
                             produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                             progress.cached(&s.name, c.url(), &record.summary);
@@ -312,6 +313,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         kind: inst.kind.name.to_owned(),
                         outputs: done.outputs.clone(),
                         summary: done.summary.clone(),
+                        build: Some(crate::digest::this_build()),
                     };
                     if let Err(e) = store.put_key_record(&cur.key, &key_record) {
                         progress.warn(&format!("{e}; the run-cache will not know this result"));
@@ -454,7 +456,7 @@ pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
                 continue;
             }
             if let Some(r) = opts.cache.as_ref().and_then(|c| c.peek(&cur.key).ok().flatten()) {
-                if r.kind == s.kind.name && covers_declared(s, &r.outputs) {
+                if r.kind == s.kind.name && r.build == Some(crate::digest::this_build()) && covers_declared(s, &r.outputs) {
                     counts[2] += 1;
                     produced.insert(s.name.clone(), outputs_of(&r.outputs));
                     continue;
@@ -660,6 +662,7 @@ fn locked(s: &Instance, cur: Current, outputs: BTreeMap<String, LockedOutput>) -
         kind: s.kind.name.to_owned(),
         key: cur.key,
         code: s.code,
+        build: crate::digest::this_build(),
         params: s.params_digest,
         params_value: s.params().map_err(RunError::Params)?.clone().into(),
         inputs: cur.inputs,
@@ -686,7 +689,8 @@ fn trace_now(trace: &Trace, stage: &str, key: Option<&Digest<crate::digest::Stag
 /// the stage declares, and every object it names is intact.
 fn run_cache_hit(store: &Store, stats: &mut StatCache, s: &Instance, key: &Digest<crate::digest::StageKey>) -> Option<KeyRecord> {
     let record = store.key_record(key)?;
-    let usable = record.kind == s.kind.name
+    let usable = record.build == Some(crate::digest::this_build())
+        && record.kind == s.kind.name
         && covers_declared(s, &record.outputs)
         && record
             .outputs

@@ -17,6 +17,7 @@ pub enum Reason {
     NeverRun,
     Kind { old: String },
     Code,
+    Build,
     Params { changed: Vec<String> },
     Input { slot: String, source: String },
     InputsRewired,
@@ -58,6 +59,7 @@ impl std::fmt::Display for Reason {
             Reason::NeverRun => write!(f, "never run"),
             Reason::Kind { old } => write!(f, "stage kind changed (was {old})"),
             Reason::Code => write!(f, "code changed"),
+            Reason::Build => write!(f, "another build (locked crates or compiler; `explain` shows it)"),
             Reason::Params { changed } => write!(f, "params changed: {}", changed.join(", ")),
             Reason::Input { slot, source } => write!(f, "input `{slot}` changed: {source}"),
             Reason::InputsRewired => write!(f, "inputs rewired"),
@@ -140,6 +142,7 @@ pub fn current(
     let parts = KeyParts {
         kind: s.kind.name,
         code: s.code,
+        build: crate::digest::this_build(),
         params: s.params_digest,
         inputs: inputs
             .iter()
@@ -165,6 +168,9 @@ pub fn reasons(s: &Instance, now: Option<&Current>, locked: Option<&LockedStage>
     }
     if l.code != s.code {
         out.push(Reason::Code);
+    }
+    if l.build != crate::digest::this_build() {
+        out.push(Reason::Build);
     }
     if l.params != s.params_digest {
         out.push(Reason::Params {

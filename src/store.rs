@@ -35,7 +35,8 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
 /// Writes `bytes` to `path` atomically (temp in the same directory, fsync, rename,
 /// fsync of the directory).
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
+    // a bare file name (`.merge_file_x`, as git hands a merge driver) is in "."
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(dir)?;
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
@@ -211,6 +212,9 @@ pub struct KeyRecord {
     pub outputs: BTreeMap<String, LockedOutput>,
     #[serde(default)]
     pub summary: Vec<String>,
+    /// The build that produced it; a record of another build (or of none) is a miss.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub build: Option<Digest<crate::digest::Build>>,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]

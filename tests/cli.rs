@@ -1828,6 +1828,22 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     let d = with_cache("d", &["run"]);
     assert_eq!(cached(&text(&d.stdout)), ALL_STAGES.len(), "{}", text(&d.stderr));
 
+    // a key record of another build (another compiler or locked crate) is a miss: the
+    // stage runs here, and its record goes back with this build
+    let fit_key = lock["stages"]["geometry_fit"]["key"]
+        .as_str()
+        .unwrap()
+        .trim_start_matches("blake3:")
+        .to_owned();
+    s3.python(&format!(
+        "import json\nk='campaign/keys/{fit_key}.json'\nr=json.loads(c.get_object(Bucket='wheelrail', Key=k)['Body'].read())\n\
+         assert r['build'].startswith('blake3:')\nr['build']='blake3:'+'0'*64\nc.put_object(Bucket='wheelrail', Key=k, Body=json.dumps(r).encode())"
+    ));
+    let h = with_cache("h", &["run"]);
+    assert!(h.status.success(), "{}", text(&h.stderr));
+    assert_eq!(ran(&text(&h.stdout)), ["geometry_fit"], "{}", text(&h.stdout));
+    assert_eq!(lock_of("h"), lock_of("a"));
+
     // a changed param: its stage misses and runs; what follows has the same inputs
     // (early cutoff), so the same keys, and is a hit
     p.write(
@@ -1858,6 +1874,22 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     assert!(text(&pulled.stdout).contains("pulled"), "{}", text(&pulled.stdout));
     let fresh = text(&p.run(&["--store", &store("f"), "run"]).stdout);
     assert!(fresh.contains(&format!("0 run, {} fresh", ALL_STAGES.len())), "{fresh}");
+
+    // gc of the cache: what store a's lock does not reference (machine e's station_sync
+    // and report) is listed, then deleted; a new machine still gets every stage
+    let listed = with_cache("a", &["gc", "-q"]);
+    let listed = text(&listed.stdout);
+    let cache_line = listed
+        .lines()
+        .find(|l| l.starts_with("s3://wheelrail/campaign:"))
+        .unwrap_or_else(|| panic!("{listed}"));
+    assert!(!cache_line.contains(": 0 objects"), "{listed}");
+    let deleted = text(&with_cache("a", &["gc", "--delete", "-q"]).stdout);
+    assert!(deleted.contains("deleted"), "{deleted}");
+    let after = text(&with_cache("a", &["gc", "-q"]).stdout);
+    assert!(after.contains("s3://wheelrail/campaign: 0 objects and 0 key records"), "{after}");
+    let i = with_cache("i", &["run"]);
+    assert_eq!(cached(&text(&i.stdout)), ALL_STAGES.len(), "{}", text(&i.stderr));
 
     // the server lost mid-run: a warning, and the analysis finishes here
     p.write(
@@ -2084,4 +2116,337 @@ fn tables_fit_the_page_in_a_browser(p: &Scratch, html: &str) {
     // the print stylesheet on screen, at A4's text width (210 mm less 2 x 10 mm at 96 px/in)
     let printed = layout("print.html", html.replace("@media print {", "@media all {"), 718);
     assert!(printed.is_empty(), "tables cut in print: {printed:?}");
+}
+
+/// Git in a scratch project, with an identity of its own.
+fn git(p: &Scratch, args: &[&str]) -> String {
+    let out = Command::new("git")
+        .arg("-C")
+        .arg(&p.dir)
+        .args(args)
+        .env("GIT_AUTHOR_NAME", "wheelrail test")
+        .env("GIT_AUTHOR_EMAIL", "test@wheelrail.invalid")
+        .env("GIT_COMMITTER_NAME", "wheelrail test")
+        .env("GIT_COMMITTER_EMAIL", "test@wheelrail.invalid")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "git {args:?}: {}{}", text(&out.stdout), text(&out.stderr));
+    text(&out.stdout)
+}
+
+/// A scratch project as a git repository with its first commit.
+fn git_project(name: &str) -> Scratch {
+    let p = Scratch::new(name);
+    p.write(".gitignore", "/artifacts\n");
+    git(&p, &["init", "-q", "-b", "main"]);
+    git(&p, &["add", "-A"]);
+    git(&p, &["commit", "-q", "-m", "campaign"]);
+    p
+}
+
+/// Sets (or replaces) the friction coefficient of experiment `id`'s entry.
+fn set_friction(p: &Scratch, id: &str, mu: &str) {
+    let spec = p.read("pipeline.yaml");
+    let mut out = Vec::new();
+    for line in spec.lines() {
+        let entry = format!("  - {{id: {id}, ");
+        if let Some(rest) = line.strip_prefix(&entry) {
+            let rest = match rest.strip_prefix("vehicle: {friction_coefficient: ") {
+                Some(r) => r.split_once("}, ").unwrap().1,
+                None => rest,
+            };
+            out.push(format!("{entry}vehicle: {{friction_coefficient: {mu}}}, {rest}"));
+        } else {
+            out.push(line.to_owned());
+        }
+    }
+    p.write("pipeline.yaml", &(out.join("\n") + "\n"));
+}
+
+/// The object files of a scratch store, by name.
+fn objects(p: &Scratch) -> std::collections::BTreeSet<String> {
+    std::fs::read_dir(p.path("artifacts/objects"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect()
+}
+
+/// Object file names a lock text references.
+fn lock_objects(lock: &str) -> std::collections::BTreeSet<String> {
+    let lock: Value = serde_yaml_ng::from_str(lock).unwrap();
+    let mut out = std::collections::BTreeSet::new();
+    for (_, entry) in lock["stages"].as_mapping().unwrap() {
+        for (_, o) in entry["outputs"].as_mapping().unwrap() {
+            let ext = match o["media_type"].as_str() {
+                Some("text/html") => "html",
+                Some("image/svg+xml") => "svg",
+                _ => "parquet",
+            };
+            out.insert(format!("{}.{ext}", o["hash"].as_str().unwrap().trim_start_matches("blake3:")));
+        }
+    }
+    out
+}
+
+#[test]
+fn gc_lists_what_no_kept_lock_references_deletes_it_only_when_asked_keeps_a_named_revision_and_waits_for_no_run() {
+    let p = git_project("gc");
+    p.ok(&["run", "-q"]);
+    git(&p, &["add", "pipeline.lock"]);
+    git(&p, &["commit", "-q", "-m", "results"]);
+    git(&p, &["tag", "v1"]);
+    let v1_lock = p.read("pipeline.lock");
+    assert!(
+        p.ok(&["gc"]).contains("0 objects and 0 key records"),
+        "a fresh store has no garbage"
+    );
+
+    // a friction change: its simulations, the summaries and the report move
+    set_friction(&p, "exp1", "0.35");
+    p.ok(&["run", "-q"]);
+
+    // diff: the param and the cells of Table 6.2 that moved, old and new
+    let d = p.ok(&["diff"]);
+    assert!(
+        d.contains("changed simulation@exp1") && d.contains("param vehicle.friction_coefficient 0.3 -> 0.35"),
+        "{d}"
+    );
+    assert!(d.contains("output table_6_2:"), "{d}");
+    let json: serde_json::Value = serde_json::from_str(&p.ok(&["diff", "--json"])).unwrap();
+    let summary = json["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["stage"] == "simulation_summary")
+        .unwrap();
+    let cells = summary["outputs"][0]["cells"].as_array().unwrap();
+    let moved = cells
+        .iter()
+        .find(|c| c["row"].as_str().unwrap().contains("exp1") && c["column"] == "simulation_n")
+        .unwrap_or_else(|| panic!("{cells:?}"));
+    let (old, new): (f64, f64) = (
+        moved["old"].as_str().unwrap().parse().unwrap(),
+        moved["new"].as_str().unwrap().parse().unwrap(),
+    );
+    assert!(
+        (moved["change"].as_f64().unwrap() - (new - old)).abs() < 1e-5 && new > old,
+        "{moved}"
+    );
+    // rows of other experiments did not move
+    assert!(cells.iter().all(|c| !c["row"].as_str().unwrap().contains("exp2")), "{cells:?}");
+    assert!(p.ok(&["diff", "--md"]).contains("| `simulation@exp1` | changed |"));
+    assert!(p.ok(&["diff", "v1", "HEAD"]).contains("no changes"));
+
+    // gc lists exactly the objects of v1 the working lock no longer references, with
+    // their bytes, and deletes nothing
+    let garbage: std::collections::BTreeSet<String> = lock_objects(&v1_lock)
+        .difference(&lock_objects(&p.read("pipeline.lock")))
+        .cloned()
+        .collect();
+    assert!(!garbage.is_empty());
+    let before = objects(&p);
+    let listed = p.ok(&["gc"]);
+    for name in &garbage {
+        let bytes = std::fs::metadata(p.path(&format!("artifacts/objects/{name}"))).unwrap().len();
+        assert!(listed.contains(&format!("{bytes:>12}  {name}")), "{name} not listed:\n{listed}");
+    }
+    assert!(listed.contains(&format!("{} objects and", garbage.len())), "{listed}");
+    assert_eq!(objects(&p), before, "gc without --delete deleted something");
+    // the tagged revision keeps them
+    assert!(p.ok(&["gc", "--keep", "v1", "-q"]).contains(": 0 objects"));
+    assert!(p.ok(&["gc", "--keep-tags", "-q"]).contains(": 0 objects"));
+    let bad = p.run(&["gc", "--keep", "no-such-rev"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        text(&bad.stderr).contains("`no-such-rev` is not a git revision"),
+        "{}",
+        text(&bad.stderr)
+    );
+
+    // refused while a run holds the store
+    let running = p
+        .cmd(&["run", "-q", "--force", "calibration"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !p.path("artifacts/.run-in-progress").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the run never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let refused = p.run(&["gc", "--delete"]);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(
+        text(&refused.stderr).contains("gc refused: a wheelrail run holds the store lock"),
+        "{}",
+        text(&refused.stderr)
+    );
+    assert_eq!(objects(&p), before);
+    let mut running = running;
+    let _ = running.kill();
+    let _ = running.wait();
+
+    // --delete removes exactly those; then audit passes and a run is a no-op
+    assert!(p.ok(&["gc", "--delete", "-q"]).contains("deleted"));
+    let after = objects(&p);
+    assert_eq!(
+        before.difference(&after).cloned().collect::<std::collections::BTreeSet<_>>(),
+        garbage
+    );
+    p.ok(&["audit"]);
+    let out = p.ok(&["run"]);
+    assert!(ran(&out).is_empty(), "{out}");
+    // what gc took is named, not compared, by a diff that needs it
+    assert!(p.ok(&["diff"]).contains("pass --cache to fetch it"));
+}
+
+#[test]
+fn a_value_tried_again_comes_from_the_run_cache_and_the_trace_says_how_each_stage_came() {
+    let p = Scratch::new("run-cache");
+    let target = ["run", "sensitivity"];
+    let sims = |out: &str| ran(out).into_iter().filter(|s| s.starts_with("simulation")).count();
+    set_friction(&p, "exp1", "0.30");
+    p.ok(&target);
+    set_friction(&p, "exp1", "0.35");
+    // a dry run counts what would run and writes nothing
+    let lock_before = p.read("pipeline.lock");
+    let objects_before = objects(&p);
+    let dry = p.ok(&["run", "-n", "sensitivity"]);
+    assert!(
+        dry.lines()
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "1", "0", "0", "5"]),
+        "{dry}"
+    );
+    assert!(dry.contains("nothing written"), "{dry}");
+    assert_eq!(p.read("pipeline.lock"), lock_before);
+    assert_eq!(objects(&p), objects_before);
+    assert_eq!(sims(&p.ok(&target)), 2);
+    set_friction(&p, "exp1", "0.30");
+    let dry = p.ok(&["run", "-n", "sensitivity"]);
+    assert!(
+        dry.lines()
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "0", "1", "0", "5"]),
+        "{dry}"
+    );
+    // the third step: no simulation, both taken from the run-cache
+    let third = p.ok(&target);
+    assert_eq!(sims(&third), 0, "{third}");
+    assert!(
+        third.contains("reused   simulation@exp1@") && third.contains("reused   simulation_3d@exp1@"),
+        "{third}"
+    );
+    // and the sensitivity too: its inputs are those of the first step again
+    assert!(
+        third.contains("reused   sensitivity@") && third.contains("3 from the run-cache"),
+        "{third}"
+    );
+    assert_eq!(p.read("pipeline.lock"), lock_before);
+
+    // --force reruns the stage; its dependants stay fresh when its bytes do not change
+    let forced = p.ok(&["run", "sensitivity", "--force", "simulation@exp2"]);
+    assert_eq!(ran(&forced), ["simulation@exp2"], "{forced}");
+    assert!(forced.contains("fresh    sensitivity"), "{forced}");
+
+    // a record of another build is a miss
+    let key = p.key_of("simulation@exp3");
+    let record_path = p.path(&format!("artifacts/keys/{}.json", key.trim_start_matches("blake3:")));
+    let mut record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).unwrap()).unwrap();
+    record["build"] = serde_json::Value::String(format!("blake3:{}", "0".repeat(64)));
+    std::fs::write(&record_path, serde_json::to_vec(&record).unwrap()).unwrap();
+    set_friction(&p, "exp3", "0.35");
+    p.ok(&target);
+    set_friction(&p, "exp3", "0.30");
+    let again = p.ok(&target);
+    assert!(ran(&again).contains(&"simulation@exp3".to_string()), "{again}");
+    assert!(!again.contains("reused   simulation@exp3@"), "{again}");
+
+    // the trace: one line per stage per run, with how it came
+    let trace = p.read("artifacts/.trace.tsv");
+    let mut lines = trace.lines();
+    assert_eq!(
+        lines.next().unwrap().split('\t').collect::<Vec<_>>()[..4],
+        ["run_id", "stage", "key", "status"]
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split('\t').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == 9), "{trace}");
+    let runs: std::collections::BTreeSet<&str> = rows.iter().map(|r| r[0]).collect();
+    assert_eq!(runs.len(), 6, "{trace}");
+    let closure = rows.iter().filter(|r| r[0] == rows[0][0]).count();
+    for run in &runs {
+        let stages: Vec<&str> = rows.iter().filter(|r| r[0] == *run).map(|r| r[1]).collect();
+        assert_eq!(stages.len(), closure, "run {run}: {stages:?}");
+        assert_eq!(stages.iter().collect::<std::collections::BTreeSet<_>>().len(), closure);
+    }
+    let status_of = |run: &str, stage: &str| rows.iter().find(|r| r[0] == run && r[1] == stage).unwrap()[3].to_owned();
+    let order: Vec<&str> = rows.iter().map(|r| r[0]).fold(Vec::new(), |mut v, r| {
+        if v.last() != Some(&r) {
+            v.push(r);
+        }
+        v
+    });
+    assert_eq!(status_of(order[0], "simulation@exp1"), "ran");
+    assert_eq!(status_of(order[1], "simulation@exp1"), "ran");
+    assert_eq!(status_of(order[2], "simulation@exp1"), "run-cache");
+    assert_eq!(status_of(order[2], "geometry_fit"), "fresh");
+    assert!(rows
+        .iter()
+        .filter(|r| r[3] == "ran")
+        .all(|r| r[7].parse::<f64>().unwrap() >= 0.0 && !r[8].is_empty()));
+    // a stage's own messages, in its log
+    let log = p.read("artifacts/.logs/simulation@exp3.log");
+    assert!(log.contains("second curve") && log.contains("done in"), "{log}");
+}
+
+#[test]
+fn two_branches_that_add_experiments_merge_without_a_hand_edit_of_the_lock() {
+    let p = git_project("merge-lock");
+    p.write(".gitattributes", "pipeline.lock merge=wheelrail-lock\n");
+    git(
+        &p,
+        &["config", "merge.wheelrail-lock.driver", &format!("{BIN} merge-lock %O %A %B")],
+    );
+    p.ok(&["run", "-q"]);
+    git(&p, &["add", "-A"]);
+    git(&p, &["commit", "-q", "-m", "results"]);
+    let spec = p.read("pipeline.yaml");
+    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap();
+    let exp1 = spec.lines().find(|l| l.contains("{id: exp1,")).unwrap();
+
+    git(&p, &["checkout", "-q", "-b", "exp7"]);
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(exp6, &format!("{exp6}\n  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2}}")),
+    );
+    p.ok(&["run", "-q"]);
+    git(&p, &["commit", "-q", "-am", "exp7"]);
+
+    git(&p, &["checkout", "-q", "main"]);
+    git(&p, &["checkout", "-q", "-b", "exp8"]);
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(exp1, &format!("  - {{id: exp8, direction: backward, mean_speed_m_s: 1.2}}\n{exp1}")),
+    );
+    p.ok(&["run", "-q"]);
+    git(&p, &["commit", "-q", "-am", "exp8"]);
+
+    git(&p, &["checkout", "-q", "exp7"]);
+    git(&p, &["merge", "-q", "--no-edit", "exp8"]);
+    assert_eq!(git(&p, &["status", "--porcelain"]), "", "the merge left changes or conflicts");
+    let lock = p.lock();
+    assert!(lock["stages"]["simulation@exp7"]["key"].is_string() && lock["stages"]["simulation@exp8"]["key"].is_string());
+    // both branches' simulations are fresh; only what aggregates over all experiments runs
+    let status = text(&p.run(&["status"]).stdout);
+    assert!(
+        status.contains("fresh    simulation@exp7") && status.contains("fresh    simulation@exp8"),
+        "{status}"
+    );
+    let out = p.ok(&["run"]);
+    assert!(
+        ran(&out)
+            .iter()
+            .all(|s| !s.starts_with("simulation@") && !s.starts_with("simulation_3d@")),
+        "{out}"
+    );
+    assert!(p.run(&["status"]).status.success(), "{}", text(&p.run(&["status"]).stdout));
 }

@@ -310,9 +310,6 @@ pub trait Stage {
     const DOC: &'static str;
     /// Path of the stage's module relative to `stages/src`.
     const MODULE: &'static str;
-    /// Shared modules the stage uses, relative to `stages/src`; part of its code
-    /// fingerprint. A test checks every `crate::` module a stage imports is listed.
-    const SHARED: &'static [&'static str];
     const INPUTS: &'static [InputDecl];
     const OUTPUTS: &'static [OutputDecl];
     /// Outputs that are files, not tables (a report's page and figures).
@@ -341,7 +338,6 @@ pub struct StageKind {
     pub name: &'static str,
     pub doc: &'static str,
     pub module: &'static str,
-    pub shared: &'static [&'static str],
     pub inputs: &'static [InputDecl],
     pub outputs: &'static [OutputDecl],
     pub files: &'static [FileDecl],
@@ -359,7 +355,6 @@ impl StageKind {
             name: S::KIND,
             doc: S::DOC,
             module: S::MODULE,
-            shared: S::SHARED,
             inputs: S::INPUTS,
             outputs: S::OUTPUTS,
             files: S::FILES,
@@ -375,9 +370,14 @@ impl StageKind {
         self.files.iter().find(|f| name_matches(f.name, output))
     }
 
-    /// Blake3 (hex) of the stage's module and its declared shared modules.
+    /// Blake3 (hex) of the tokens of the stage's module and every source file it imports.
+    /// The source files the fingerprint covers (derived from the imports at build time).
+    pub fn sources(&self) -> Vec<String> {
+        crate::fingerprint::source_set(self.module)
+    }
+
     pub fn code_fingerprint(&self) -> String {
-        crate::fingerprint::fingerprint(self.module, self.shared)
+        crate::fingerprint::fingerprint(self.module)
     }
 }
 

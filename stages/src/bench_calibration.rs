@@ -157,15 +157,6 @@ impl Stage for BenchCalibration {
     const KIND: &'static str = "bench_calibration";
     const DOC: &'static str = "bench calibration of the bridges and lasers, force estimates, suspension spring stiffness";
     const MODULE: &'static str = "bench_calibration.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "roughness.rs",
-        "wheel_calibration.rs",
-        "models/forces.rs",
-        "models/fourier.rs",
-        "models/signal.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "balance",

@@ -391,31 +391,6 @@ impl Stage for Calibration {
     const KIND: &'static str = "calibration";
     const DOC: &'static str = "each model's friction coefficient and flange clearance, fitted to the measured runs and to Table 6.2";
     const MODULE: &'static str = "calibration.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "parallel.rs",
-        "table.rs",
-        "track_tables.rs",
-        "identified.rs",
-        "simulation_run.rs",
-        "models/contact.rs",
-        "models/jet.rs",
-        "models/lsq.rs",
-        "models/motion.rs",
-        "models/multibody3d.rs",
-        "models/multibody3d/profile.rs",
-        "models/ode.rs",
-        "models/rigid.rs",
-        "models/run_sample.rs",
-        "models/run_track.rs",
-        "models/signal.rs",
-        "models/suspension.rs",
-        "models/test_tracks.rs",
-        "models/track.rs",
-        "models/vehicle.rs",
-        "models/vehicle_models.rs",
-        "models/vehicle_params.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "horizontal",

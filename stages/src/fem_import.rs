@@ -136,7 +136,6 @@ impl Stage for FemImport {
     const KIND: &'static str = "fem_import";
     const DOC: &'static str = "FEM influence tables to Fourier coefficients, deflection shape and K_FEM";
     const MODULE: &'static str = "fem_import.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/forces.rs", "models/fourier.rs", "models/signal.rs"];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "strain",

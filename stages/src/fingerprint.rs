@@ -1,25 +1,43 @@
-//! Code fingerprints of stages, fixed at build time from the hashes of the source
-//! files (see build.rs). A stage's fingerprint covers its own module and the shared
-//! modules it declares, so editing one stage leaves the others' keys alone while
-//! editing a shared model invalidates every stage that declares it. A test checks
-//! that every module a stage imports, directly or through a shared module, is
-//! declared.
+//! Code fingerprints of stages and the identity of the build, fixed at build time (see
+//! build.rs and build_support.rs). A stage's fingerprint covers the tokens of its own
+//! module and of every source file it imports, directly or through another (derived
+//! from the `crate::` paths, not declared by hand), so editing one stage leaves the
+//! others' keys alone while editing a shared model invalidates every stage that uses
+//! it. Comments, formatting and unit-test modules are not part of it.
 
 include!(concat!(env!("OUT_DIR"), "/source_hashes.rs"));
 
-/// Blake3 of a source file's bytes, by path relative to `stages/src`.
+/// Blake3 of a source file's tokens, by path relative to `stages/src`.
 pub fn source_hash(path: &str) -> Option<&'static str> {
     SOURCE_HASHES.iter().find(|(p, _)| *p == path).map(|(_, h)| *h)
 }
 
-/// The fingerprint of `module` plus `shared`, reading file hashes through `hash_of`.
-/// Panics only on a programming error: a stage naming a file that does not exist,
-/// which the tests below catch for every registered stage.
-pub fn fingerprint_with<'a>(hash_of: impl Fn(&str) -> Option<&'a str>, module: &str, shared: &[&str]) -> String {
+fn imports_of(path: &str) -> &'static [&'static str] {
+    SOURCE_IMPORTS.iter().find(|(p, _)| *p == path).map(|(_, d)| *d).unwrap_or(&[])
+}
+
+/// The source files a module's code is made of: itself first, then every file it
+/// reaches through its imports, sorted.
+pub fn source_set(module: &str) -> Vec<String> {
+    let mut seen = std::collections::BTreeSet::new();
+    let mut todo = vec![module.to_owned()];
+    while let Some(f) = todo.pop() {
+        if seen.insert(f.clone()) {
+            todo.extend(imports_of(&f).iter().map(|d| d.to_string()));
+        }
+    }
+    seen.remove(module);
+    std::iter::once(module.to_owned()).chain(seen).collect()
+}
+
+/// The fingerprint of a set of files, reading their hashes through `hash_of`. Panics
+/// only on a programming error: a stage naming a module that does not exist, which
+/// the tests below catch for every registered stage.
+pub fn fingerprint_with<'a>(hash_of: impl Fn(&str) -> Option<&'a str>, files: &[String]) -> String {
     let mut hasher = blake3::Hasher::new();
-    hasher.update(b"wheelrail-code-v1\0");
-    for path in std::iter::once(&module).chain(shared.iter()) {
-        let hash = hash_of(path).unwrap_or_else(|| panic!("stage declares unknown source file {path}"));
+    hasher.update(b"wheelrail-code-v2\0");
+    for path in files {
+        let hash = hash_of(path).unwrap_or_else(|| panic!("stage names unknown source file {path}"));
         hasher.update(&(path.len() as u64).to_le_bytes());
         hasher.update(path.as_bytes());
         hasher.update(hash.as_bytes());
@@ -27,45 +45,99 @@ pub fn fingerprint_with<'a>(hash_of: impl Fn(&str) -> Option<&'a str>, module: &
     hasher.finalize().to_hex().to_string()
 }
 
-pub fn fingerprint(module: &str, shared: &[&str]) -> String {
-    fingerprint_with(source_hash, module, shared)
+pub fn fingerprint(module: &str) -> String {
+    fingerprint_with(source_hash, &source_set(module))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::BTreeSet;
 
-    /// Source files a file refers to through `crate::...` paths.
-    fn imports(path: &str) -> BTreeSet<String> {
-        let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src").join(path)).unwrap();
-        let mut out = BTreeSet::new();
-        for (i, _) in text.match_indices("crate::") {
-            let rest = &text[i + 7..];
-            let segments: Vec<&str> = rest
-                .split(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':'))
-                .next()
-                .unwrap_or("")
-                .split("::")
-                .filter(|s| !s.is_empty())
-                .collect();
-            // the longest prefix of the path that is a source file
-            for n in (1..=segments.len()).rev() {
-                let candidate = format!("{}.rs", segments[..n].join("/"));
-                if source_hash(&candidate).is_some() {
-                    out.insert(candidate);
-                    break;
-                }
-            }
-        }
-        out.remove(path);
-        // computes fingerprints; it takes no part in what a stage produces
-        out.remove("fingerprint.rs");
-        out
+    include!("../build_support.rs");
+    use build_support::{build_identity, code_hash, imports, linked_crates};
+
+    fn src(path: &str) -> String {
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src").join(path)).unwrap()
     }
 
     #[test]
-    fn every_stage_declares_every_module_it_uses() {
+    fn the_compiled_hashes_are_those_of_this_checkout() {
+        for (path, hash) in SOURCE_HASHES {
+            assert_eq!(code_hash(&src(path)), *hash, "{path}: build.rs hashed another file");
+        }
+    }
+
+    #[test]
+    fn a_comment_formatting_or_unit_test_edit_leaves_the_hash_and_a_code_edit_moves_it() {
+        let text = src("models/vehicle.rs");
+        let base = code_hash(&text);
+        let commented = text.replacen(
+            "\n",
+            "\n// a new comment, with crate::models::forces in it\n/* and a block /* nested */ */\n",
+            1,
+        );
+        assert_eq!(code_hash(&commented), base);
+        let documented = text.replacen("pub fn ", "/// A new doc line.\npub fn ", 1);
+        assert_eq!(code_hash(&documented), base);
+        // indentation and spacing changed on every line that holds no literal
+        let reformatted: String = text
+            .lines()
+            .map(|l| {
+                if l.contains(['"', '\'']) {
+                    l.to_owned()
+                } else {
+                    let body = l.trim_start();
+                    format!("\t{}", body.replace(", ", " ,  ").replace('(', "( "))
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        assert_ne!(reformatted, text);
+        assert_eq!(code_hash(&reformatted), base);
+        let tested = text.replacen("mod tests {", "mod tests {\n    #[test]\n    fn another() { assert!(true); }", 1);
+        assert!(tested != text, "vehicle.rs has a test module");
+        assert_eq!(code_hash(&tested), base);
+        // a literal, an operator, a name
+        let first_float = text.find("0.5").expect("vehicle.rs has a 0.5");
+        let mut edited = text.clone();
+        edited.replace_range(first_float..first_float + 3, "0.6");
+        assert_ne!(code_hash(&edited), base);
+        assert_ne!(
+            code_hash("fn f(a: u8, b: &u8) -> bool { a & &b == 0 }"),
+            code_hash("fn f(a: u8, b: &u8) -> bool { a && b == 0 }")
+        );
+        assert_ne!(code_hash("let s = \"// not a comment\";"), code_hash("let s = \"\";"));
+        assert_eq!(code_hash("let c = '\\''; // x"), code_hash("let c = '\\'';"));
+        assert_ne!(code_hash("fn f<'a>(x: &'a str) {}"), code_hash("fn f<'b>(x: &'b str) {}"));
+    }
+
+    #[test]
+    fn imports_follow_crate_paths_use_trees_and_child_modules() {
+        let files: std::collections::BTreeSet<String> = [
+            "api.rs",
+            "table.rs",
+            "models.rs",
+            "models/vehicle.rs",
+            "models/ode.rs",
+            "report.rs",
+            "report/plot.rs",
+            "lib.rs",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let text = "use crate::{api::{Stage, StageError}, models::vehicle::Vehicle as V};\n\
+                    mod plot;\n\
+                    fn f() { crate::table::frame(); let s = \"crate::models::ode\"; }\n\
+                    #[cfg(test)]\nmod tests { use crate::models::ode; }";
+        let found: Vec<String> = imports("report.rs", text, &files).into_iter().collect();
+        assert_eq!(found, ["api.rs", "models/vehicle.rs", "report/plot.rs", "table.rs"]);
+        let nested: Vec<String> = imports("models/vehicle.rs", "use super::ode::step;", &files).into_iter().collect();
+        assert_eq!(nested, ["models/ode.rs"]);
+    }
+
+    #[test]
+    fn every_stage_s_sources_are_found_and_hold_what_it_uses() {
         for kind in crate::registry() {
             assert!(
                 source_hash(kind.module).is_some(),
@@ -73,24 +145,17 @@ mod tests {
                 kind.name,
                 kind.module
             );
-            let declared: BTreeSet<String> = kind.shared.iter().map(|s| s.to_string()).collect();
-            let mut todo = vec![kind.module.to_owned()];
-            let mut seen = BTreeSet::new();
-            while let Some(f) = todo.pop() {
-                for dep in imports(&f) {
-                    if seen.insert(dep.clone()) {
-                        todo.push(dep);
-                    }
-                }
-            }
-            let undeclared: Vec<_> = seen.difference(&declared).collect();
-            assert!(
-                undeclared.is_empty(),
-                "stage {} uses {:?} without declaring it in SHARED",
-                kind.name,
-                undeclared
-            );
+            let set = source_set(kind.module);
+            assert!(set.iter().all(|f| source_hash(f).is_some()), "{}: {set:?}", kind.name);
+            assert!(set.contains(&"api.rs".to_string()), "{}: {set:?}", kind.name);
         }
+        let of = |kind: &str| source_set(crate::registry().iter().find(|k| k.name == kind).unwrap().module);
+        assert!(of("simulation").contains(&"models/vehicle.rs".to_string()));
+        assert!(of("simulation_3d").contains(&"models/multibody3d/profile.rs".to_string()));
+        assert!(of("report").contains(&"report/plot.rs".to_string()));
+        assert!(!of("geometry_fit").contains(&"models/vehicle.rs".to_string()));
+        assert!(!of("survey_ingest").contains(&"models/rigid.rs".to_string()));
+        assert!(of("station_sync").contains(&"models/rigid.rs".to_string()));
     }
 
     #[test]
@@ -98,7 +163,7 @@ mod tests {
         let kinds = crate::registry();
         let prints = |edited: &str| -> Vec<String> {
             let lookup = |p: &str| if p == edited { Some("edited") } else { source_hash(p) };
-            kinds.iter().map(|k| fingerprint_with(lookup, k.module, k.shared)).collect()
+            kinds.iter().map(|k| fingerprint_with(lookup, &source_set(k.module))).collect()
         };
         let base = prints("");
         let ingest = kinds.iter().position(|k| k.name == "survey_ingest").unwrap();
@@ -109,7 +174,25 @@ mod tests {
         let after = prints("models/rigid.rs");
         assert_eq!(after[ingest], base[ingest]);
         assert_ne!(after[sync], base[sync]);
-        let after = prints("table.rs");
+        let after = prints("api.rs");
         assert!(after.iter().zip(&base).all(|(a, b)| a != b));
+    }
+
+    #[test]
+    fn the_build_identity_is_this_cargo_lock_and_compiler_and_moves_with_a_locked_crate() {
+        let lock = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock")).unwrap();
+        let crates = linked_crates(&lock, "stages");
+        assert_eq!(crates, BUILD_CRATES);
+        assert!(crates.iter().any(|c| c.starts_with("polars ")) && crates.iter().any(|c| c.starts_with("faer ")));
+        // the crates of the engine alone are not the stages' build
+        assert!(!crates.iter().any(|c| c.starts_with("indicatif ") || c.starts_with("clap ")));
+        assert_eq!(build_identity(&crates, BUILD_RUSTC, BUILD_TARGET), BUILD);
+        // a scratch copy of the lock with one checksum changed: another build
+        let polars = crates.iter().find(|c| c.starts_with("polars-core ")).unwrap();
+        let checksum = polars.rsplit(' ').next().unwrap();
+        let edited = lock.replace(checksum, &"0".repeat(checksum.len()));
+        assert_ne!(build_identity(&linked_crates(&edited, "stages"), BUILD_RUSTC, BUILD_TARGET), BUILD);
+        // and another compiler
+        assert_ne!(build_identity(&crates, "rustc 0.0.0", BUILD_TARGET), BUILD);
     }
 }

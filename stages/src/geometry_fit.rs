@@ -260,14 +260,6 @@ impl Stage for GeometryFit {
     const KIND: &'static str = "geometry_fit";
     const DOC: &'static str = "ideal track tables fitted to the centre line (Eq. 2.9), cant from the inclinometer";
     const MODULE: &'static str = "geometry_fit.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "models/lsq.rs",
-        "models/meter.rs",
-        "models/rigid.rs",
-        "models/track.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "centre_line",

@@ -197,16 +197,6 @@ impl Stage for Irregularities {
     const KIND: &'static str = "irregularities";
     const DOC: &'static str = "track irregularities against the optimised geometry, rail components for the simulation, track quality";
     const MODULE: &'static str = "irregularities.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "models/meter.rs",
-        "models/rails.rs",
-        "models/rigid.rs",
-        "models/signal.rs",
-        "models/track.rs",
-        "track_tables.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "centre_line",

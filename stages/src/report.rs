@@ -90,15 +90,6 @@ impl Stage for Report {
     const KIND: &'static str = "report";
     const DOC: &'static str = "the thesis analysis of this campaign as one HTML page, each figure traced to its artifacts";
     const MODULE: &'static str = "report.rs";
-    const SHARED: &'static [&'static str] = &[
-        "report/html.rs",
-        "report/plot.rs",
-        "api.rs",
-        "table.rs",
-        "models/rigid.rs",
-        "models/track.rs",
-        "track_tables.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "centre_line",

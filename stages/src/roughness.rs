@@ -109,7 +109,6 @@ impl Stage for Roughness {
     const KIND: &'static str = "roughness";
     const DOC: &'static str = "web roughness pattern of each lateral laser from unloaded spins, with its check";
     const MODULE: &'static str = "roughness.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/fourier.rs", "models/signal.rs"];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "identification",

@@ -65,7 +65,6 @@ impl Stage for Sensitivity {
     const KIND: &'static str = "sensitivity";
     const DOC: &'static str = "the second-curve force of Table 6.2 against each swept param";
     const MODULE: &'static str = "sensitivity.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs"];
     const INPUTS: &'static [InputDecl] = &[InputDecl {
         slot: "runs",
         many: true,

@@ -13,26 +13,6 @@ impl Stage for Simulation {
     const KIND: &'static str = "simulation";
     const DOC: &'static str = "multibody simulation of the scaled bogie over the track (reduced model, thesis 5.2), per experiment";
     const MODULE: &'static str = "simulation.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "track_tables.rs",
-        "identified.rs",
-        "simulation_run.rs",
-        "models/rigid.rs",
-        "models/contact.rs",
-        "models/lsq.rs",
-        "models/motion.rs",
-        "models/ode.rs",
-        "models/signal.rs",
-        "models/run_sample.rs",
-        "models/jet.rs",
-        "models/run_track.rs",
-        "models/suspension.rs",
-        "models/track.rs",
-        "models/vehicle.rs",
-        "models/vehicle_params.rs",
-    ];
     const INPUTS: &'static [InputDecl] = simulation_run::INPUTS;
     const OUTPUTS: &'static [OutputDecl] = simulation_run::OUTPUTS;
     type Params = Params;

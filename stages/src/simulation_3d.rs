@@ -14,28 +14,6 @@ impl Stage for Simulation3d {
     const KIND: &'static str = "simulation_3d";
     const DOC: &'static str = "multibody simulation of the scaled bogie over the track (full 3D model, thesis 5.3), per experiment";
     const MODULE: &'static str = "simulation_3d.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "track_tables.rs",
-        "identified.rs",
-        "simulation_run.rs",
-        "models/rigid.rs",
-        "models/contact.rs",
-        "models/jet.rs",
-        "models/lsq.rs",
-        "models/motion.rs",
-        "models/multibody3d.rs",
-        "models/multibody3d/profile.rs",
-        "models/ode.rs",
-        "models/signal.rs",
-        "models/run_sample.rs",
-        "models/run_track.rs",
-        "models/suspension.rs",
-        "models/test_tracks.rs",
-        "models/track.rs",
-        "models/vehicle_params.rs",
-    ];
     const INPUTS: &'static [InputDecl] = simulation_run::INPUTS;
     const OUTPUTS: &'static [OutputDecl] = simulation_run::OUTPUTS;
     type Params = Params;

@@ -42,7 +42,6 @@ impl Stage for SimulationSummary {
     const KIND: &'static str = "simulation_summary";
     const DOC: &'static str = "Table 6.2 whole: simulation, lasers and strain gauges per experiment beside the thesis's";
     const MODULE: &'static str = "simulation_summary.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs"];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "runs",

@@ -154,7 +154,6 @@ impl Stage for StationSync {
     const KIND: &'static str = "station_sync";
     const DOC: &'static str = "rigid transforms between set-ups and the merged centre line in F1";
     const MODULE: &'static str = "station_sync.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/rigid.rs", "models/track.rs"];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "points",

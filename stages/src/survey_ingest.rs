@@ -159,7 +159,6 @@ impl Stage for SurveyIngest {
     const KIND: &'static str = "survey_ingest";
     const DOC: &'static str = "still plateaus of the total-station streams as centre-line points";
     const MODULE: &'static str = "survey_ingest.rs";
-    const SHARED: &'static [&'static str] = &["api.rs", "table.rs", "models/signal.rs"];
     const INPUTS: &'static [InputDecl] = &[InputDecl {
         slot: "streams",
         many: true,

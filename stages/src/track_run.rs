@@ -210,24 +210,6 @@ impl Stage for TrackRun {
     const KIND: &'static str = "track_run";
     const DOC: &'static str = "one run on the track: odometry, the instrumented wheel's forces by three methods, IMUs, per section";
     const MODULE: &'static str = "track_run.rs";
-    const SHARED: &'static [&'static str] = &[
-        "api.rs",
-        "table.rs",
-        "track_tables.rs",
-        "models/rigid.rs",
-        "wheel_calibration.rs",
-        "roughness.rs",
-        "models/forces.rs",
-        "models/fourier.rs",
-        "models/signal.rs",
-        "models/track.rs",
-        "models/jet.rs",
-        "models/run_track.rs",
-        "models/vehicle_params.rs",
-        "models/contact.rs",
-        "models/lsq.rs",
-        "models/ode.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "encoders",

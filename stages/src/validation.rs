@@ -620,17 +620,6 @@ impl Stage for Validation {
     const KIND: &'static str = "validation";
     const DOC: &'static str = "every stage's recovery of a twin campaign's truth: error, tolerance, pass or fail";
     const MODULE: &'static str = "validation.rs";
-    const SHARED: &'static [&'static str] = &[
-        "validation/runs.rs",
-        "validation/wheel.rs",
-        "api.rs",
-        "table.rs",
-        "models/signal.rs",
-        "models/rigid.rs",
-        "models/track.rs",
-        "track_tables.rs",
-        "simulation_summary.rs",
-    ];
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             slot: "artifacts",
