@@ -92,9 +92,21 @@ enum Command {
         /// SLURM partition for the jobs (the cluster's default without it).
         #[arg(long)]
         partition: Option<String>,
-        /// Jobs in the SLURM queue at once.
+        /// Jobs in the SLURM queue at once (an array's tasks count one each).
         #[arg(long, default_value_t = 16)]
         max_jobs: usize,
+        /// Submit the ready runs of one pipeline stage as one SLURM job array
+        /// (`sbatch --array`) instead of a job each.
+        #[arg(long)]
+        array: bool,
+        /// Stages each job (or array task) runs, one after another: fewer, longer jobs
+        /// for short stages. Every result is still checked against its key.
+        #[arg(long, value_name = "N", default_value_t = 1)]
+        batch: usize,
+        /// Resubmit a stage whose job ended NODE_FAIL, PREEMPTED, TIMEOUT or BOOT_FAIL up
+        /// to N times (a FAILED job is the stage's failure and is never retried).
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        retries: usize,
         /// Dry run: per stage kind, how many stages would run, come from the local
         /// run-cache or the --cache, or are fresh. Nothing is written.
         #[arg(short = 'n', long)]
@@ -105,14 +117,18 @@ enum Command {
         #[arg(long, value_name = "STAGE")]
         force: Vec<String>,
     },
-    /// Run one stage for a SLURM job (used by `run --executor slurm`).
+    /// Run stages for a SLURM job or array task (used by `run --executor slurm`).
     #[command(hide = true)]
     ExecStage {
-        /// The stage to run.
-        stage: String,
-        /// The job file the submitting run wrote.
+        /// The task list the submitting run wrote: a stage and its job file per line.
         #[arg(long)]
-        job: PathBuf,
+        tasks: PathBuf,
+        /// This task's number (an array's SLURM_ARRAY_TASK_ID; 0 for a plain job).
+        #[arg(long, default_value_t = 0)]
+        task: usize,
+        /// Lines of the list each task runs.
+        #[arg(long, default_value_t = 1)]
+        per_task: usize,
     },
     /// Build what is stale up to the report, and say where it is (or open it).
     Report {
@@ -261,6 +277,30 @@ fn fail_on(outcome: &run::Outcome) -> Result<()> {
     Ok(())
 }
 
+/// One stage of a SLURM job: its key parts from the job file, its result beside it.
+fn exec_stage(p: &pipeline::Pipeline, lock: &lock::LockFile, stage: &str, job: &std::path::Path) -> Result<()> {
+    let s = p.get(stage).ok_or_else(|| anyhow::anyhow!("no stage `{stage}` in the pipeline"))?;
+    let spec: slurm::JobSpec = serde_json::from_slice(&std::fs::read(job).with_context(|| job.display().to_string())?)
+        .with_context(|| format!("{}: not a job spec", job.display()))?;
+    anyhow::ensure!(
+        spec.stage == stage,
+        "{} is the job of `{}`, not `{stage}`",
+        job.display(),
+        spec.stage
+    );
+    let cur = state::Current {
+        key: spec.key,
+        inputs: spec.inputs,
+    };
+    let result = run::execute_job(p, s, &cur, lock)?;
+    let out = slurm::result_path(job);
+    store::atomic_write(&out, &serde_json::to_vec_pretty(&result)?).with_context(|| out.display().to_string())?;
+    for l in &result.summary {
+        println!("{l}");
+    }
+    Ok(())
+}
+
 /// The report pages the lock records: (stage, path of the page's view).
 fn report_pages(p: &pipeline::Pipeline, lock: &lock::LockFile) -> Vec<(String, String)> {
     let store = store::Store::new(p.project.artifacts());
@@ -339,6 +379,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             executor,
             partition,
             max_jobs,
+            array,
+            batch,
+            retries,
             dry_run,
             force,
         } => {
@@ -355,7 +398,13 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 force: false,
                 force_stages,
                 cache: open_cache(cli_cache.as_deref())?,
-                slurm: (executor == Executor::Slurm).then_some(slurm::Options { partition, max_jobs }),
+                slurm: (executor == Executor::Slurm).then_some(slurm::Options {
+                    partition,
+                    max_jobs,
+                    array,
+                    batch: batch.max(1),
+                    retries,
+                }),
             };
             if dry_run {
                 print!("{}", run::plan(&p, &opts)?.text());
@@ -419,32 +468,28 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::ExecStage { stage, job } => {
+        Command::ExecStage { tasks, task, per_task } => {
             let p = pipeline::load(&loc)?;
-            let s = p.get(&stage).ok_or_else(|| anyhow::anyhow!("no stage `{stage}` in the pipeline"))?;
-            let spec: slurm::JobSpec = serde_json::from_slice(&std::fs::read(&job).with_context(|| job.display().to_string())?)
-                .with_context(|| format!("{}: not a job spec", job.display()))?;
-            anyhow::ensure!(
-                spec.stage == stage,
-                "{} is the job of `{}`, not `{stage}`",
-                job.display(),
-                spec.stage
-            );
             let lock = run::read_lock(&p)?;
-            let cur = state::Current {
-                key: spec.key,
-                inputs: spec.inputs,
-            };
-            let result = run::execute_job(&p, s, &cur, &lock)?;
-            let name = job
-                .file_name()
-                .and_then(|n| n.to_str())
-                .unwrap_or("")
-                .replace(".job.json", ".result.json");
-            let out = job.with_file_name(name);
-            store::atomic_write(&out, &serde_json::to_vec_pretty(&result)?).with_context(|| out.display().to_string())?;
-            for l in &result.summary {
-                println!("{l}");
+            let list = std::fs::read_to_string(&tasks).with_context(|| tasks.display().to_string())?;
+            let mut failed = 0;
+            for line in list.lines().skip(task * per_task).take(per_task) {
+                let Some((stage, job)) = line.split_once('\t') else {
+                    anyhow::bail!("{}: `{line}` is not `stage<TAB>job file`", tasks.display());
+                };
+                if stage == "-" {
+                    continue;
+                }
+                let job = PathBuf::from(job);
+                // a stage that fails leaves its reason beside its job file; the others run
+                if let Err(e) = exec_stage(&p, &lock, stage, &job) {
+                    eprintln!("error: {stage}: {e:#}");
+                    let _ = store::atomic_write(&slurm::failure_path(&job), format!("{e:#}").as_bytes());
+                    failed += 1;
+                }
+            }
+            if failed > 0 {
+                anyhow::bail!("{failed} of this job's stages failed");
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -57,6 +57,8 @@ pub struct Instance {
     pub inputs: Vec<Binding>,
     /// Stages whose outputs this one reads, sorted.
     pub upstream: Vec<String>,
+    /// What its SLURM job asks for.
+    pub resources: spec::Resources,
 }
 
 pub struct Pipeline {
@@ -181,6 +183,9 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 format!("unknown stage kind `{}`; known kinds: {}", stage.uses, known.join(", ")),
             )
         })?;
+        if let Err((key, message)) = stage.resources.check() {
+            return Err(stage_err(name, "resources", format!("`{key}`: {message}")));
+        }
         // (instance name, experiment id, params as written plus the experiment entry)
         let mut variants: Vec<(String, Option<&str>, serde_yaml_ng::Value)> = Vec::new();
         match &stage.foreach {
@@ -405,6 +410,7 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 code,
                 inputs,
                 upstream,
+                resources: stage.resources.clone(),
             });
         }
     }

@@ -261,6 +261,10 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     }
                 }
             }
+            // what the dispatch handed the SLURM executor goes out as arrays or batches
+            if let Some(sl) = slurm.as_mut() {
+                sl.flush()?;
+            }
             if running == 0 {
                 break;
             }
@@ -271,18 +275,24 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     Err(mpsc::RecvTimeoutError::Timeout) => None,
                     Err(mpsc::RecvTimeoutError::Disconnected) => panic!("the workers ended with stages running"),
                 },
-                Some(sl) => sl.wait_one(&store, Instant::now() + writer.due_in())?.map(|(inst, cur, r)| {
-                    let r = r
-                        .map(|j| Executed {
-                            outputs: j.outputs,
-                            summary: j.summary,
-                            wall_time_s: j.wall_time_s,
-                            place: Some(format!("slurm:{}", j.job_id)),
-                            peak_rss_mb: j.peak_rss_mb,
-                        })
-                        .map_err(RunError::from);
-                    (inst, cur, r)
-                }),
+                Some(sl) => {
+                    let ended = sl.wait_one(&store, Instant::now() + writer.due_in())?;
+                    for note in sl.take_notes() {
+                        progress.warn(&note);
+                    }
+                    ended.map(|(inst, cur, r)| {
+                        let r = r
+                            .map(|j| Executed {
+                                outputs: j.outputs,
+                                summary: j.summary,
+                                wall_time_s: j.wall_time_s,
+                                place: Some(format!("slurm:{}", j.job_id)),
+                                peak_rss_mb: j.peak_rss_mb,
+                            })
+                            .map_err(RunError::from);
+                        (inst, cur, r)
+                    })
+                }
             };
             let Some((inst, cur, result)) = ended else {
                 writer.flush(&lock_file)?;
@@ -531,7 +541,11 @@ pub fn execute_job(p: &Pipeline, s: &Instance, cur: &Current, lock: &LockFile) -
         outputs: done.outputs,
         summary: done.summary,
         wall_time_s: done.wall_time_s,
-        job_id: std::env::var("SLURM_JOB_ID").unwrap_or_default(),
+        // an array task by its array and index, as squeue names it
+        job_id: match (std::env::var("SLURM_ARRAY_JOB_ID"), std::env::var("SLURM_ARRAY_TASK_ID")) {
+            (Ok(array), Ok(task)) => format!("{array}_{task}"),
+            _ => std::env::var("SLURM_JOB_ID").unwrap_or_default(),
+        },
         peak_rss_mb: crate::bench::peak_rss_mb(),
     })
 }

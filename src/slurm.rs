@@ -49,7 +49,15 @@ pub struct JobResult {
 #[derive(Debug, Clone)]
 pub struct Options {
     pub partition: Option<String>,
+    /// SLURM jobs (array tasks count one each) in the queue at once.
     pub max_jobs: usize,
+    /// Ready stages of one pipeline stage go as one job array (`sbatch --array`).
+    pub array: bool,
+    /// Stages one job (or array task) runs one after another.
+    pub batch: usize,
+    /// Resubmissions of a stage whose job ended NODE_FAIL, PREEMPTED, TIMEOUT or
+    /// BOOT_FAIL (never FAILED: that is the stage's own failure).
+    pub retries: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -69,12 +77,27 @@ pub enum SlurmError {
     Interrupted(usize),
 }
 
+/// End states after which a job is resubmitted when retries are left: the node or the
+/// scheduler ended it, not the stage.
+const RETRIED: [&str; 4] = ["NODE_FAIL", "PREEMPTED", "TIMEOUT", "BOOT_FAIL"];
+
+/// A stage waiting to be submitted (arrays are formed from these).
+struct Queued {
+    instance: Instance,
+    current: Current,
+    attempts: usize,
+}
+
 struct Submitted {
+    /// The job (`123`) or array task (`123_4`) that runs it; stages batched together
+    /// share one.
     job: String,
     instance: Instance,
     current: Current,
     result: PathBuf,
+    failure: PathBuf,
     log: PathBuf,
+    attempts: usize,
 }
 
 pub struct Slurm {
@@ -83,7 +106,14 @@ pub struct Slurm {
     /// Arguments that locate the project on the node: -C, --data, --store.
     locate: Vec<String>,
     jobs_dir: PathBuf,
+    queued: Vec<Queued>,
     submitted: Vec<Submitted>,
+    /// Final states already asked of `scontrol`, by job or task.
+    states: BTreeMap<String, String>,
+    /// Submissions so far: names the task lists of arrays and batches.
+    sequence: usize,
+    /// What the user should hear (a retried job), for the run to print.
+    notes: Vec<String>,
     interrupted: Arc<AtomicBool>,
 }
 
@@ -107,7 +137,7 @@ fn quote(s: &str) -> String {
 }
 
 /// A stage name as a file name (`simulation@exp1` stays readable).
-fn file_stem(stage: &str) -> String {
+pub fn file_stem(stage: &str) -> String {
     stage
         .chars()
         .map(|c| {
@@ -118,6 +148,35 @@ fn file_stem(stage: &str) -> String {
             }
         })
         .collect()
+}
+
+/// The pipeline stage an instance belongs to (`simulation` for `simulation@exp3`).
+fn stage_of(instance: &str) -> &str {
+    instance.split_once('@').map_or(instance, |(b, _)| b)
+}
+
+fn job_spec_path(jobs_dir: &Path, stage: &str) -> PathBuf {
+    jobs_dir.join(format!("{}.job.json", file_stem(stage)))
+}
+
+/// Where a job leaves a stage's result, beside its spec.
+pub fn result_path(spec: &Path) -> PathBuf {
+    let name = spec
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("")
+        .replace(".job.json", ".result.json");
+    spec.with_file_name(name)
+}
+
+/// Where a job leaves a stage's failure, beside its spec.
+pub fn failure_path(spec: &Path) -> PathBuf {
+    let name = spec
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("")
+        .replace(".job.json", ".failed.txt");
+    spec.with_file_name(name)
 }
 
 impl Slurm {
@@ -150,26 +209,71 @@ impl Slurm {
             exe,
             locate,
             jobs_dir,
+            queued: Vec::new(),
             submitted: Vec::new(),
+            states: BTreeMap::new(),
+            sequence: 0,
+            notes: Vec::new(),
             interrupted,
         })
     }
 
+    /// Whether another stage may be handed over: at most `max_jobs` jobs (or array
+    /// tasks) of `batch` stages each are queued or running.
     pub fn has_room(&self) -> bool {
-        self.submitted.len() < self.options.max_jobs.max(1)
+        self.submitted.len() + self.queued.len() < self.options.max_jobs.max(1) * self.options.batch.max(1)
     }
 
-    /// Submits one stage as one job.
+    /// Takes a stage to run; it is submitted by `flush` (at once when neither arrays
+    /// nor batches are asked for).
     pub fn submit(&mut self, instance: Instance, current: Current) -> Result<(), SlurmError> {
-        let stem = file_stem(&instance.name);
-        let spec_path = self.jobs_dir.join(format!("{stem}.job.json"));
-        let result = self.jobs_dir.join(format!("{stem}.result.json"));
-        let log = self.jobs_dir.join(format!("{stem}.log"));
-        let _ = std::fs::remove_file(&result);
+        self.queued.push(Queued {
+            instance,
+            current,
+            attempts: 0,
+        });
+        if !self.options.array && self.options.batch <= 1 {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Submits what `submit` took: per pipeline stage, groups of `batch` stages, as one
+    /// array (`--array`) or one job per group.
+    pub fn flush(&mut self) -> Result<(), SlurmError> {
+        let queued = std::mem::take(&mut self.queued);
+        let mut by_stage: BTreeMap<String, Vec<Queued>> = BTreeMap::new();
+        for q in queued {
+            by_stage.entry(stage_of(&q.instance.name).to_owned()).or_default().push(q);
+        }
+        for (stage, items) in by_stage {
+            let batch = self.options.batch.max(1);
+            let mut groups: Vec<Vec<Queued>> = Vec::new();
+            for q in items {
+                match groups.last_mut() {
+                    Some(g) if g.len() < batch => g.push(q),
+                    _ => groups.push(vec![q]),
+                }
+            }
+            if self.options.array && groups.len() > 1 {
+                self.submit_array(&stage, groups)?;
+            } else {
+                for g in groups {
+                    self.submit_array(&stage, vec![g])?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn write_spec(&self, q: &Queued) -> Result<PathBuf, SlurmError> {
+        let spec_path = job_spec_path(&self.jobs_dir, &q.instance.name);
+        let _ = std::fs::remove_file(result_path(&spec_path));
+        let _ = std::fs::remove_file(failure_path(&spec_path));
         let spec = JobSpec {
-            stage: instance.name.clone(),
-            key: current.key,
-            inputs: current.inputs.clone(),
+            stage: q.instance.name.clone(),
+            key: q.current.key,
+            inputs: q.current.inputs.clone(),
         };
         let bytes = serde_json::to_vec_pretty(&spec).map_err(|e| SlurmError::Command {
             command: "job spec".into(),
@@ -178,6 +282,38 @@ impl Slurm {
         crate::store::atomic_write(&spec_path, &bytes).map_err(|e| SlurmError::Command {
             command: "job spec".into(),
             message: format!("{}: {e}", spec_path.display()),
+        })?;
+        Ok(spec_path)
+    }
+
+    /// One sbatch: `groups` as the tasks of an array (one group: a plain job), each task
+    /// running its group's stages in order from a task list.
+    fn submit_array(&mut self, stage: &str, groups: Vec<Vec<Queued>>) -> Result<(), SlurmError> {
+        self.sequence += 1;
+        let name = format!("{}-{}", file_stem(stage), self.sequence);
+        let per_task = groups.iter().map(Vec::len).max().unwrap_or(1);
+        let single = groups.len() == 1 && per_task == 1;
+        let is_array = groups.len() > 1;
+        // the task list: task t runs lines t*per_task .. (t+1)*per_task
+        let mut list = String::new();
+        let mut specs: Vec<Vec<PathBuf>> = Vec::new();
+        for g in &groups {
+            let mut paths = Vec::new();
+            for q in g {
+                let spec = self.write_spec(q)?;
+                list.push_str(&format!("{}\t{}\n", q.instance.name, spec.display()));
+                paths.push(spec);
+            }
+            // a short group is padded so that every task has `per_task` lines
+            for _ in g.len()..per_task {
+                list.push_str("-\t-\n");
+            }
+            specs.push(paths);
+        }
+        let list_path = self.jobs_dir.join(format!("{name}.tasks"));
+        crate::store::atomic_write(&list_path, list.as_bytes()).map_err(|e| SlurmError::Command {
+            command: "task list".into(),
+            message: format!("{}: {e}", list_path.display()),
         })?;
         // polars sizes its pool from the host's cores; a job keeps to the CPUs SLURM
         // gave it (the bytes do not depend on the thread count)
@@ -189,51 +325,99 @@ impl Slurm {
         words.extend(self.locate.iter().map(|w| quote(w)));
         words.extend([
             "exec-stage".into(),
-            quote(&instance.name),
-            "--job".into(),
-            quote(&spec_path.display().to_string()),
+            "--tasks".into(),
+            quote(&list_path.display().to_string()),
+            "--task".into(),
+            "\"${SLURM_ARRAY_TASK_ID:-0}\"".into(),
+            "--per-task".into(),
+            per_task.to_string(),
         ]);
+        let log_name = if single {
+            format!("{}.log", file_stem(&groups[0][0].instance.name))
+        } else if groups.len() > 1 {
+            format!("{name}_%a.log")
+        } else {
+            format!("{name}.log")
+        };
+        let log_pattern = self.jobs_dir.join(&log_name);
         let mut args = vec![
             "--parsable".to_owned(),
-            format!("--job-name=wr-{stem}"),
-            format!("--output={}", log.display()),
+            format!(
+                "--job-name=wr-{}",
+                if single {
+                    file_stem(&groups[0][0].instance.name)
+                } else {
+                    name.clone()
+                }
+            ),
+            format!("--output={}", log_pattern.display()),
             "--ntasks=1".into(),
+            // a node that fails is this run's to retry (--retries), not SLURM's to requeue
+            "--no-requeue".into(),
         ];
+        if is_array {
+            args.push(format!("--array=0-{}", groups.len() - 1));
+        }
         if let Some(p) = &self.options.partition {
             args.push(format!("--partition={p}"));
         }
+        let resources = groups[0][0].instance.resources.clone();
+        args.extend(resources.sbatch_args(per_task));
         args.push(format!("--wrap={}", words.join(" ")));
         let out = run_command("sbatch", &args)?;
         let job = out.trim().split(';').next().unwrap_or("").to_owned();
-        self.submitted.push(Submitted {
-            job,
-            instance,
-            current,
-            result,
-            log,
-        });
+        for (t, (g, paths)) in groups.into_iter().zip(specs).enumerate() {
+            let task = if is_array { format!("{job}_{t}") } else { job.clone() };
+            let log = self.jobs_dir.join(log_name.replace("%a", &t.to_string()));
+            for (q, spec) in g.into_iter().zip(paths) {
+                self.submitted.push(Submitted {
+                    job: task.clone(),
+                    instance: q.instance,
+                    current: q.current,
+                    result: result_path(&spec),
+                    failure: failure_path(&spec),
+                    log: log.clone(),
+                    attempts: q.attempts,
+                });
+            }
+        }
         Ok(())
+    }
+
+    /// Notes for the user since the last call (a job retried).
+    pub fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
     }
 
     /// Cancels every job still submitted.
     pub fn cancel_all(&mut self) -> usize {
-        let ids: Vec<String> = self.submitted.iter().map(|s| s.job.clone()).collect();
+        let mut ids: Vec<String> = self.submitted.iter().map(|s| s.job.clone()).collect();
+        ids.sort();
+        ids.dedup();
         if !ids.is_empty() {
             let _ = run_command("scancel", &ids);
         }
         let n = ids.len();
         self.submitted.clear();
+        self.queued.clear();
         n
     }
 
-    /// The state SLURM gives a job that has left the queue; None when it forgot it.
-    fn final_state(job: &str) -> Option<String> {
+    /// The state SLURM gives a job or array task that has left the queue; None when it
+    /// forgot it.
+    fn final_state(&mut self, job: &str) -> Option<String> {
+        if let Some(s) = self.states.get(job) {
+            return Some(s.clone());
+        }
         let out = run_command("scontrol", &["show".into(), "job".into(), job.into()]).ok()?;
-        out.split_whitespace().find_map(|w| w.strip_prefix("JobState=")).map(str::to_owned)
+        let state = out.split_whitespace().find_map(|w| w.strip_prefix("JobState="))?.to_owned();
+        self.states.insert(job.to_owned(), state.clone());
+        Some(state)
     }
 
-    /// Waits until one submitted job has ended, or until `until` (None then); returns
-    /// its stage and what it gave.
+    /// Waits until one submitted stage's job has ended, or until `until` (None then);
+    /// returns its stage and what it gave. A job the node or the scheduler ended is
+    /// resubmitted while retries are left.
     #[allow(clippy::type_complexity)]
     pub fn wait_one(
         &mut self,
@@ -244,8 +428,26 @@ impl Slurm {
             if self.interrupted.load(Ordering::SeqCst) {
                 return Err(SlurmError::Interrupted(self.cancel_all()));
             }
-            let ids: Vec<String> = self.submitted.iter().map(|s| s.job.clone()).collect();
-            let queue = run_command("squeue", &["-h".into(), "-o".into(), "%i %T".into(), "-j".into(), ids.join(",")]).unwrap_or_default();
+            let mut masters: Vec<String> = self
+                .submitted
+                .iter()
+                .map(|s| s.job.split('_').next().unwrap_or(&s.job).to_owned())
+                .collect();
+            masters.sort();
+            masters.dedup();
+            // -r: one line per array task, pending ones included
+            let queue = run_command(
+                "squeue",
+                &[
+                    "-h".into(),
+                    "-r".into(),
+                    "-o".into(),
+                    "%i %T".into(),
+                    "-j".into(),
+                    masters.join(","),
+                ],
+            )
+            .unwrap_or_default();
             let active: Vec<(&str, &str)> = queue
                 .lines()
                 .filter_map(|l| l.split_once(' '))
@@ -266,10 +468,33 @@ impl Slurm {
                 .collect();
             if let Some(done) = self.submitted.iter().position(|s| !active.iter().any(|(id, _)| *id == s.job)) {
                 let s = self.submitted.remove(done);
-                let state = Self::final_state(&s.job).unwrap_or_else(|| "LOST (SLURM no longer knows the job)".into());
-                let result = if state == "COMPLETED" {
+                let state = self
+                    .final_state(&s.job)
+                    .unwrap_or_else(|| "LOST (SLURM no longer knows the job)".into());
+                // a batch's stage may have finished before a sibling failed
+                let finished = s.result.exists();
+                if RETRIED.contains(&state.as_str()) && !finished && s.attempts < self.options.retries {
+                    self.notes.push(format!(
+                        "stage `{}`: SLURM job {} ended {state}; resubmitted (retry {} of {})",
+                        s.instance.name,
+                        s.job,
+                        s.attempts + 1,
+                        self.options.retries
+                    ));
+                    self.queued.push(Queued {
+                        instance: s.instance,
+                        current: s.current,
+                        attempts: s.attempts + 1,
+                    });
+                    self.flush()?;
+                    continue;
+                }
+                let result = if state == "COMPLETED" || finished {
                     check_result(&s, store)
                 } else {
+                    let failure = std::fs::read_to_string(&s.failure)
+                        .map(|t| format!(": {}", t.trim()))
+                        .unwrap_or_default();
                     let tail = std::fs::read_to_string(&s.log)
                         .map(|t| {
                             let lines: Vec<&str> = t.lines().collect();
@@ -280,7 +505,7 @@ impl Slurm {
                     Err(SlurmError::Job {
                         stage: s.instance.name.clone(),
                         job: s.job.clone(),
-                        state,
+                        state: format!("{state}{failure}"),
                         log: tail,
                     })
                 };

@@ -89,6 +89,103 @@ pub struct RawStage {
     /// `{key}` reference in a list expands over those entries only.
     #[serde(default)]
     pub requires: Option<String>,
+    /// What a SLURM job of this stage asks for (`run --executor slurm`); no part of the
+    /// key: it changes where and how a stage runs, not what it gives.
+    #[serde(default)]
+    pub resources: Resources,
+}
+
+/// A stage's SLURM resources, passed to `sbatch` as written once checked:
+/// `cpus` (`--cpus-per-task`), `mem` (`--mem`: a size such as `2G` or `512M`), `time`
+/// (`--time`: `MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM` or `D-HH:MM:SS`, for one
+/// stage; a job that runs several (`--batch`) asks for their sum), `account`, `qos`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resources {
+    pub cpus: Option<u32>,
+    pub mem: Option<String>,
+    pub time: Option<String>,
+    pub account: Option<String>,
+    pub qos: Option<String>,
+}
+
+impl Resources {
+    /// Checks every field; the error names the field (`resources.mem`) and what it takes.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        if self.cpus == Some(0) {
+            return Err(("resources.cpus".into(), "must be at least 1".into()));
+        }
+        if let Some(m) = &self.mem {
+            let digits = m.trim_end_matches(['K', 'M', 'G', 'T']);
+            let one_suffix = m.len() - digits.len() <= 1;
+            if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || !one_suffix {
+                return Err((
+                    "resources.mem".into(),
+                    format!("`{m}` is not a size: megabytes, or a number with K, M, G or T (`2G`, `512M`)"),
+                ));
+            }
+        }
+        if let Some(t) = &self.time {
+            if time_seconds(t).is_none() {
+                return Err((
+                    "resources.time".into(),
+                    format!("`{t}` is not a SLURM time: MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS"),
+                ));
+            }
+        }
+        for (key, v) in [("resources.account", &self.account), ("resources.qos", &self.qos)] {
+            if v.as_ref().is_some_and(|v| v.is_empty() || v.contains(char::is_whitespace)) {
+                return Err((key.into(), "a name without spaces".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// The `sbatch` options for a job that runs `stages` stages one after another.
+    pub fn sbatch_args(&self, stages: usize) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(c) = self.cpus {
+            out.push(format!("--cpus-per-task={c}"));
+        }
+        if let Some(m) = &self.mem {
+            out.push(format!("--mem={m}"));
+        }
+        if let Some(secs) = self.time.as_deref().and_then(time_seconds) {
+            let total = secs * stages.max(1) as u64;
+            out.push(format!("--time={}", total.div_ceil(60).max(1)));
+        }
+        if let Some(a) = &self.account {
+            out.push(format!("--account={a}"));
+        }
+        if let Some(q) = &self.qos {
+            out.push(format!("--qos={q}"));
+        }
+        out
+    }
+}
+
+/// Seconds of a SLURM time limit (sbatch's formats), None when it is not one.
+pub fn time_seconds(t: &str) -> Option<u64> {
+    let num = |s: &str| -> Option<u64> {
+        (!s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()))
+            .then(|| s.parse().ok())
+            .flatten()
+    };
+    let (days, rest) = match t.split_once('-') {
+        Some((d, r)) => (Some(num(d)?), r),
+        None => (None, t),
+    };
+    let parts: Vec<u64> = rest.split(':').map(num).collect::<Option<_>>()?;
+    let secs = match (days, parts.as_slice()) {
+        (None, [m]) => m * 60,
+        (None, [m, s]) => m * 60 + s,
+        (None, [h, m, s]) => h * 3600 + m * 60 + s,
+        (Some(d), [h]) => d * 86_400 + h * 3600,
+        (Some(d), [h, m]) => d * 86_400 + h * 3600 + m * 60,
+        (Some(d), [h, m, s]) => d * 86_400 + h * 3600 + m * 60 + s,
+        _ => return None,
+    };
+    Some(secs)
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -246,5 +343,35 @@ mod tests {
         let e = parse("p.yaml", unknown).unwrap_err().to_string();
         assert!(e.contains("unknown field `param`") && e.contains("line 4"), "{e}");
         assert_eq!(line_of(unknown, "a", Some("uses")), 3);
+    }
+}
+
+#[cfg(test)]
+mod resource_tests {
+    use super::*;
+
+    #[test]
+    fn slurm_times_and_sizes_are_read_as_sbatch_reads_them() {
+        assert_eq!(time_seconds("30"), Some(1800));
+        assert_eq!(time_seconds("5:30"), Some(330));
+        assert_eq!(time_seconds("1:00:00"), Some(3600));
+        assert_eq!(time_seconds("2-1"), Some(2 * 86_400 + 3600));
+        assert_eq!(time_seconds("1-0:30:00"), Some(86_400 + 1800));
+        assert_eq!(time_seconds("an hour"), None);
+        assert_eq!(time_seconds("1:2:3:4"), None);
+        let r = Resources {
+            cpus: Some(2),
+            mem: Some("2G".into()),
+            time: Some("10".into()),
+            account: Some("rail".into()),
+            qos: None,
+        };
+        assert!(r.check().is_ok());
+        assert_eq!(r.sbatch_args(3), ["--cpus-per-task=2", "--mem=2G", "--time=30", "--account=rail"]);
+        let bad = Resources {
+            mem: Some("2GB".into()),
+            ..Resources::default()
+        };
+        assert_eq!(bad.check().unwrap_err().0, "resources.mem");
     }
 }

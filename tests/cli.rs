@@ -2450,3 +2450,154 @@ fn two_branches_that_add_experiments_merge_without_a_hand_edit_of_the_lock() {
     );
     assert!(p.run(&["status"]).status.success(), "{}", text(&p.run(&["status"]).stdout));
 }
+
+#[test]
+fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failure_is_retried() {
+    if !slurm_available() {
+        return;
+    }
+    let sweep = "  - {matrix: {direction: [forward], mean_speed_m_s: [1.5], vehicle.friction_coefficient: [0.21, 0.22, 0.23, 0.24, 0.25, 0.26, 0.27, 0.28, 0.29, 0.31]}, id: sw}\n";
+    let with_sweep = |p: &Scratch| {
+        let spec = p.read("pipeline.yaml");
+        let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap().to_owned();
+        p.write("pipeline.yaml", &spec.replace(&exp6, &format!("{exp6}\n{}", sweep.trim_end())));
+    };
+    // the local reference
+    let local = Scratch::new("slurm-array-local");
+    with_sweep(&local);
+    local.ok(&["run", "-q", "simulation", "simulation_3d"]);
+
+    let p = Scratch::new("slurm-array");
+    p.ok(&["run", "-q", "simulation", "simulation_3d"]);
+    with_sweep(&p);
+    let out = p.run(&[
+        "run",
+        "--executor",
+        "slurm",
+        "--array",
+        "--max-jobs",
+        "32",
+        "simulation",
+        "simulation_3d",
+    ]);
+    assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
+    let ran_here = ran(&text(&out.stdout));
+    assert_eq!(ran_here.len(), 20, "{ran_here:?}");
+    assert!(ran_here.iter().all(|s| s.contains("@sw-")), "{ran_here:?}");
+    assert!(
+        p.read("pipeline.lock") == local.read("pipeline.lock"),
+        "the arrays' lock differs from the local one"
+    );
+    // every one of them ran as a task of one of two arrays (one per pipeline stage)
+    let trace = p.read("artifacts/.trace.tsv");
+    let places: std::collections::BTreeSet<String> = trace
+        .lines()
+        .filter(|l| l.contains("@sw-") && l.split('\t').nth(3) == Some("ran"))
+        .map(|l| l.split('\t').nth(4).unwrap().to_owned())
+        .collect();
+    assert_eq!(places.len(), 20, "{trace}");
+    let arrays: std::collections::BTreeSet<&str> = places
+        .iter()
+        .map(|w| w.strip_prefix("slurm:").unwrap().split_once('_').expect("an array task id").0)
+        .collect();
+    assert_eq!(arrays.len(), 2, "{places:?}");
+
+    // batches: ten forced reruns, five per array task; the same bytes
+    let out = p.run(&[
+        "run",
+        "--executor",
+        "slurm",
+        "--array",
+        "--batch",
+        "5",
+        "--force",
+        "simulation",
+        "simulation",
+    ]);
+    assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
+    assert_eq!(ran(&text(&out.stdout)).len(), 16);
+    assert!(p.read("pipeline.lock") == local.read("pipeline.lock"));
+
+    // a node that goes down under a running job: the job ends NODE_FAIL and is resubmitted
+    let spec = p.read("pipeline.yaml");
+    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap().to_owned();
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(
+            &exp6,
+            &format!("{exp6}\n  - {{id: slow, direction: forward, mean_speed_m_s: 0.25}}"),
+        ),
+    );
+    let node = text(&Command::new("sinfo").args(["-h", "-N", "-o", "%N"]).output().unwrap().stdout)
+        .lines()
+        .next()
+        .unwrap()
+        .to_owned();
+    let child = p
+        .cmd(&["run", "--executor", "slurm", "--retries", "1", "simulation_3d@slow"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let q = text(&Command::new("squeue").args(["-h", "-o", "%j %T"]).output().unwrap().stdout);
+        if q.lines().any(|l| l.starts_with("wr-simulation_3d@slow RUNNING")) {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "the job never ran: {q}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let down = [
+        "update".to_owned(),
+        format!("nodename={node}"),
+        "state=down".into(),
+        "reason=wheelrail-test".into(),
+    ];
+    assert!(Command::new("scontrol").args(&down).status().unwrap().success());
+    std::thread::sleep(Duration::from_secs(2));
+    // the node comes back by itself when its slurmd registers again (ReturnToService=2);
+    // resume it where it has not yet (an error where it has: ignored)
+    let _ = Command::new("scontrol")
+        .args(["update".to_owned(), format!("nodename={node}"), "state=resume".into()])
+        .stderr(Stdio::null())
+        .status();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(err.contains("ended NODE_FAIL; resubmitted (retry 1 of 1)"), "{err}");
+    assert!(p.lock()["stages"]["simulation_3d@slow"]["key"].is_string());
+}
+
+#[test]
+fn a_stage_s_slurm_resources_are_checked_like_params_naming_the_line() {
+    let p = Scratch::new("resources");
+    let spec = p.read("pipeline.yaml");
+    let with = |resources: &str| {
+        spec.replacen(
+            "  simulation_summary:\n    uses: simulation_summary\n",
+            &format!("  simulation_summary:\n    uses: simulation_summary\n    resources: {resources}\n"),
+            1,
+        )
+    };
+    let line = with("{}").lines().position(|l| l.starts_with("    resources:")).unwrap() + 1;
+    p.write("pipeline.yaml", &with("{cpus: 2, mem: 4G, time: \"0:30:00\", account: rail}"));
+    assert!(p.ok(&["dag"]).contains("simulation_summary"));
+    for (bad, named) in [
+        ("{mem: 4GB}", "resources.mem"),
+        ("{time: an hour}", "resources.time"),
+        ("{cpus: 0}", "resources.cpus"),
+    ] {
+        p.write("pipeline.yaml", &with(bad));
+        let out = p.run(&["status"]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = text(&out.stderr);
+        assert!(
+            err.contains(&format!("pipeline.yaml:{line}:")) && err.contains(named),
+            "{bad}: {err}"
+        );
+    }
+    p.write("pipeline.yaml", &with("{memory: 4G}"));
+    let err = text(&p.run(&["status"]).stderr);
+    assert!(err.contains("unknown field `memory`"), "{err}");
+}
