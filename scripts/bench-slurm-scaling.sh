@@ -9,17 +9,23 @@
 # job may wait up to 3 s to start, batch_sched_delay) and with batch_sched_delay=0.
 # Several slurmd on one host share its cores: past the host's core count the nodes
 # are not independent machines, and the figures say so.
+#   scripts/bench-slurm-scaling.sh --modes [--sweep 100]
+# Instead: the sweep's 2N simulations alone (both models) on all the nodes with
+# batch_sched_delay=0, as one job each, as job arrays (--array), and as arrays of
+# batches (--array --batch 4): the wall time per simulation of each.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 NODE_COUNTS="1 2 4"
 SWEEP=16
+MODES=0
 BIN=${CARGO_TARGET_DIR:-target}/release/wheelrail
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --nodes) NODE_COUNTS=$2; shift ;;
     --sweep) SWEEP=$2; shift ;;
     --bin) BIN=$2; shift ;;
-    *) echo "usage: $0 [--nodes \"1 2 4\"] [--sweep N] [--bin PATH]" >&2; exit 2 ;;
+    --modes) MODES=1 ;;
+    *) echo "usage: $0 [--nodes \"1 2 4\"] [--sweep N] [--bin PATH] [--modes]" >&2; exit 2 ;;
   esac
   shift
 done
@@ -41,6 +47,23 @@ grep -q "id: bench}" "$WORK/sweep/pipeline.yaml" || { echo "could not add the sw
 
 seconds() { python3 -c "import time; print(f'{time.time():.3f}')"; }
 row() { printf '%-48s %8s s\n' "$1" "$2"; }
+
+if ((MODES)); then
+  bash scripts/slurm-local.sh start --nodes "$MAX" --scheduler-parameters batch_sched_delay=0 >/dev/null
+  # the sweep's upstream, locally; then only the simulations go to SLURM
+  "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/modes-base" run -q simulation@exp1 >/dev/null
+  sims=$((2 * SWEEP))
+  echo "$sims simulations (the sweep's $SWEEP entries, both models) on $MAX node(s), batch_sched_delay=0"
+  for mode in "one job each:" "job arrays (--array):--array" "arrays of batches (--array --batch 4):--array --batch 4"; do
+    rm -rf "$WORK/modes" && cp -a "$WORK/modes-base" "$WORK/modes"
+    t0=$(seconds)
+    # shellcheck disable=SC2086
+    "$BIN" -C "$WORK/sweep" --data "$DATA" --store "$WORK/modes" run -q --executor slurm --partition all --max-jobs 64 ${mode#*:} simulation simulation_3d >/dev/null
+    t1=$(seconds)
+    printf '%-48s %8s s, %s s per simulation\n' "${mode%%:*}" "$(python3 -c "print(f'{$t1 - $t0:.1f}')")" "$(python3 -c "print(f'{($t1 - $t0) / $sims:.3f}')")"
+  done
+  exit 0
+fi
 echo
 echo "sweep of $SWEEP simulations (forward, 2.0 m/s, friction 0.20..0.40), then simulation_summary, sensitivity, report"
 echo "host: $(nproc) cores; nodes are slurmd on this host, one CPU each"

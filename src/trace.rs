@@ -5,7 +5,7 @@
 //! result depends on them, so a failure to write them is ignored.
 
 use std::fs::{self, File, OpenOptions};
-use std::io::Write;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -44,7 +44,10 @@ impl Status {
 }
 
 pub struct Trace {
-    file: Option<Mutex<File>>,
+    /// Buffered: an up-to-date run of a thousand experiments writes two thousand
+    /// `fresh` lines, and a write each would cost milliseconds. Lines of stages that
+    /// ran are flushed at once, the rest when the run ends.
+    file: Option<Mutex<BufWriter<File>>>,
     logs: PathBuf,
     run_id: String,
     host: String,
@@ -72,7 +75,7 @@ impl Trace {
             if fresh {
                 let _ = writeln!(f, "{HEADER}");
             }
-            Mutex::new(f)
+            Mutex::new(BufWriter::new(f))
         });
         let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
         let mut h = blake3::Hasher::new();
@@ -107,6 +110,9 @@ impl Trace {
         );
         if let Ok(mut f) = file.lock() {
             let _ = f.write_all(text.as_bytes());
+            if matches!(l.status, Status::Ran | Status::Failed) {
+                let _ = f.flush();
+            }
         }
     }
 
@@ -121,6 +127,14 @@ impl Trace {
             text.push('\n');
         }
         let _ = crate::store::atomic_write(&self.logs.join(format!("{stage}.log")), text.as_bytes());
+    }
+}
+
+impl Drop for Trace {
+    fn drop(&mut self) {
+        if let Some(Ok(mut f)) = self.file.take().map(Mutex::into_inner) {
+            let _ = f.flush();
+        }
     }
 }
 
