@@ -302,6 +302,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             let start = started.remove(&inst.name).unwrap_or_else(SystemTime::now);
             match result {
                 Ok(done) => {
+                    for o in done.outputs.values() {
+                        stats.record_written(&store.object_path_with(&o.hash, o.extension()), o.hash);
+                    }
                     publish(&store, &inst.name, &done.outputs)?;
                     produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);

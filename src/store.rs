@@ -35,6 +35,12 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
 /// Writes `bytes` to `path` atomically (temp in the same directory, fsync, rename,
 /// fsync of the directory).
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    atomic_write_stamped(path, bytes, None)
+}
+
+/// As `atomic_write`, with the file's mtime set to `mtime` before it is renamed into
+/// place.
+fn atomic_write_stamped(path: &Path, bytes: &[u8], mtime: Option<SystemTime>) -> std::io::Result<()> {
     // a bare file name (`.merge_file_x`, as git hands a merge driver) is in "."
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(dir)?;
@@ -43,6 +49,9 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
+        if let Some(t) = mtime {
+            f.set_modified(t)?;
+        }
         f.sync_all()?;
     }
     fs::rename(&tmp, path)?;
@@ -148,12 +157,20 @@ impl Store {
     }
 
     /// Stores bytes under their hash; an intact existing object is kept as it is.
+    ///
+    /// A new object's mtime is set in the past (`OBJECT_MTIME_AGE` before now) before it
+    /// is renamed into place: any later write to it stamps the current time, which can
+    /// never equal that stamp, so the stat cache may record the object at once
+    /// (`StatCache::record_written`) with the guarantee its racy window gives a file
+    /// hashed when its mtime was old. The first up-to-date run after a cold run then
+    /// rehashes nothing.
     pub fn put(&self, bytes: &[u8], extension: &str) -> Result<Digest<Content>, StoreError> {
         let hash = Digest::of_bytes(bytes);
         let path = self.object_path_with(&hash, extension);
         let intact = fs::read(&path).is_ok_and(|b| Digest::<Content>::of_bytes(&b) == hash);
         if !intact {
-            atomic_write(&path, bytes).map_err(io(&path))?;
+            let stamp = SystemTime::now().checked_sub(OBJECT_MTIME_AGE).unwrap_or(UNIX_EPOCH);
+            atomic_write_stamped(&path, bytes, Some(stamp)).map_err(io(&path))?;
         }
         Ok(hash)
     }
@@ -236,6 +253,9 @@ pub struct StatCache {
 
 pub const RACY_WINDOW: Duration = Duration::from_secs(3);
 
+/// How far in the past a new object's mtime is set: beyond the racy window.
+pub const OBJECT_MTIME_AGE: Duration = Duration::from_secs(10);
+
 impl StatCache {
     pub fn load(path: PathBuf) -> StatCache {
         let entries = fs::read(&path)
@@ -256,6 +276,30 @@ impl StatCache {
                 let _ = atomic_write(&self.path, &bytes);
             }
             self.dirty = false;
+        }
+    }
+
+    /// Records the hash of a file this run just wrote with known bytes (an object from
+    /// `Store::put`), under the rule `hash_file` keeps: only when its mtime is older
+    /// than the racy window (true of every object `put` writes; an object that was
+    /// already there keeps whatever entry it had and is hashed when next asked).
+    pub fn record_written(&mut self, path: &Path, hash: Digest<Content>) {
+        let Ok(meta) = fs::metadata(path) else { return };
+        let Ok(mtime) = meta.modified() else { return };
+        let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
+        if !old_enough {
+            return;
+        }
+        let mtime_ns = mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let entry = StatEntry {
+            size: meta.len(),
+            mtime_ns,
+            hash,
+        };
+        let key = path.display().to_string();
+        if self.entries.get(&key) != Some(&entry) {
+            self.entries.insert(key, entry);
+            self.dirty = true;
         }
     }
 

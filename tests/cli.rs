@@ -2601,3 +2601,30 @@ fn a_stage_s_slurm_resources_are_checked_like_params_naming_the_line() {
     let err = text(&p.run(&["status"]).stderr);
     assert!(err.contains("unknown field `memory`"), "{err}");
 }
+
+#[test]
+fn the_stat_cache_knows_a_cold_run_s_objects_at_once_and_a_write_after_it_is_still_seen() {
+    let p = Scratch::new("stat-written");
+    p.ok(&["run", "-q", "geometry_fit"]);
+    // every object the run wrote is in the stat cache already, with an mtime in the past
+    let stats: serde_json::Value = serde_json::from_str(&p.read("artifacts/.stat-cache.json")).unwrap();
+    let known = stats.as_object().unwrap();
+    for name in objects(&p) {
+        let path = p.path(&format!("artifacts/objects/{name}")).display().to_string();
+        assert!(known.contains_key(&path), "{name} not in the stat cache");
+        let age = SystemTime::now()
+            .duration_since(std::fs::metadata(&path).unwrap().modified().unwrap())
+            .unwrap();
+        assert!(age > Duration::from_secs(5), "{name}: mtime {age:?} ago");
+    }
+    // a byte flipped at once, the size kept: the next run sees it
+    let lock = p.lock();
+    let hash = lock["stages"]["geometry_fit"]["outputs"]["horizontal"]["hash"].as_str().unwrap();
+    let object = p.path(&format!("artifacts/objects/{}.parquet", hash.trim_start_matches("blake3:")));
+    let mut bytes = std::fs::read(&object).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0xff;
+    std::fs::write(&object, &bytes).unwrap();
+    let out = p.ok(&["run", "geometry_fit"]);
+    assert!(out.contains("corrupt in the store") && ran(&out) == ["geometry_fit"], "{out}");
+}
