@@ -1154,9 +1154,10 @@ fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
 #[test]
 fn a_bad_experiment_speed_is_refused_in_the_yaml_s_own_terms() {
     let p = Scratch::new("bad-speed");
+    let spec = p.read("pipeline.yaml");
     p.write(
         "pipeline.yaml",
-        &p.read("pipeline.yaml").replace(
+        &spec.replace(
             "id: exp1, direction: forward, mean_speed_m_s: 1.7",
             "id: exp1, direction: forward, mean_speed_m_s: -1.7",
         ),
@@ -1165,10 +1166,33 @@ fn a_bad_experiment_speed_is_refused_in_the_yaml_s_own_terms() {
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
     assert!(
-        err.contains("entry `exp1`") && err.contains("`mean_speed_m_s: -1.7` must be a positive number"),
+        err.contains("experiment `exp1`") && err.contains("`mean_speed_m_s: -1.7` must be a positive number"),
         "{err}"
     );
     assert!(!err.contains("SpeedProfile") && !err.contains("{ "), "a Rust Debug dump: {err}");
+
+    // a matrix that leaves the speed out: found when the pipeline loads, by run, status
+    // and dag alike, once, as the user wrote it, with its line; nothing runs
+    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap();
+    let matrix = "  - {matrix: {direction: [forward], vehicle.friction_coefficient: [0.3, 0.35, 0.4, 0.45]}, id: mu}";
+    let with_matrix = spec.replace(exp6, &format!("{exp6}\n{matrix}"));
+    let line = with_matrix.lines().position(|l| l == matrix).unwrap() + 1;
+    p.write("pipeline.yaml", &with_matrix);
+    for command in [&["run", "-q"][..], &["status"], &["dag"]] {
+        let out = p.run(command);
+        assert_eq!(out.status.code(), Some(2), "{command:?}");
+        let err = text(&out.stderr);
+        assert_eq!(err.lines().count(), 1, "{command:?}: reported once: {err}");
+        assert!(
+            err.contains(&format!("pipeline.yaml:{line}:")) && err.contains("`mean_speed_m_s` is missing"),
+            "{command:?}: {err}"
+        );
+        assert!(!err.contains("mean_speed_m_s: 0"), "a value the user never wrote: {err}");
+    }
+    assert!(
+        !p.path("pipeline.lock").exists() && !p.path("artifacts/objects").exists(),
+        "something ran"
+    );
 }
 
 #[test]

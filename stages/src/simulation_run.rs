@@ -33,7 +33,9 @@ use crate::table::{self, f64s, i64s, optional_f64s, optional_i64s, optional_strs
 pub struct Experiment {
     pub id: String,
     pub direction: Direction,
-    pub mean_speed_m_s: f64,
+    /// Required: an entry (or a matrix) without it is refused when the pipeline loads.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_speed_m_s: Option<f64>,
     pub ramp_up_m: f64,
     pub ramp_down_m: f64,
     /// The run's logger directory under the data root (`runs/exp1`): an experiment with
@@ -47,12 +49,37 @@ pub struct Experiment {
     pub vehicle: Option<serde_yaml_ng::Mapping>,
 }
 
+impl Experiment {
+    /// The run's mean speed (checked present and positive when the pipeline loads).
+    pub fn speed_m_s(&self) -> f64 {
+        self.mean_speed_m_s.unwrap_or(f64::NAN)
+    }
+
+    /// What an entry must give, in its own terms: every instance of the entry shares
+    /// these, so they are checked once, when the pipeline loads.
+    pub fn check(&self) -> Result<(), String> {
+        let Some(speed) = self.mean_speed_m_s else {
+            return Err("`mean_speed_m_s` is missing: every experiment needs its mean speed on the track (m/s)".into());
+        };
+        for (key, value) in [
+            ("mean_speed_m_s", speed),
+            ("ramp_up_m", self.ramp_up_m),
+            ("ramp_down_m", self.ramp_down_m),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("`{key}: {value}` must be a positive number"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for Experiment {
     fn default() -> Self {
         Experiment {
             id: String::new(),
             direction: Direction::Forward,
-            mean_speed_m_s: 0.0,
+            mean_speed_m_s: None,
             ramp_up_m: 3.0,
             ramp_down_m: 3.0,
             log: None,
@@ -319,6 +346,7 @@ pub const OUTPUTS: &[OutputDecl] = &[
 /// Folds an experiment's vehicle overrides into the vehicle, so that an override equal
 /// to the default keys the same as none.
 pub fn canonicalize(mut params: Params) -> Result<Params, String> {
+    params.experiment.check()?;
     if let Some(overrides) = params.experiment.vehicle.take() {
         params.vehicle = with_overrides(&params.vehicle, &overrides)?;
     }
@@ -391,7 +419,7 @@ pub fn run_experiment(
     // the entry's own profile is checked either way: a measured run's entry is
     // still an entry of the YAML
     let ramped = SpeedProfile {
-        cruise_m_s: e.mean_speed_m_s,
+        cruise_m_s: e.speed_m_s(),
         ramp_up_m: e.ramp_up_m,
         ramp_down_m: e.ramp_down_m,
         distance_m: sign * (stop - start) - p.wheelbase_m,
@@ -501,13 +529,13 @@ pub fn run_experiment(
     let lateral: Vec<f64> = inside.iter().map(|&i| samples[i].wheels[1][0].lateral_n).collect();
     let mean_lateral = lateral.iter().sum::<f64>() / lateral.len().max(1) as f64;
     let max_flange = inside.iter().map(|&i| samples[i].wheels[1][0].flange_n).fold(0.0f64, f64::max);
-    let thesis = thesis_run(e.direction, e.mean_speed_m_s);
+    let thesis = thesis_run(e.direction, e.speed_m_s());
     let direction = e.direction.name();
     let mut out = StageOutput::default();
     out.summary.push(format!(
         "{} {direction} at {} m/s, {} model: {duration:.1} s simulated in {} steps ({} rejected, {} evaluations, {} Jacobians), largest constraint violation {max_constraint_violation_m:.1e} m",
         e.id,
-        e.mean_speed_m_s,
+        e.speed_m_s(),
         model.name(),
         stats.steps,
         stats.rejected,
@@ -529,7 +557,7 @@ pub fn run_experiment(
             strs("experiment", vec![e.id.clone()]),
             strs("model", vec![model.name().into()]),
             strs("direction", vec![direction.into()]),
-            f64s("mean_speed_m_s", vec![e.mean_speed_m_s]),
+            f64s("mean_speed_m_s", vec![e.speed_m_s()]),
             strs("speed_source", vec![speed_source.into()]),
             f64s("simulated_s", vec![duration]),
             i64s("steps", vec![stats.steps as i64]),
@@ -669,7 +697,7 @@ pub(crate) mod tests {
             experiment: Experiment {
                 id: "t".into(),
                 direction,
-                mean_speed_m_s: 2.0,
+                mean_speed_m_s: Some(2.0),
                 ramp_up_m: 1.0,
                 ramp_down_m: 1.0,
                 log: None,
