@@ -633,7 +633,7 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
             })
             .collect())
     };
-    let report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
+    let report = lsq::minimise_parallel(residuals, &start, &typical, &lsq_options(params))
         .map_err(|e| StageError::Numerical(format!("geometry_fit, horizontal phase: {e}")))?;
     if let Some(e) = fit_error("horizontal", &report, params) {
         return Err(e);
@@ -791,7 +791,7 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
         }
         p
     };
-    let pre = lsq::minimise(
+    let pre = lsq::minimise_parallel(
         |q: &[f64]| residuals(&sub(q)),
         &slopes_only.iter().map(|&k| start[k]).collect::<Vec<_>>(),
         &slopes_only.iter().map(|&k| typical[k]).collect::<Vec<_>>(),
@@ -799,7 +799,7 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     )
     .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
     let start = sub(&pre.params);
-    let mut report = lsq::minimise(residuals, &start, &typical, &lsq_options(params))
+    let mut report = lsq::minimise_parallel(residuals, &start, &typical, &lsq_options(params))
         .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
     report.initial_cost = pre.initial_cost;
     report.iterations += pre.iterations;

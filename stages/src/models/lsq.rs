@@ -185,6 +185,20 @@ where
     )
 }
 
+/// As `minimise`, the points of each Jacobian evaluated in parallel (`parallel::map`):
+/// the same arithmetic per point, so the same report, on any number of cores.
+pub fn minimise_parallel<F>(residuals: F, start: &[f64], typical: &[f64], opts: &Options) -> Result<Report, LsqError>
+where
+    F: Fn(&[f64]) -> Result<Vec<f64>, String> + Sync,
+{
+    minimise_batched(
+        |points: &[Vec<f64>]| crate::parallel::map(points, |p| residuals(p)),
+        start,
+        typical,
+        opts,
+    )
+}
+
 /// As `minimise`, with the residuals of several points asked for at once (the points of
 /// one Jacobian), so that the caller can evaluate them in parallel: `residuals(points)`
 /// returns one result per point, in order.
