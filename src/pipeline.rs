@@ -536,26 +536,15 @@ impl Pipeline {
 
     /// The named stages and everything upstream of them, in pipeline order.
     pub fn closure(&self, targets: &[String]) -> Result<Vec<String>, String> {
-        let mut want: Vec<String> = Vec::new();
+        let mut want: std::collections::HashSet<String> = std::collections::HashSet::new();
         let mut stack: Vec<String> = targets.to_vec();
         while let Some(name) = stack.pop() {
-            // a fanned-out stage's base name stands for all its runs
-            let runs: Vec<String> = self
-                .stages
-                .iter()
-                .filter(|s| s.name.split_once('@').is_some_and(|(b, _)| b == name))
-                .map(|s| s.name.clone())
-                .collect();
-            if self.get(&name).is_none() && !runs.is_empty() {
-                stack.extend(runs);
+            let Some(stage) = self.get(&name) else {
+                // a fanned-out stage's base name stands for all its runs (or is unknown)
+                stack.extend(self.expand(std::slice::from_ref(&name))?);
                 continue;
-            }
-            let stage = self.get(&name).ok_or_else(|| {
-                let names: Vec<&str> = self.stages.iter().map(|s| s.name.as_str()).collect();
-                format!("no stage `{name}` in the pipeline; stages: {}", names.join(", "))
-            })?;
-            if !want.contains(&name) {
-                want.push(name.clone());
+            };
+            if want.insert(name.clone()) {
                 stack.extend(stage.upstream.iter().cloned());
             }
         }

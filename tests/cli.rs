@@ -2552,26 +2552,22 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
             &format!("{exp6}\n  - {{id: slow, direction: forward, mean_speed_m_s: 0.25}}"),
         ),
     );
-    let node = text(&Command::new("sinfo").args(["-h", "-N", "-o", "%N"]).output().unwrap().stdout)
-        .lines()
-        .next()
-        .unwrap()
-        .to_owned();
     let child = p
         .cmd(&["run", "--executor", "slurm", "--retries", "1", "simulation_3d@slow"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // the node the job runs on
     let t0 = std::time::Instant::now();
-    loop {
-        let q = text(&Command::new("squeue").args(["-h", "-o", "%j %T"]).output().unwrap().stdout);
-        if q.lines().any(|l| l.starts_with("wr-simulation_3d@slow RUNNING")) {
-            break;
+    let node = loop {
+        let q = text(&Command::new("squeue").args(["-h", "-o", "%j %T %N"]).output().unwrap().stdout);
+        if let Some(l) = q.lines().find(|l| l.starts_with("wr-simulation_3d@slow RUNNING ")) {
+            break l.rsplit(' ').next().unwrap().to_owned();
         }
         assert!(t0.elapsed() < Duration::from_secs(60), "the job never ran: {q}");
         std::thread::sleep(Duration::from_millis(50));
-    }
+    };
     let down = [
         "update".to_owned(),
         format!("nodename={node}"),
