@@ -712,7 +712,15 @@ pub(crate) mod tests {
 
     #[test]
     fn an_experiment_s_vehicle_overrides_are_checked_and_folded_into_the_vehicle() {
-        let mut p = Params::default();
+        // an entry as the pipeline hands it: with its speed (required; see below)
+        let entry = || {
+            let mut p = Params::default();
+            p.experiment.mean_speed_m_s = Some(2.0);
+            p
+        };
+        let e = canonicalize(Params::default()).unwrap_err();
+        assert!(e.contains("`mean_speed_m_s` is missing"), "{e}");
+        let mut p = entry();
         let mut over = serde_yaml_ng::Mapping::new();
         over.insert("friction_coefficient".into(), 0.4.into());
         p.experiment.vehicle = Some(over.clone());
@@ -720,11 +728,11 @@ pub(crate) mod tests {
         assert_eq!(c.vehicle.friction_coefficient, 0.4);
         assert!(c.experiment.vehicle.is_none(), "folded in, so that it keys once");
         // an override equal to the default keys as none
-        let mut same = Params::default();
+        let mut same = entry();
         let mut default_mu = serde_yaml_ng::Mapping::new();
         default_mu.insert("friction_coefficient".into(), 0.3.into());
         same.experiment.vehicle = Some(default_mu);
-        assert_eq!(canonicalize(same).unwrap(), Params::default());
+        assert_eq!(canonicalize(same).unwrap(), entry());
         let mut typo = serde_yaml_ng::Mapping::new();
         typo.insert("friction".into(), 0.4.into());
         let e = with_overrides(&VehicleParams::default(), &typo).unwrap_err();
