@@ -23,7 +23,7 @@ pub enum Build {}
 pub fn this_build() -> Digest<Build> {
     static BUILD: std::sync::OnceLock<Digest<Build>> = std::sync::OnceLock::new();
     *BUILD.get_or_init(|| {
-        format!("blake3:{}", stages::fingerprint::BUILD)
+        format!("blake3:{}", stages::api::build_identity().digest)
             .parse()
             .expect("build.rs writes a blake3 hex digest")
     })

@@ -79,12 +79,13 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
         build,
         locked.map(|l| format!("  (lock {})", l.build)).unwrap_or_default()
     );
-    let rustc = stages::fingerprint::BUILD_RUSTC.lines().next().unwrap_or("rustc");
+    let identity = stages::api::build_identity();
+    let rustc = identity.rustc.lines().next().unwrap_or("rustc");
     let _ = writeln!(
         out,
         "          {rustc}, {}, {} crates from Cargo.lock",
-        stages::fingerprint::BUILD_TARGET,
-        stages::fingerprint::BUILD_CRATES.len()
+        identity.target,
+        identity.crates.len()
     );
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);
     let _ = writeln!(

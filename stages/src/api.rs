@@ -304,6 +304,27 @@ pub enum StageError {
     Polars(#[from] polars::error::PolarsError),
 }
 
+/// What built this binary's stages, as the engine puts it in every key: the crates they
+/// link (from Cargo.lock) and the compiler (see build.rs).
+pub struct BuildIdentity {
+    /// Blake3 (hex) of all of it.
+    pub digest: &'static str,
+    /// `rustc -vV` as the build ran it.
+    pub rustc: &'static str,
+    pub target: &'static str,
+    /// `name version checksum` of every linked crate, sorted.
+    pub crates: &'static [&'static str],
+}
+
+pub fn build_identity() -> BuildIdentity {
+    BuildIdentity {
+        digest: crate::fingerprint::BUILD,
+        rustc: crate::fingerprint::BUILD_RUSTC,
+        target: crate::fingerprint::BUILD_TARGET,
+        crates: crate::fingerprint::BUILD_CRATES,
+    }
+}
+
 /// A stage: typed params, declared inputs and outputs, and a pure run function.
 pub trait Stage {
     const KIND: &'static str;
