@@ -2587,6 +2587,29 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     let err = text(&out.stderr);
     assert!(err.contains("ended NODE_FAIL; resubmitted (retry 1 of 1)"), "{err}");
     assert!(p.lock()["stages"]["simulation_3d@slow"]["key"].is_string());
+
+    // a batch whose first stage fails: that stage is a failure naming its own error, the
+    // other's result is recorded
+    let spec = p.read("pipeline.yaml");
+    p.write(
+        "pipeline.yaml",
+        &spec.replace(
+            &exp6,
+            &format!(
+                "{exp6}\n  - {{id: nofit, direction: forward, mean_speed_m_s: 1.5, ramp_up_m: 500.0}}\n  - {{id: fits, direction: backward, mean_speed_m_s: 1.5}}"
+            ),
+        ),
+    );
+    let out = p.run(&["run", "--executor", "slurm", "--batch", "2", "simulation@nofit", "simulation@fits"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stdout));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("stage `simulation@nofit`: SLURM job") && err.contains("do not fit in the run's"),
+        "{err}"
+    );
+    assert_eq!(ran(&text(&out.stdout)), ["simulation@fits"], "{}", text(&out.stdout));
+    assert!(p.lock()["stages"]["simulation@fits"]["key"].is_string());
+    assert!(p.lock()["stages"]["simulation@nofit"].is_null());
 }
 
 #[test]
