@@ -169,22 +169,26 @@ fn stage_diff(p: &Pipeline, name: &str, o: &LockedStage, n: &LockedStage, store:
 /// A table's frame from this store, or fetched from the cache into it.
 fn table(store: &Store, cache: Option<&Cache>, o: &LockedOutput) -> Result<DataFrame, String> {
     let path = store.object_path(&o.hash);
-    let present = std::fs::read(&path).is_ok_and(|b| Digest::<Content>::of_bytes(&b) == o.hash);
-    if !present {
-        let fetched = match cache {
-            Some(c) => c.fetch(o, store).map_err(|e| e.to_string())?,
-            None => false,
-        };
-        if !fetched {
-            let whence = if cache.is_some() {
-                "nor in the cache"
-            } else {
-                "(pass --cache to fetch it)"
+    let here = std::fs::read(&path).ok().filter(|b| Digest::<Content>::of_bytes(b) == o.hash);
+    let bytes = match here {
+        Some(b) => b,
+        None => {
+            let fetched = match cache {
+                Some(c) => c.fetch(o, store).map_err(|e| e.to_string())?,
+                None => false,
             };
-            return Err(format!("object {} is not in this store {whence}", o.hash.short()));
+            if !fetched {
+                let whence = if cache.is_some() {
+                    "nor in the cache"
+                } else {
+                    "(pass --cache to fetch it)"
+                };
+                return Err(format!("object {} is not in this store {whence}", o.hash.short()));
+            }
+            std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?
         }
-    }
-    crate::run::read_object(store, &o.hash, &o.hash.short()).map_err(|e| e.to_string())
+    };
+    stages::table::read_parquet(bytes).map_err(|e| format!("object {}: {e}", o.hash.short()))
 }
 
 fn number(c: &Column, row: usize) -> Option<f64> {

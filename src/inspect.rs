@@ -42,7 +42,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
     let mut produced = state::Produced::new();
     for up in &s.upstream {
         if let Some(l) = lock.stages.get(up) {
-            produced.insert(up.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+            produced.insert(up.clone(), state::hashes_of(&l.outputs));
         }
     }
     let now = state::current(p, s, &produced, lock, &mut stats).map_err(|e| e.to_string())?;

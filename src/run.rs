@@ -99,11 +99,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
     let trace = Trace::open(store.root());
     // sets, not lists: a thousand experiments make every lookup here quadratic
-    let wanted: HashSet<String> = if opts.targets.is_empty() {
-        p.stages.iter().map(|s| s.name.clone()).collect()
-    } else {
-        p.closure(&opts.targets).map_err(RunError::Usage)?.into_iter().collect()
-    };
+    let wanted = wanted(p, &opts.targets)?;
     let order: Vec<&Instance> = p.stages.iter().filter(|s| wanted.contains(&s.name)).collect();
     // hash every data file first: a missing input fails the run before anything runs
     for s in &order {
@@ -174,7 +170,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 // an unwanted upstream takes its outputs from the lock
                 for u in s.upstream.iter().filter(|u| !wanted.contains(*u)) {
                     if let Some(l) = lock_file.stages.get(u) {
-                        produced.insert(u.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                        produced.insert(u.clone(), state::hashes_of(&l.outputs));
                     }
                 }
                 let Some(cur) = state::current(p, s, &produced, &lock_file, &mut stats)? else {
@@ -186,7 +182,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 if reasons.is_empty() && !forced {
                     let l = &lock_file.stages[&s.name];
                     publish(&store, &s.name, &l.outputs)?;
-                    produced.insert(s.name.clone(), l.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    produced.insert(s.name.clone(), state::hashes_of(&l.outputs));
                     outcome.fresh.push(s.name.clone());
                     progress.fresh(&s.name);
                     trace_now(&trace, &s.name, Some(&l.key), trace::Status::Fresh);
@@ -195,7 +191,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 // an earlier result under this very key, in this store: taken as it is
                 if let Some(record) = (!forced).then(|| run_cache_hit(&store, &mut stats, s, &cur.key)).flatten() {
                     publish(&store, &s.name, &record.outputs)?;
-                    produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    produced.insert(s.name.clone(), state::hashes_of(&record.outputs));
                     progress.reused(&s.name, &cur.key, &record.summary);
                     trace_now(&trace, &s.name, Some(&cur.key), trace::Status::RunCache);
                     lock_file.stages.insert(s.name.clone(), locked(s, cur, record.outputs)?);
@@ -205,10 +201,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 if let Some(c) = cache.filter(|_| !forced) {
                     match c.lookup(&cur.key, &store) {
-                        Ok(Lookup::Hit(record)) if record.kind == s.kind.name && covers_declared(s, &record.outputs) => {
-                            // (a record of another build is a miss: `lookup` checks it)
+                        Ok(Lookup::Hit(record)) if record_serves(s, &record) => {
                             publish(&store, &s.name, &record.outputs)?;
-                            produced.insert(s.name.clone(), record.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                            produced.insert(s.name.clone(), state::hashes_of(&record.outputs));
                             progress.cached(&s.name, c.url(), &record.summary);
                             trace_now(&trace, &s.name, Some(&cur.key), trace::Status::Cache);
                             // the local run-cache knows it from now on
@@ -234,16 +229,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 } else {
                     state::reason_phrases(&reasons)
                 };
-                trace.log(
-                    &s.name,
-                    &[format!(
-                        "run {} of {} under key {} ({})",
-                        trace.run_id(),
-                        s.name,
-                        cur.key.hex(),
-                        why.join("; ")
-                    )],
-                );
+                trace.log(&s.name, &[format!("{} ({})", trace.header(&s.name, &cur.key), why.join("; "))]);
                 started.insert(s.name.clone(), SystemTime::now());
                 running += 1;
                 match slurm.as_mut() {
@@ -306,7 +292,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         stats.record_written(&store.object_path_with(&o.hash, o.extension()), o.hash);
                     }
                     publish(&store, &inst.name, &done.outputs)?;
-                    produced.insert(inst.name.clone(), done.outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect());
+                    produced.insert(inst.name.clone(), state::hashes_of(&done.outputs));
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
                     trace.line(&trace::Line {
                         stage: &inst.name,
@@ -317,7 +303,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         end: SystemTime::now(),
                         peak_rss_mb: done.peak_rss_mb,
                     });
-                    let mut log = vec![format!("run {} of {} under key {}", trace.run_id(), inst.name, cur.key.hex())];
+                    let mut log = vec![trace.header(&inst.name, &cur.key)];
                     log.extend(done.summary.iter().cloned());
                     log.push(format!("done in {:.2} s", done.wall_time_s));
                     trace.log(&inst.name, &log);
@@ -353,13 +339,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                         end: SystemTime::now(),
                         peak_rss_mb: crate::bench::peak_rss_mb(),
                     });
-                    trace.log(
-                        &inst.name,
-                        &[
-                            format!("run {} of {} under key {}", trace.run_id(), inst.name, cur.key.hex()),
-                            format!("FAILED: {e}"),
-                        ],
-                    );
+                    trace.log(&inst.name, &[trace.header(&inst.name, &cur.key), format!("FAILED: {e}")]);
                     failed.insert(inst.name.clone());
                     outcome.failures.push(e);
                 }
@@ -425,22 +405,17 @@ pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
     let store = Store::new(p.project.artifacts());
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
     let lock_file = lock::read(&p.project.lock_path())?;
-    let wanted: HashSet<String> = if opts.targets.is_empty() {
-        p.stages.iter().map(|s| s.name.clone()).collect()
-    } else {
-        p.closure(&opts.targets).map_err(RunError::Usage)?.into_iter().collect()
-    };
+    let wanted = wanted(p, &opts.targets)?;
     let mut produced = Produced::new();
     let mut running: HashSet<String> = HashSet::new();
     let mut plan = Plan {
         kinds: BTreeMap::new(),
         downstream: 0,
     };
-    let outputs_of = |o: &BTreeMap<String, LockedOutput>| o.iter().map(|(n, o)| (n.clone(), o.hash)).collect();
     for s in p.stages.iter().filter(|s| wanted.contains(&s.name)) {
         for u in s.upstream.iter().filter(|u| !wanted.contains(*u)) {
             if let Some(l) = lock_file.stages.get(u) {
-                produced.insert(u.clone(), outputs_of(&l.outputs));
+                produced.insert(u.clone(), state::hashes_of(&l.outputs));
             }
         }
         let counts = plan.kinds.entry(s.kind.name.to_owned()).or_default();
@@ -459,19 +434,19 @@ pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
         let reasons = state::reasons(s, Some(&cur), lock_file.stages.get(&s.name), &store, &mut stats);
         if reasons.is_empty() && !forced {
             counts[3] += 1;
-            produced.insert(s.name.clone(), outputs_of(&lock_file.stages[&s.name].outputs));
+            produced.insert(s.name.clone(), state::hashes_of(&lock_file.stages[&s.name].outputs));
             continue;
         }
         if !forced {
             if let Some(r) = run_cache_hit(&store, &mut stats, s, &cur.key) {
                 counts[1] += 1;
-                produced.insert(s.name.clone(), outputs_of(&r.outputs));
+                produced.insert(s.name.clone(), state::hashes_of(&r.outputs));
                 continue;
             }
             if let Some(r) = opts.cache.as_ref().and_then(|c| c.peek(&cur.key).ok().flatten()) {
-                if r.kind == s.kind.name && r.build == Some(crate::digest::this_build()) && covers_declared(s, &r.outputs) {
+                if record_serves(s, &r) {
                     counts[2] += 1;
-                    produced.insert(s.name.clone(), outputs_of(&r.outputs));
+                    produced.insert(s.name.clone(), state::hashes_of(&r.outputs));
                     continue;
                 }
             }
@@ -480,6 +455,15 @@ pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
         running.insert(s.name.clone());
     }
     Ok(plan)
+}
+
+/// The stages a run brings up to date: all, or the targets and what they need.
+fn wanted(p: &Pipeline, targets: &[String]) -> Result<HashSet<String>, RunError> {
+    if targets.is_empty() {
+        Ok(p.stages.iter().map(|s| s.name.clone()).collect())
+    } else {
+        Ok(p.closure(targets).map_err(RunError::Usage)?.into_iter().collect())
+    }
 }
 
 /// Writes the lock as stages finish, at most once per `LOCK_WRITE_INTERVAL` and at the
@@ -706,14 +690,18 @@ fn trace_now(trace: &Trace, stage: &str, key: Option<&Digest<crate::digest::Stag
 /// the stage declares, and every object it names is intact.
 fn run_cache_hit(store: &Store, stats: &mut StatCache, s: &Instance, key: &Digest<crate::digest::StageKey>) -> Option<KeyRecord> {
     let record = store.key_record(key)?;
-    let usable = record.build == Some(crate::digest::this_build())
-        && record.kind == s.kind.name
-        && covers_declared(s, &record.outputs)
+    let usable = record_serves(s, &record)
         && record
             .outputs
             .values()
             .all(|o| matches!(state::output_state(store, stats, o), state::OutputState::Intact));
     usable.then_some(record)
+}
+
+/// Whether a key record (local or from the S3 cache) can stand for a run of `s`: made
+/// by this build, for this kind, with every output the stage declares.
+fn record_serves(s: &Instance, record: &KeyRecord) -> bool {
+    record.build == Some(crate::digest::this_build()) && record.kind == s.kind.name && covers_declared(s, &record.outputs)
 }
 
 /// Whether a cached record has every output the stage declares by name.

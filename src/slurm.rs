@@ -161,21 +161,17 @@ fn job_spec_path(jobs_dir: &Path, stage: &str) -> PathBuf {
 
 /// Where a job leaves a stage's result, beside its spec.
 pub fn result_path(spec: &Path) -> PathBuf {
-    let name = spec
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or("")
-        .replace(".job.json", ".result.json");
-    spec.with_file_name(name)
+    beside(spec, ".result.json")
 }
 
 /// Where a job leaves a stage's failure, beside its spec.
 pub fn failure_path(spec: &Path) -> PathBuf {
-    let name = spec
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or("")
-        .replace(".job.json", ".failed.txt");
+    beside(spec, ".failed.txt")
+}
+
+/// `<stem>.job.json`'s sibling `<stem><suffix>`.
+fn beside(spec: &Path, suffix: &str) -> PathBuf {
+    let name = spec.file_name().and_then(|n| n.to_str()).unwrap_or("").replace(".job.json", suffix);
     spec.with_file_name(name)
 }
 

@@ -79,6 +79,11 @@ pub struct Current {
 /// for executed ones.
 pub type Produced = BTreeMap<String, BTreeMap<String, Digest<Content>>>;
 
+/// The hashes of a stage's outputs, by name, as `Produced` keeps them.
+pub fn hashes_of(outputs: &BTreeMap<String, LockedOutput>) -> BTreeMap<String, Digest<Content>> {
+    outputs.iter().map(|(n, o)| (n.clone(), o.hash)).collect()
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
     #[error("stage `{stage}`, input `{slot}`: {error}")]
@@ -301,7 +306,7 @@ pub fn evaluate(p: &Pipeline, lock: &LockFile, store: &Store, stats: &mut StatCa
         let reasons = reasons(s, now.as_ref(), locked, store, stats);
         let is_fresh = reasons.is_empty() && stale_upstream.is_empty();
         if let (true, Some(l)) = (is_fresh, locked) {
-            produced.insert(s.name.clone(), l.outputs.iter().map(|(k, o)| (k.clone(), o.hash)).collect());
+            produced.insert(s.name.clone(), hashes_of(&l.outputs));
         }
         fresh.insert(s.name.clone(), is_fresh);
         out.push(Report {

@@ -286,17 +286,25 @@ impl StatCache {
     pub fn record_written(&mut self, path: &Path, hash: Digest<Content>) {
         let Ok(meta) = fs::metadata(path) else { return };
         let Ok(mtime) = meta.modified() else { return };
+        self.remember(path.display().to_string(), meta.len(), mtime, hash);
+    }
+
+    /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
+    /// and forgets the file otherwise: a write in the same clock tick as the hashing
+    /// could hide behind an unchanged mtime.
+    fn remember(&mut self, key: String, size: u64, mtime: SystemTime, hash: Digest<Content>) {
         let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
         if !old_enough {
+            if self.entries.remove(&key).is_some() {
+                self.dirty = true;
+            }
             return;
         }
-        let mtime_ns = mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
         let entry = StatEntry {
-            size: meta.len(),
-            mtime_ns,
+            size,
+            mtime_ns: mtime_ns(mtime),
             hash,
         };
-        let key = path.display().to_string();
         if self.entries.get(&key) != Some(&entry) {
             self.entries.insert(key, entry);
             self.dirty = true;
@@ -307,29 +315,19 @@ impl StatCache {
     pub fn hash_file(&mut self, path: &Path) -> std::io::Result<(Digest<Content>, u64)> {
         let meta = fs::metadata(path)?;
         let mtime = meta.modified()?;
-        let mtime_ns = mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
         let key = path.display().to_string();
         if let Some(e) = self.entries.get(&key) {
-            if e.size == meta.len() && e.mtime_ns == mtime_ns {
+            if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
                 return Ok((e.hash, e.size));
             }
         }
         let bytes = fs::read(path)?;
         let hash = Digest::of_bytes(&bytes);
-        let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
-        if old_enough {
-            self.entries.insert(
-                key,
-                StatEntry {
-                    size: bytes.len() as u64,
-                    mtime_ns,
-                    hash,
-                },
-            );
-            self.dirty = true;
-        } else if self.entries.remove(&key).is_some() {
-            self.dirty = true;
-        }
+        self.remember(key, bytes.len() as u64, mtime, hash);
         Ok((hash, bytes.len() as u64))
     }
+}
+
+fn mtime_ns(mtime: SystemTime) -> u128 {
+    mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0)
 }

@@ -90,8 +90,9 @@ impl Trace {
         }
     }
 
-    pub fn run_id(&self) -> &str {
-        &self.run_id
+    /// The first line of a stage's log: which run, which stage, which key.
+    pub fn header(&self, stage: &str, key: &Digest<StageKey>) -> String {
+        format!("run {} of {stage} under key {}", self.run_id, key.hex())
     }
 
     pub fn line(&self, l: &Line) {
