@@ -241,7 +241,7 @@ fn simulation(artifacts: &std::path::Path, kind_name: &str) -> anyhow::Result<St
             summary
                 .column(c)
                 .ok()
-                .and_then(|col| col.cast(&polars::prelude::DataType::Float64).ok())
+                .and_then(|col| col.cast(&polars_core::prelude::DataType::Float64).ok())
                 .and_then(|col| col.f64().ok().and_then(|v| v.get(0)))
                 .unwrap_or(f64::NAN)
         };

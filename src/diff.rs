@@ -8,7 +8,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
-use polars::prelude::{Column, DataFrame, DataType};
+use polars_core::prelude::{Column, DataFrame, DataType};
 use serde::Serialize;
 
 use crate::cache::Cache;

@@ -2,7 +2,7 @@
 
 use std::fmt::Write as _;
 
-use polars::prelude::*;
+use polars_core::prelude::*;
 
 use crate::digest::{Content, Digest};
 use crate::lock::LockFile;

@@ -724,7 +724,7 @@ fn publish(store: &Store, stage: &str, outputs: &BTreeMap<String, LockedOutput>)
     Ok(())
 }
 
-pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars::prelude::DataFrame, TabularError> {
+pub fn read_object(store: &Store, hash: &Digest<Content>, label: &str) -> Result<polars_core::prelude::DataFrame, TabularError> {
     let path = store.object_path(hash);
     let bytes = std::fs::read(&path).map_err(|e| TabularError::Read {
         file: format!("{label} ({})", path.display()),

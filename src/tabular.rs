@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use polars::prelude::*;
+use polars_core::prelude::*;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TabularError {

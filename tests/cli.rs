@@ -638,9 +638,11 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
     bad_input(
         "truncated-parquet",
         |p| {
-            let frame =
-                polars::prelude::DataFrame::new_infer_height(vec![polars::prelude::Column::new("t_s".into(), vec![0.0f64, 0.05, 0.1])])
-                    .unwrap();
+            let frame = polars_core::prelude::DataFrame::new_infer_height(vec![polars_core::prelude::Column::new(
+                "t_s".into(),
+                vec![0.0f64, 0.05, 0.1],
+            )])
+            .unwrap();
             let bytes = stages::table::parquet_bytes(&frame).unwrap();
             std::fs::write(p.path("data/survey/station1.parquet"), &bytes[..bytes.len() / 2]).unwrap();
             p.write(
@@ -786,19 +788,19 @@ fn bad_wheelset_records_are_refused_naming_the_file_the_column_and_the_row() {
 }
 
 /// Reads a Parquet file of the scratch campaign, lets `f` change it, writes it back.
-fn edit_parquet(p: &Scratch, rel: &str, f: impl FnOnce(&mut polars::prelude::DataFrame)) {
+fn edit_parquet(p: &Scratch, rel: &str, f: impl FnOnce(&mut polars_core::prelude::DataFrame)) {
     let mut frame = stages::table::read_parquet(std::fs::read(p.path(rel)).unwrap()).unwrap();
     f(&mut frame);
     std::fs::write(p.path(rel), stages::table::parquet_bytes(&frame).unwrap()).unwrap();
 }
 
-fn i64_values(frame: &polars::prelude::DataFrame, name: &str) -> Vec<i64> {
-    let c = frame.column(name).unwrap().cast(&polars::prelude::DataType::Int64).unwrap();
+fn i64_values(frame: &polars_core::prelude::DataFrame, name: &str) -> Vec<i64> {
+    let c = frame.column(name).unwrap().cast(&polars_core::prelude::DataType::Int64).unwrap();
     c.i64().unwrap().into_no_null_iter().collect()
 }
 
-fn set_i64s(frame: &mut polars::prelude::DataFrame, name: &str, values: Vec<i64>) {
-    frame.with_column(polars::prelude::Column::new(name.into(), values)).unwrap();
+fn set_i64s(frame: &mut polars_core::prelude::DataFrame, name: &str, values: Vec<i64>) {
+    frame.with_column(polars_core::prelude::Column::new(name.into(), values)).unwrap();
 }
 
 const LOG_FILES: [&str; 6] = [
@@ -1319,7 +1321,7 @@ fn drawn_point(doc: &scraper::Html, figure: &str, panel: &str, series: &str, whi
 fn artifact_ends(p: &Scratch, view: &str, x: &str, y: &str) -> ((f64, f64), (f64, f64)) {
     let frame = stages::table::read_parquet(std::fs::read(p.path(&format!("artifacts/{view}.parquet"))).unwrap()).unwrap();
     let column = |n: &str| -> Vec<Option<f64>> {
-        let c = frame.column(n).unwrap().cast(&polars::prelude::DataType::Float64).unwrap();
+        let c = frame.column(n).unwrap().cast(&polars_core::prelude::DataType::Float64).unwrap();
         let a = c.f64().unwrap();
         (0..a.len()).map(|i| a.get(i)).collect()
     };
@@ -1492,8 +1494,8 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
     let cell = |name: &str, row: usize| -> String {
         let c = frame.column(name).unwrap();
         match c.dtype() {
-            polars::prelude::DataType::String => c.str().unwrap().get(row).unwrap().to_owned(),
-            polars::prelude::DataType::Int64 => c.i64().unwrap().get(row).map_or("-".into(), |v| v.to_string()),
+            polars_core::prelude::DataType::String => c.str().unwrap().get(row).unwrap().to_owned(),
+            polars_core::prelude::DataType::Int64 => c.i64().unwrap().get(row).map_or("-".into(), |v| v.to_string()),
             _ => c.f64().unwrap().get(row).map_or("-".into(), |v| format!("{v:.2}")),
         }
     };

@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use polars::prelude::DataFrame;
+use polars_core::prelude::DataFrame;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
@@ -301,7 +301,7 @@ pub enum StageError {
     #[error("numerical failure: {0}")]
     Numerical(String),
     #[error("internal: {0}")]
-    Polars(#[from] polars::error::PolarsError),
+    Polars(#[from] polars_core::error::PolarsError),
 }
 
 /// What built this binary's stages, as the engine puts it in every key: the crates they

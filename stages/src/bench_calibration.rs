@@ -826,7 +826,7 @@ impl EstimateColumns {
         self.saturated.push(p.saturated);
     }
 
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             strs("file", self.file),
             i64s("test", self.test),
@@ -874,7 +874,7 @@ impl ContactColumns {
         self.lasers.push(e.lasers.fy_n);
     }
 
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             strs("contact_point", self.point),
             f64s("load_lateral_n", self.lateral),
@@ -896,7 +896,7 @@ struct Springs {
 }
 
 impl Springs {
-    fn frame(&self, params: &Params) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(&self, params: &Params) -> Result<polars_core::prelude::DataFrame, StageError> {
         let nominal = params.spring_test_machine_n_per_mm;
         table::frame(vec![
             strs("side", self.rows.iter().map(|r| r.0.clone()).collect()),
@@ -913,7 +913,7 @@ impl Springs {
 
 /// Spring stiffness per side: each weight level's settled reading against the box's
 /// share of the weight, fitted by a line; its slope is -1 / (springs per box x k).
-fn springs(t: &Table, params: &Params) -> Result<(Springs, polars::prelude::DataFrame), StageError> {
+fn springs(t: &Table, params: &Params) -> Result<(Springs, polars_core::prelude::DataFrame), StageError> {
     table::require_rows(t, 2)?;
     let time = table::f64_column(t, "time_s")?;
     table::require_increasing(t, "time_s", &time)?;

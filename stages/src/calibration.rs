@@ -1053,7 +1053,7 @@ struct SurfaceRows {
 }
 
 impl SurfaceRows {
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         let [forward, backward] = self.worst;
         table::frame(vec![
             strs("model", self.model),
@@ -1142,7 +1142,7 @@ impl IdentifiedRows {
         }
     }
 
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             strs("model", self.model),
             strs("target", self.target),
@@ -1194,7 +1194,7 @@ impl FitRows {
         self.converged.push(fit.report.stop.converged());
     }
 
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         let [cost_before, cost_after] = self.cost;
         let [rms_before, rms_after] = self.rms;
         table::frame(vec![
@@ -1250,7 +1250,7 @@ impl FitRunRows {
         }
     }
 
-    fn frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             strs("model", self.model),
             strs("target", self.target),

@@ -421,7 +421,7 @@ fn merge(stations: &StationPoints, to_f1: &BTreeMap<i64, (RigidTransform, f64)>,
 }
 
 impl CentreRows {
-    fn into_frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn into_frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         let mut chord = Vec::with_capacity(self.p.len());
         let mut acc = 0.0;
         for (i, p) in self.p.iter().enumerate() {
@@ -468,7 +468,7 @@ impl TransformRows {
         self.rms.push(rms);
         self.n.push(n as i64);
     }
-    fn into_frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn into_frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         let [tx, ty, tz] = self.t;
         let [yaw, roll, pitch] = self.angles;
         table::frame(vec![
@@ -505,7 +505,7 @@ impl ResidualRows {
         }
         self.r[3].push(r.norm());
     }
-    fn into_frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn into_frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         let [dx, dy, dz, norm] = self.r;
         table::frame(vec![
             i64s("from_station", self.from),

@@ -457,7 +457,7 @@ impl PointRows {
             self.reason.push(p.drop_reason.to_owned());
         }
     }
-    fn into_frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn into_frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             i64s("station_id", self.station),
             i64s("step_index", self.step),
@@ -495,7 +495,7 @@ impl SampleRows {
             self.role.push(d.roles[i].name().to_owned());
         }
     }
-    fn into_frame(self) -> Result<polars::prelude::DataFrame, StageError> {
+    fn into_frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
         table::frame(vec![
             i64s("station_id", self.station),
             i64s("sample", self.sample),

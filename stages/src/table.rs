@@ -4,7 +4,8 @@
 //! Every check names the artifact, the column and the row (0-based data row), so a
 //! bad input file reads as a user's mistake, not as a crash.
 
-use polars::prelude::*;
+use polars_core::prelude::*;
+use polars_io::prelude::*;
 
 use crate::api::{StageError, Table};
 
@@ -250,7 +251,7 @@ pub fn parquet_bytes_with_metadata(frame: &DataFrame, metadata: &[(String, Strin
     let kv = (!metadata.is_empty()).then(|| {
         let mut pairs = vec![(ARROW_SCHEMA_KEY.to_owned(), arrow_schema_with_metadata(&frame, metadata))];
         pairs.extend(metadata.iter().cloned());
-        polars::io::parquet::write::KeyValueMetadata::from_static(pairs)
+        polars_io::parquet::write::KeyValueMetadata::from_static(pairs)
     });
     ParquetWriter::new(&mut bytes)
         .with_compression(ParquetCompression::Zstd(None))

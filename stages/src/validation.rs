@@ -11,7 +11,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use polars::prelude::DataFrame;
+use polars_core::prelude::DataFrame;
 use serde::{Deserialize, Serialize};
 
 use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};

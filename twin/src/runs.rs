@@ -627,7 +627,7 @@ pub fn write_runs(
         }
 
         let dir = out.join(format!("runs/{}", run.id));
-        let mut put = |name: &str, columns: Vec<polars::prelude::Column>| -> Result<(), TwinError> {
+        let mut put = |name: &str, columns: Vec<polars_core::prelude::Column>| -> Result<(), TwinError> {
             let path = dir.join(name);
             let df = frame(columns).map_err(|e| table_err(&path, e))?;
             write::parquet(&path, &df)?;

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use polars::prelude::DataFrame;
+use polars_core::prelude::DataFrame;
 
 use crate::TwinError;
 
