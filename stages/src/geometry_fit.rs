@@ -18,13 +18,13 @@
 
 use serde::{Deserialize, Serialize};
 
-use nalgebra::Vector3;
+use nalgebra::{DMatrix, Vector3};
 
 use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
 use crate::models::lsq::{self, Report};
 use crate::models::meter;
 use crate::models::rigid::{EulerZxy, RigidTransform};
-use crate::models::track::{HorizontalRow, Track, VerticalRow};
+use crate::models::track::{HorizontalRow, Track, VerticalProfile, VerticalRow};
 use crate::table::{self, bools, f64s, i64s, strs};
 
 pub struct GeometryFit;
@@ -542,6 +542,9 @@ pub struct HorizontalFit {
     pub s: Vec<f64>,
 }
 
+/// Points per task when a residual or Jacobian is spread over the cores.
+const POINTS_PER_BLOCK: usize = 256;
+
 fn lsq_options(params: &Params) -> lsq::Options {
     lsq::Options {
         max_iterations: params.max_iterations,
@@ -621,19 +624,55 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
             })
             .collect()
     };
+    // the points in blocks over the cores; each point's arithmetic is the same on any
+    // number of them
+    let blocks: Vec<std::ops::Range<usize>> = (0..points.p.len())
+        .step_by(POINTS_PER_BLOCK)
+        .map(|a| a..(a + POINTS_PER_BLOCK).min(points.p.len()))
+        .collect();
     let residuals = |p: &[f64]| -> Result<Vec<f64>, String> {
         let (track, origin, heading) = build(p)?;
-        Ok(points
-            .p
-            .iter()
-            .zip(&hints)
-            .map(|(q, h)| {
-                let (x, y) = to_track(&origin, heading, q);
-                track.project_plan(x, y, Some(*h)).1
-            })
-            .collect())
+        let block = |range: &std::ops::Range<usize>| -> Vec<f64> {
+            range
+                .clone()
+                .map(|i| {
+                    let (x, y) = to_track(&origin, heading, &points.p[i]);
+                    track.project_plan(x, y, Some(hints[i])).1
+                })
+                .collect()
+        };
+        Ok(crate::parallel::map(&blocks, block).concat())
     };
-    let report = lsq::minimise_parallel(residuals, &start, &typical, &lsq_options(params))
+    // In closed form: a residual is r = n(s) . (Q - C(s)) at the closest point s, where
+    // d/ds vanishes, so dr = n . (dQ - dC(s)): dQ from the placement, dC(s) at fixed s
+    // from the table (Track::plan_derivatives). One evaluation instead of 2n.
+    let jacobian = |p: &[f64]| -> Result<DMatrix<f64>, String> {
+        let (track, origin, heading) = build(p)?;
+        let derivatives = track.plan_derivatives();
+        let block = |range: &std::ops::Range<usize>| -> Vec<Vec<f64>> {
+            range
+                .clone()
+                .map(|i| {
+                    let (x, y) = to_track(&origin, heading, &points.p[i]);
+                    let at = derivatives.at(track.project_plan(x, y, Some(hints[i])).0);
+                    let (sin, cos) = at.heading_rad.sin_cos();
+                    let along_normal = |v: [f64; 2]| -sin * v[0] + cos * v[1];
+                    // Q = R(heading)^T (q - origin), origin = first + p0 (-sin, cos)(heading)
+                    let mut row = vec![along_normal([0.0, -1.0]), along_normal([y + p[0], -x])];
+                    row.extend(free_s.iter().map(|&j| -along_normal(at.rows[j].d_ds)));
+                    row.extend(
+                        groups
+                            .iter()
+                            .map(|group| -group.iter().map(|&j| along_normal(at.rows[j].d_dcurvature)).sum::<f64>()),
+                    );
+                    row
+                })
+                .collect()
+        };
+        let rows = crate::parallel::map(&blocks, block).concat();
+        Ok(DMatrix::from_fn(rows.len(), p.len(), |i, j| rows[i][j]))
+    };
+    let report = lsq::minimise_with_jacobian(residuals, jacobian, &start, &typical, &lsq_options(params))
         .map_err(|e| StageError::Numerical(format!("geometry_fit, horizontal phase: {e}")))?;
     if let Some(e) = fit_error("horizontal", &report, params) {
         return Err(e);
@@ -768,15 +807,14 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
         )
     };
     let residuals = |p: &[f64]| -> Result<Vec<f64>, String> {
-        let t = table_of(p);
-        let track = Track::new(&h.table, &t, gauge_m).map_err(|e| e.to_string())?;
+        let profile = VerticalProfile::new(&table_of(p)).map_err(|e| e.to_string())?;
         let place = placement_of(p);
         Ok(points
             .p
             .iter()
             .zip(&h.s)
             .zip(&plan_xy)
-            .map(|((q, &s), &(x, y))| q.z - place.apply(&Vector3::new(x, y, track.elevation(s))).z)
+            .map(|((q, &s), &(x, y))| q.z - place.apply(&Vector3::new(x, y, profile.elevation(s))).z)
             .collect())
     };
     // first the placement and the slopes alone: linear in them, and no transition can

@@ -9,7 +9,7 @@
 //!   infeasible trials then raised made every step so small that the fit stopped).
 //! - Jacobian: central differences with a per-parameter step h_j = eps^(1/3) *
 //!   max(|p_j|, typical_j); a residual function that fails (an infeasible table) makes
-//!   the step one-sided.
+//!   the step one-sided. Or the caller's closed form (`minimise_with_jacobian`).
 //! - Step: the damped subproblem min |J d + r|^2 + lambda |D^1/2 d|^2 solved as the
 //!   augmented least-squares system [J; sqrt(lambda D)] d = [-r; 0] by QR (faer), not
 //!   through the normal equations, which would square J's condition number.
@@ -202,7 +202,40 @@ where
 /// As `minimise`, with the residuals of several points asked for at once (the points of
 /// one Jacobian), so that the caller can evaluate them in parallel: `residuals(points)`
 /// returns one result per point, in order.
-pub fn minimise_batched<F>(mut residuals: F, start: &[f64], typical: &[f64], opts: &Options) -> Result<Report, LsqError>
+pub fn minimise_batched<F>(residuals: F, start: &[f64], typical: &[f64], opts: &Options) -> Result<Report, LsqError>
+where
+    F: FnMut(&[Vec<f64>]) -> Vec<Result<Vec<f64>, String>>,
+{
+    levenberg_marquardt(residuals, None, start, typical, opts)
+}
+
+/// As `minimise`, with the Jacobian from `jacobian(p)` (m rows, one per residual, n
+/// columns), derived in closed form by the caller, instead of by differences: one
+/// evaluation per Jacobian instead of 2n. A Jacobian that cannot be formed at a point
+/// (Err) is taken by differences there.
+pub fn minimise_with_jacobian<F, J>(residuals: F, jacobian: J, start: &[f64], typical: &[f64], opts: &Options) -> Result<Report, LsqError>
+where
+    F: Fn(&[f64]) -> Result<Vec<f64>, String>,
+    J: Fn(&[f64]) -> Result<DMatrix<f64>, String>,
+{
+    levenberg_marquardt(
+        |points: &[Vec<f64>]| points.iter().map(|p| residuals(p)).collect(),
+        Some(&jacobian),
+        start,
+        typical,
+        opts,
+    )
+}
+
+type AnalyticJacobian<'a> = &'a dyn Fn(&[f64]) -> Result<DMatrix<f64>, String>;
+
+fn levenberg_marquardt<F>(
+    mut residuals: F,
+    analytic: Option<AnalyticJacobian<'_>>,
+    start: &[f64],
+    typical: &[f64],
+    opts: &Options,
+) -> Result<Report, LsqError>
 where
     F: FnMut(&[Vec<f64>]) -> Vec<Result<Vec<f64>, String>>,
 {
@@ -213,6 +246,10 @@ where
         let mut out = residuals(points);
         out.resize_with(points.len(), || Err("no residuals returned for this point".into()));
         out
+    };
+    let jacobian_at = |eval_batch: &mut _, p: &[f64], r: &[f64]| match analytic.map(|j| j(p)) {
+        Some(Ok(jac)) if jac.shape() == (r.len(), p.len()) => jac,
+        _ => jacobian(eval_batch, p, r, typical, opts),
     };
     let project = |p: &mut [f64]| {
         if let Some(b) = &opts.bounds {
@@ -241,7 +278,7 @@ where
     let mut jacobian_point: Vec<f64> = Vec::new();
     while iterations < opts.max_iterations {
         iterations += 1;
-        jac = jacobian(&mut eval_batch, &p, &r, typical, opts);
+        jac = jacobian_at(&mut eval_batch, &p, &r);
         jacobian_point.clone_from(&p);
         let rv = DVector::from_vec(r.clone());
         // a parameter on a bound that the gradient pushes outwards is held there: its
@@ -341,7 +378,7 @@ where
         }
     }
     if opts.jacobian_at_solution && jacobian_point != p {
-        jac = jacobian(&mut eval_batch, &p, &r, typical, opts);
+        jac = jacobian_at(&mut eval_batch, &p, &r);
         jacobian_point.clone_from(&p);
         let g = jac.transpose() * DVector::from_column_slice(&r);
         gradient_norm = (0..n).map(|j| (g[j] * typical[j]).abs()).fold(0.0, f64::max);

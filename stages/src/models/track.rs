@@ -260,7 +260,7 @@ pub struct Track {
     vertical: Vec<VerticalRow>,
     sections: Vec<Section>,
     nodes: Vec<Node>,
-    vsections: Vec<VerticalSection>,
+    profile: VerticalProfile,
     gauge_m: f64,
     /// Centre-line samples for projections without a hint, built on first use.
     coarse: std::sync::OnceLock<Vec<(f64, Vector3<f64>)>>,
@@ -322,14 +322,7 @@ impl Track {
             return Err(TrackError::TooFewRows);
         }
         check_rows("horizontal", horizontal.iter().map(|r| (r.s_m, [r.curvature_1_m, r.cant_mm])))?;
-        check_rows("vertical", vertical.iter().map(|r| (r.s_m, [r.radius_m, r.slope_rad])))?;
-        if vertical.is_empty() {
-            return Err(TrackError::BadRow {
-                table: "vertical",
-                row: 0,
-                message: "no rows".into(),
-            });
-        }
+        check_vertical(vertical)?;
         if gauge_m.is_nan() || gauge_m <= 0.0 {
             return Err(TrackError::BadRow {
                 table: "horizontal",
@@ -408,56 +401,16 @@ impl Track {
             heading,
         });
 
-        let mut vsections = Vec::with_capacity(vertical.len());
-        let mut z = 0.0;
-        let mut slope_before = vertical[0].slope_rad;
-        for (i, row) in vertical.iter().enumerate() {
-            let change = row.slope_rad - slope_before;
-            let length = if i == 0 || row.radius_m == 0.0 {
-                0.0
-            } else {
-                (row.radius_m * change).abs()
-            };
-            if i > 0 && row.radius_m != 0.0 && change != 0.0 && row.radius_m.signum() != change.signum() {
-                return Err(TrackError::BadRow {
-                    table: "vertical",
-                    row: i,
-                    message: format!(
-                        "transition radius {} m has the opposite sign of the slope change {change:+}",
-                        row.radius_m
-                    ),
-                });
-            }
-            if let Some(next) = vertical.get(i + 1) {
-                if row.s_m + length > next.s_m + 1e-12 {
-                    return Err(TrackError::BadRow {
-                        table: "vertical",
-                        row: i,
-                        message: format!("transition of {length:.3} m overruns the next vertex at {} m", next.s_m),
-                    });
-                }
-            }
-            let sec = VerticalSection {
-                s0: row.s_m,
-                z0: z,
-                slope_before,
-                slope_after: row.slope_rad,
-                transition_length: length,
-                radius: row.radius_m,
-            };
-            if let Some(next) = vertical.get(i + 1) {
-                z = sec.elevation(next.s_m);
-            }
-            slope_before = row.slope_rad;
-            vsections.push(sec);
-        }
+        let profile = VerticalProfile {
+            sections: vertical_sections(vertical)?,
+        };
 
         Ok(Track {
             horizontal: horizontal.to_vec(),
             vertical: vertical.to_vec(),
             sections,
             nodes,
-            vsections,
+            profile,
             gauge_m,
             coarse: std::sync::OnceLock::new(),
         })
@@ -574,9 +527,52 @@ impl Track {
         (node.x + dx, node.y + dy, h0 + sec.heading_gain(u1))
     }
 
+    /// What the derivatives of the plan with respect to the horizontal table need,
+    /// computed once per track (`PlanDerivatives::at` then costs a few plan
+    /// evaluations per point).
+    pub fn plan_derivatives(&self) -> PlanDerivatives<'_> {
+        let mut before = Vec::with_capacity(self.nodes.len());
+        let mut full = vec![([0.0; 2], [0.0; 2]); self.sections.len()];
+        let mut sum = ([0.0; 2], [0.0; 2]);
+        for (i, node) in self.nodes.iter().enumerate() {
+            if i > 0 && self.nodes[i - 1].section != node.section {
+                full[self.nodes[i - 1].section] = sum;
+                sum = ([0.0; 2], [0.0; 2]);
+            }
+            before.push(sum);
+            if let Some(next) = self.nodes.get(i + 1) {
+                let piece = self.plan_moments(node.section, node.s, next.s);
+                sum = (add2(sum.0, piece.0), add2(sum.1, piece.1));
+            }
+        }
+        if let Some(last) = self.nodes.last() {
+            full[last.section] = sum;
+        }
+        PlanDerivatives { track: self, before, full }
+    }
+
+    /// (int C ds, int (s - s0) C ds) over [a, b] inside section `section` (s0 its
+    /// start), C the plan position: Gauss-Legendre on the plan, exact to rounding over
+    /// one node piece.
+    fn plan_moments(&self, section: usize, a: f64, b: f64) -> ([f64; 2], [f64; 2]) {
+        let s0 = self.sections[section].s0;
+        let half = 0.5 * (b - a);
+        let mid = 0.5 * (a + b);
+        let (mut m0, mut m1) = ([0.0; 2], [0.0; 2]);
+        for (x, w) in GL6_X.iter().zip(GL6_W) {
+            for sign in [-1.0, 1.0] {
+                let s = mid + sign * half * x;
+                let (cx, cy, _) = self.plan(s);
+                let tau = s - s0;
+                m0 = [m0[0] + w * cx, m0[1] + w * cy];
+                m1 = [m1[0] + w * tau * cx, m1[1] + w * tau * cy];
+            }
+        }
+        ([m0[0] * half, m0[1] * half], [m1[0] * half, m1[1] * half])
+    }
+
     fn vsection(&self, s: f64) -> &VerticalSection {
-        let i = self.vsections.partition_point(|v| v.s0 <= s).saturating_sub(1);
-        &self.vsections[i]
+        self.profile.section(s)
     }
 
     /// Elevation of the centre line (m).
@@ -663,6 +659,92 @@ impl Track {
     }
 }
 
+/// The vertical sections of a vertical table (its rows checked by the caller).
+fn vertical_sections(vertical: &[VerticalRow]) -> Result<Vec<VerticalSection>, TrackError> {
+    let mut vsections = Vec::with_capacity(vertical.len());
+    let mut z = 0.0;
+    let mut slope_before = vertical[0].slope_rad;
+    for (i, row) in vertical.iter().enumerate() {
+        let change = row.slope_rad - slope_before;
+        let length = if i == 0 || row.radius_m == 0.0 {
+            0.0
+        } else {
+            (row.radius_m * change).abs()
+        };
+        if i > 0 && row.radius_m != 0.0 && change != 0.0 && row.radius_m.signum() != change.signum() {
+            return Err(TrackError::BadRow {
+                table: "vertical",
+                row: i,
+                message: format!(
+                    "transition radius {} m has the opposite sign of the slope change {change:+}",
+                    row.radius_m
+                ),
+            });
+        }
+        if let Some(next) = vertical.get(i + 1) {
+            if row.s_m + length > next.s_m + 1e-12 {
+                return Err(TrackError::BadRow {
+                    table: "vertical",
+                    row: i,
+                    message: format!("transition of {length:.3} m overruns the next vertex at {} m", next.s_m),
+                });
+            }
+        }
+        let sec = VerticalSection {
+            s0: row.s_m,
+            z0: z,
+            slope_before,
+            slope_after: row.slope_rad,
+            transition_length: length,
+            radius: row.radius_m,
+        };
+        if let Some(next) = vertical.get(i + 1) {
+            z = sec.elevation(next.s_m);
+        }
+        slope_before = row.slope_rad;
+        vsections.push(sec);
+    }
+    Ok(vsections)
+}
+
+/// The elevation profile alone: what a fit of the vertical table evaluates many times
+/// over a fixed plan, without building the plan again each time.
+#[derive(Debug, Clone)]
+pub struct VerticalProfile {
+    sections: Vec<VerticalSection>,
+}
+
+impl VerticalProfile {
+    pub fn new(vertical: &[VerticalRow]) -> Result<VerticalProfile, TrackError> {
+        check_vertical(vertical)?;
+        Ok(VerticalProfile {
+            sections: vertical_sections(vertical)?,
+        })
+    }
+
+    /// Elevation (m) at s, as `Track::elevation`.
+    pub fn elevation(&self, s: f64) -> f64 {
+        self.section(s).elevation(s)
+    }
+
+    fn section(&self, s: f64) -> &VerticalSection {
+        let i = self.sections.partition_point(|v| v.s0 <= s).saturating_sub(1);
+        &self.sections[i]
+    }
+}
+
+fn check_vertical(vertical: &[VerticalRow]) -> Result<(), TrackError> {
+    check_rows("vertical", vertical.iter().map(|r| (r.s_m, [r.radius_m, r.slope_rad])))?;
+    if vertical.is_empty() {
+        return Err(TrackError::BadRow {
+            table: "vertical",
+            row: 0,
+            message: "no rows".into(),
+        });
+    }
+    Ok(())
+}
+
 impl VerticalSection {
     /// Before the section (only before the track's first vertex) the slope it is
     /// entered with continues.
@@ -695,6 +777,93 @@ impl VerticalSection {
         } else {
             0.0
         }
+    }
+}
+
+fn add2(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+/// The plan centre line at one s and its derivatives with respect to every row of the
+/// horizontal table, s held fixed.
+#[derive(Debug, Clone)]
+pub struct PlanAt {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+    /// Per row: d(x, y)/d(row's s) and d(x, y)/d(row's curvature).
+    pub rows: Vec<RowDerivative>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RowDerivative {
+    pub d_ds: [f64; 2],
+    pub d_dcurvature: [f64; 2],
+}
+
+/// The derivatives of the plan centre line C(s) with respect to the horizontal table
+/// (thesis 2.3.1's unknowns: each row's s and curvature), in closed form up to the
+/// quadrature of C. A change dk(u) of the curvature at u turns all of the line beyond u
+/// about C(u), so dC(s) = J int_0^s dk(u) (C(s) - C(u)) du, J the quarter turn to the
+/// left. The curvature is linear between rows: d k/d k_j is row j's hat function phi_j,
+/// and d k/d s_j = -k' phi_j (k' the section's curvature slope), both linear on each
+/// section, so the integral needs only int C and int (u - s0) C over whole sections
+/// (once per track) and over the part of the one section s ends in.
+pub struct PlanDerivatives<'a> {
+    track: &'a Track,
+    /// Per node: the moments of its section from the section start to the node.
+    before: Vec<([f64; 2], [f64; 2])>,
+    /// Per section: its whole moments.
+    full: Vec<([f64; 2], [f64; 2])>,
+}
+
+impl PlanDerivatives<'_> {
+    pub fn at(&self, s: f64) -> PlanAt {
+        let track = self.track;
+        let (x, y, heading) = track.plan(s);
+        let rows = track.horizontal.len();
+        let mut out = PlanAt {
+            x_m: x,
+            y_m: y,
+            heading_rad: heading,
+            rows: vec![RowDerivative::default(); rows],
+        };
+        if s <= track.s_start() {
+            return out;
+        }
+        // the sections s has passed whole, and the one it ends in (none past the end)
+        let (whole, partial) = if s >= track.s_end() {
+            (track.sections.len(), None)
+        } else {
+            let i = track.nodes.partition_point(|n| n.s <= s).saturating_sub(1);
+            let node = &track.nodes[i];
+            let piece = track.plan_moments(node.section, node.s, s);
+            let b = self.before[i];
+            let sec = &track.sections[node.section];
+            (
+                node.section,
+                Some((node.section, s - sec.s0, (add2(b.0, piece.0), add2(b.1, piece.1)))),
+            )
+        };
+        let passed = (0..whole).map(|m| (m, track.sections[m].length, self.full[m]));
+        for (m, u, (m0, m1)) in passed.chain(partial) {
+            let sec = &track.sections[m];
+            let l = sec.length;
+            let slope = if l > 0.0 { (sec.k1 - sec.k0) / l } else { 0.0 };
+            // row m's hat falls over the section (1 - tau/L), row m + 1's rises (tau/L):
+            // int phi du and int phi C du from the section start to u
+            let falling = (u - u * u / (2.0 * l), [m0[0] - m1[0] / l, m0[1] - m1[1] / l]);
+            let rising = (u * u / (2.0 * l), [m1[0] / l, m1[1] / l]);
+            for (row, (a, b)) in [(m, falling), (m + 1, rising)] {
+                // int phi (C(s) - C(u)) du, turned a quarter to the left
+                let v = [a * x - b[0], a * y - b[1]];
+                let turned = [-v[1], v[0]];
+                let d = &mut out.rows[row];
+                d.d_dcurvature = add2(d.d_dcurvature, turned);
+                d.d_ds = add2(d.d_ds, [-slope * turned[0], -slope * turned[1]]);
+            }
+        }
+        out
     }
 }
 
@@ -984,6 +1153,52 @@ mod tests {
             let d = (t.position(s + 1e-6) - t.position(s - 1e-6)) / 2e-6;
             assert!((a.column(0) - d.normalize()).norm() < 1e-8, "tangent at {s}");
         }
+    }
+
+    #[test]
+    fn the_plan_s_table_derivatives_are_those_of_central_differences() {
+        let track = layout();
+        let rows = track.horizontal().to_vec();
+        let vertical = track.vertical().to_vec();
+        let derivatives = track.plan_derivatives();
+        let plan_of = |rows: &[HorizontalRow], s: f64| {
+            let p = Track::new(rows, &vertical, DESIGN_GAUGE_M).unwrap().position(s);
+            [p.x, p.y]
+        };
+        let mut largest = 0.0f64;
+        // before the start, on a straight, a clothoid, the circle, the last straight, past the end
+        for s in [-2.0, 5.0, 12.5, 17.3, 24.9, 27.0, 36.0, 45.0] {
+            let at = derivatives.at(s);
+            let here = plan_of(&rows, s);
+            assert!((at.x_m - here[0]).abs() < 1e-12 && (at.y_m - here[1]).abs() < 1e-12);
+            assert!((at.heading_rad - track.heading(s)).abs() < 1e-15);
+            for j in 0..rows.len() {
+                for (h, by_s) in [(1e-5, true), (1e-6, false)] {
+                    let moved = |sign: f64| {
+                        let mut r = rows.clone();
+                        if by_s {
+                            r[j].s_m += sign * h;
+                        } else {
+                            r[j].curvature_1_m += sign * h;
+                        }
+                        plan_of(&r, s)
+                    };
+                    if by_s && (j == 0 || j == rows.len() - 1) {
+                        continue; // the ends are not unknowns: s0 anchors the line
+                    }
+                    let (up, down) = (moved(1.0), moved(-1.0));
+                    let want = [(up[0] - down[0]) / (2.0 * h), (up[1] - down[1]) / (2.0 * h)];
+                    let got = if by_s { at.rows[j].d_ds } else { at.rows[j].d_dcurvature };
+                    for c in 0..2 {
+                        let error = (got[c] - want[c]).abs() / (1.0 + want[c].abs());
+                        assert!(error < 1e-6, "s {s}, row {j}, by s {by_s}: {got:?} against {want:?}");
+                        largest = largest.max(want[c].abs());
+                    }
+                }
+            }
+        }
+        // the test means something: the line moves by metres per unit curvature
+        assert!(largest > 10.0, "{largest}");
     }
 
     #[test]
