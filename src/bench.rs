@@ -187,10 +187,18 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         "twin, a whole campaign with its six runs (as a process): {}\n",
         stats_ms(twin)
     ));
-    for kind in ["simulation", "simulation_3d"] {
-        out.push_str(&simulation(&scratch.join("artifacts"), kind)?);
-    }
+    out.push_str(&bench_simulations(&scratch.join("artifacts"))?);
     let _ = std::fs::remove_dir_all(&scratch);
+    Ok(out)
+}
+
+/// Both vehicle simulations on the fitted track and rails of a store's artifacts
+/// (`bench --simulation` on the project's own, after a run).
+pub fn bench_simulations(artifacts: &Path) -> anyhow::Result<String> {
+    let mut out = String::new();
+    for kind in ["simulation", "simulation_3d"] {
+        out.push_str(&simulation(artifacts, kind)?);
+    }
     Ok(out)
 }
 
@@ -206,7 +214,8 @@ fn simulation(artifacts: &std::path::Path, kind_name: &str) -> anyhow::Result<St
         ("rails", "irregularities/rails"),
     ] {
         let path = artifacts.join(format!("{view}.parquet"));
-        let frame = stages::table::read_parquet(std::fs::read(&path)?)?;
+        let bytes = std::fs::read(&path).map_err(|e| anyhow::anyhow!("{}: {e} (run the pipeline first)", path.display()))?;
+        let frame = stages::table::read_parquet(bytes)?;
         inputs.slots.insert(
             slot.into(),
             vec![Table {

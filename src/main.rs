@@ -196,6 +196,10 @@ enum Command {
         /// the project, run it cold, and time its up-to-date runs.
         #[arg(long, value_name = "N")]
         sweep: Option<usize>,
+        /// Instead: time only the two vehicle simulations, on the store's artifacts of
+        /// the last run (no cold run first).
+        #[arg(long, conflicts_with = "sweep")]
+        simulation: bool,
     },
     /// List the objects and key records no kept lock references, with their bytes; delete
     /// them with --delete. Kept: the working tree's lock and those of --keep revisions.
@@ -581,11 +585,16 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { iterations, sweep } => {
+        Command::Bench {
+            iterations,
+            sweep,
+            simulation,
+        } => {
             let p = pipeline::load(&loc)?;
-            match sweep {
-                Some(n) => print!("{}", bench::bench_sweep(&p, n.max(1), iterations.max(1))?),
-                None => print!("{}", bench::bench(&p, iterations.max(1))?),
+            match (sweep, simulation) {
+                (_, true) => print!("{}", bench::bench_simulations(&p.project.artifacts())?),
+                (Some(n), false) => print!("{}", bench::bench_sweep(&p, n.max(1), iterations.max(1))?),
+                (None, false) => print!("{}", bench::bench(&p, iterations.max(1))?),
             }
             Ok(ExitCode::SUCCESS)
         }

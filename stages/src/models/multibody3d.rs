@@ -967,6 +967,7 @@ pub fn default_options(h_max_s: f64) -> ode::Options {
         })
         .collect();
     ode::Options {
+        method: ode::Method::Ode23s,
         rtol: 1e-4,
         atol,
         h_initial_s: 1e-5,

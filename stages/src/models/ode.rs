@@ -1,11 +1,16 @@
-//! A linearly implicit, adaptive integrator for stiff ODEs y' = f(t, y): the
-//! second-order Rosenbrock W-formula of Shampine & Reichelt (SIAM J. Sci. Comput. 18,
-//! 1997; MATLAB's ode23s), L-stable, with an embedded third-order error estimate.
+//! Linearly implicit, adaptive integrators for stiff ODEs y' = f(t, y), both Rosenbrock
+//! W-methods: they solve with I - h gamma J for a Jacobian J that may be inexact, so J
+//! (by finite differences) is reused over steps and refreshed only when two steps in a
+//! row fail or it has aged.
+//! - `Method::Ode23s`: the second-order, L-stable formula of Shampine & Reichelt (SIAM
+//!   J. Sci. Comput. 18, 1997; MATLAB's ode23s), with a third-order error estimate; four
+//!   evaluations of f a step (one for df/dt). It keeps its order with an inexact J, but
+//!   its estimate does not: with an aged J the estimate grows and the steps shrink.
+//! - `Method::Ros34pw2`: the third-order, L-stable, stiffly accurate W-method ROS34PW2
+//!   of Rang & Angermann (BIT 45, 2005) with its embedded second-order solution; both
+//!   keep their order for any J, so the error estimate stays honest with an aged one.
+//!   Five evaluations a step (one for df/dt, one at the new state).
 //!
-//! Being a W-formula it keeps its order with an inexact Jacobian, so the Jacobian (by
-//! finite differences) is reused over steps and refreshed only when two steps in a row
-//! fail or it has aged; each step then costs four evaluations of f (one for df/dt) and one LU of
-//! I - h d J.
 //! Deterministic: no threads, no clocks. A non-finite value of f, or a step size
 //! collapsing, is an error naming the time.
 
@@ -40,8 +45,16 @@ pub trait System {
     }
 }
 
+/// The formula of a step (see the module's documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    Ode23s,
+    Ros34pw2,
+}
+
 #[derive(Debug, Clone)]
 pub struct Options {
+    pub method: Method,
     pub rtol: f64,
     /// Absolute tolerance per component.
     pub atol: Vec<f64>,
@@ -253,6 +266,159 @@ fn time_derivative<S: System>(c: &mut Counted<S>, t: f64, y: &[f64], f0: &[f64])
     Ok(ft.iter().zip(f0).map(|(a, b)| (a - b) / dt).collect())
 }
 
+/// The coefficients of ROS34PW2 (Rang & Angermann 2005, Table 4.1) in the form that
+/// needs no product with J (Hairer & Wanner, IV.7, (7.25)): with u_i = sum_j gamma_ij k_j,
+/// (I - h gamma J) u_i = h gamma f(t + alpha_i h, y + sum_j a_ij u_j)
+///                       + gamma sum_j c_ij u_j + gamma gamma_i h^2 df/dt,
+/// y1 = y + sum_j m_j u_j, and the embedded solution's difference sum_j e_j u_j;
+/// a = alpha G^-1, c = -(G^-1) below its diagonal, m = b G^-1, e = (b - b_hat) G^-1.
+struct Ros34pw2 {
+    gamma: f64,
+    alpha: [f64; 4],
+    gamma_sum: [f64; 4],
+    a: [[f64; 4]; 4],
+    c: [[f64; 4]; 4],
+    m: [f64; 4],
+    e: [f64; 4],
+}
+
+impl Ros34pw2 {
+    fn new() -> Ros34pw2 {
+        let g = 0.435_866_521_508_459;
+        let gam = [
+            [g, 0.0, 0.0, 0.0],
+            [-0.871_733_043_016_918, g, 0.0, 0.0],
+            [-0.903_380_570_130_440_8, 0.054_180_672_388_095_33, g, 0.0],
+            [0.242_123_807_060_953_5, -1.223_250_583_904_514_7, 0.545_260_255_335_102_1, g],
+        ];
+        let alpha = [
+            [0.0; 4],
+            [0.871_733_043_016_918, 0.0, 0.0, 0.0],
+            [0.844_570_600_153_694_2, -0.112_990_642_364_841_9, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
+        let b = [0.242_123_807_060_953_5, -1.223_250_583_904_514_7, 1.545_260_255_335_102, g];
+        let b_hat = [0.378_109_031_458_193_7, -0.096_042_292_212_423_18, 0.5, 0.217_933_260_754_229_5];
+        // G^-1 of the lower triangular G, by forward substitution
+        let mut inv = [[0.0; 4]; 4];
+        for col in 0..4 {
+            for row in col..4 {
+                let delta = if row == col { 1.0 } else { 0.0 };
+                let sum: f64 = (col..row).map(|k| gam[row][k] * inv[k][col]).sum();
+                inv[row][col] = (delta - sum) / gam[row][row];
+            }
+        }
+        let times = |v: &[f64; 4], j: usize| (0..4).map(|k| v[k] * inv[k][j]).sum::<f64>();
+        let mut a = [[0.0; 4]; 4];
+        let mut c = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in 0..i {
+                a[i][j] = times(&alpha[i], j);
+                c[i][j] = -inv[i][j];
+            }
+        }
+        let diff: [f64; 4] = std::array::from_fn(|k| b[k] - b_hat[k]);
+        Ros34pw2 {
+            gamma: g,
+            alpha: std::array::from_fn(|i| alpha[i].iter().sum()),
+            gamma_sum: std::array::from_fn(|i| gam[i].iter().sum()),
+            a,
+            c,
+            m: std::array::from_fn(|j| times(&b, j)),
+            e: std::array::from_fn(|j| times(&diff, j)),
+        }
+    }
+}
+
+/// What one attempted step needs of the loop's state.
+struct StepAt<'a> {
+    t: f64,
+    h: f64,
+    y: &'a [f64],
+    f0: &'a [f64],
+    /// df/dt at (t, y).
+    tcol: &'a [f64],
+}
+
+/// Solves with the factored I - gamma J; None when it is singular or the solution is
+/// not finite (the step is then retried smaller).
+type Solve<'a> = dyn FnMut(Vec<f64>) -> Option<Vec<f64>> + 'a;
+
+/// The scaled RMS norm of an error estimate.
+fn error_norm(err: impl Iterator<Item = f64>, y: &[f64], ynew: &[f64], opts: &Options) -> f64 {
+    let mut err2 = 0.0;
+    for (i, e) in err.enumerate() {
+        let scale = opts.atol[i] + opts.rtol * y[i].abs().max(ynew[i].abs());
+        err2 += (e / scale).powi(2);
+    }
+    (err2 / y.len() as f64).sqrt()
+}
+
+/// One step of ode23s, with W factored for h d (d = 1 / (2 + sqrt 2)).
+fn ode23s_step<S: System>(c: &mut Counted<S>, at: &StepAt, solve: &mut Solve, opts: &Options) -> Result<Option<Trial>, OdeError> {
+    let StepAt { t, h, y, f0, tcol } = *at;
+    let n = y.len();
+    let d = 1.0 / (2.0 + 2f64.sqrt());
+    let e32 = 6.0 + 2f64.sqrt();
+    let Some(k1) = solve((0..n).map(|i| f0[i] + h * d * tcol[i]).collect()) else {
+        return Ok(None);
+    };
+    let y1: Vec<f64> = (0..n).map(|i| y[i] + 0.5 * h * k1[i]).collect();
+    let f1 = c.f(t + 0.5 * h, &y1)?;
+    let Some(k2a) = solve((0..n).map(|i| f1[i] - k1[i]).collect()) else {
+        return Ok(None);
+    };
+    let k2: Vec<f64> = (0..n).map(|i| k2a[i] + k1[i]).collect();
+    let ynew: Vec<f64> = (0..n).map(|i| y[i] + h * k2[i]).collect();
+    let f2 = c.f(t + h, &ynew)?;
+    let Some(k3) = solve(
+        (0..n)
+            .map(|i| f2[i] - e32 * (k2[i] - f1[i]) - 2.0 * (k1[i] - f0[i]) + h * d * tcol[i])
+            .collect(),
+    ) else {
+        return Ok(None);
+    };
+    let err = error_norm((0..n).map(|i| h / 6.0 * (k1[i] - 2.0 * k2[i] + k3[i])), y, &ynew, opts);
+    Ok(Some((ynew, Some(f2), err)))
+}
+
+/// One step of ROS34PW2, with W factored for h gamma; the derivative at the new state is
+/// left to the caller (only an accepted step needs it).
+fn ros34pw2_step<S: System>(
+    c: &mut Counted<S>,
+    at: &StepAt,
+    solve: &mut Solve,
+    opts: &Options,
+    r: &Ros34pw2,
+) -> Result<Option<Trial>, OdeError> {
+    let StepAt { t, h, y, f0, tcol } = *at;
+    let n = y.len();
+    let mut u: Vec<Vec<f64>> = Vec::with_capacity(4);
+    for i in 0..4 {
+        let fi = match i {
+            0 => f0.to_vec(),
+            _ => {
+                let yi: Vec<f64> = (0..n).map(|k| y[k] + (0..i).map(|j| r.a[i][j] * u[j][k]).sum::<f64>()).collect();
+                c.f(t + r.alpha[i] * h, &yi)?
+            }
+        };
+        let rhs: Vec<f64> = (0..n)
+            .map(|k| {
+                h * r.gamma * fi[k]
+                    + r.gamma * (0..i).map(|j| r.c[i][j] * u[j][k]).sum::<f64>()
+                    + r.gamma * r.gamma_sum[i] * h * h * tcol[k]
+            })
+            .collect();
+        let Some(ui) = solve(rhs) else {
+            return Ok(None);
+        };
+        u.push(ui);
+    }
+    let ynew: Vec<f64> = (0..n).map(|k| y[k] + (0..4).map(|j| r.m[j] * u[j][k]).sum::<f64>()).collect();
+    let err = error_norm((0..n).map(|k| (0..4).map(|j| r.e[j] * u[j][k]).sum::<f64>()), y, &ynew, opts);
+    Ok(Some((ynew, None, err)))
+}
+
 /// Integrates from (t0, y0) and calls `output(t, y, dy)` at every time of `t_out`
 /// (increasing, within [t0, t_end]), by cubic Hermite interpolation inside steps.
 pub fn integrate<S: System>(
@@ -265,8 +431,12 @@ pub fn integrate<S: System>(
     mut output: impl FnMut(&mut S, f64, &[f64]) -> Result<(), OdeError>,
 ) -> Result<Stats, OdeError> {
     let n = sys.dim();
-    let d = 1.0 / (2.0 + 2f64.sqrt());
-    let e32 = 6.0 + 2f64.sqrt();
+    let ros = Ros34pw2::new();
+    // W = I - scale h J: the formula's diagonal coefficient
+    let w_scale = match opts.method {
+        Method::Ode23s => 1.0 / (2.0 + 2f64.sqrt()),
+        Method::Ros34pw2 => ros.gamma,
+    };
     let mut stats = Stats::default();
     let mut c = Counted { sys, evals: 0 };
     let mut t = t0;
@@ -298,7 +468,7 @@ pub fn integrate<S: System>(
         // df/dt at this step's start: a stale one would force the stiff components
         // off their slow manifold (the Jacobian may be old, the time derivative not)
         let tcol = time_derivative(&mut c, t, &y, &f0)?;
-        let factored = w.factor(&jac, h * d);
+        let factored = w.factor(&jac, h * w_scale);
         let mut solve = |mut rhs: Vec<f64>| -> Option<Vec<f64>> {
             if !factored {
                 return None;
@@ -306,33 +476,17 @@ pub fn integrate<S: System>(
             w.solve(&mut rhs);
             rhs.iter().all(|v| v.is_finite()).then_some(rhs)
         };
-        let attempt = (|| -> Result<Option<Trial>, OdeError> {
-            let Some(k1) = solve((0..n).map(|i| f0[i] + h * d * tcol[i]).collect()) else {
-                return Ok(None);
-            };
-            let y1: Vec<f64> = (0..n).map(|i| y[i] + 0.5 * h * k1[i]).collect();
-            let f1 = c.f(t + 0.5 * h, &y1)?;
-            let Some(k2a) = solve((0..n).map(|i| f1[i] - k1[i]).collect()) else {
-                return Ok(None);
-            };
-            let k2: Vec<f64> = (0..n).map(|i| k2a[i] + k1[i]).collect();
-            let ynew: Vec<f64> = (0..n).map(|i| y[i] + h * k2[i]).collect();
-            let f2 = c.f(t + h, &ynew)?;
-            let Some(k3) = solve(
-                (0..n)
-                    .map(|i| f2[i] - e32 * (k2[i] - f1[i]) - 2.0 * (k1[i] - f0[i]) + h * d * tcol[i])
-                    .collect(),
-            ) else {
-                return Ok(None);
-            };
-            let mut err2 = 0.0;
-            for i in 0..n {
-                let e = h / 6.0 * (k1[i] - 2.0 * k2[i] + k3[i]);
-                let scale = opts.atol[i] + opts.rtol * y[i].abs().max(ynew[i].abs());
-                err2 += (e / scale).powi(2);
-            }
-            Ok(Some((ynew, f2, (err2 / n as f64).sqrt())))
-        })();
+        let at = StepAt {
+            t,
+            h,
+            y: &y,
+            f0: &f0,
+            tcol: &tcol,
+        };
+        let attempt = match opts.method {
+            Method::Ode23s => ode23s_step(&mut c, &at, &mut solve, opts),
+            Method::Ros34pw2 => ros34pw2_step(&mut c, &at, &mut solve, opts, &ros),
+        };
         let outcome = match attempt {
             Ok(v) => v,
             // a non-finite derivative inside a trial step: retry smaller before failing
@@ -340,15 +494,17 @@ pub fn integrate<S: System>(
             Err(e) => return Err(e),
         };
         match outcome {
-            Some((mut ynew, mut f2, err)) if err <= 1.0 => {
+            Some((mut ynew, f_new, err)) if err <= 1.0 => {
                 let t_new = t + h;
-                if c.sys
+                let projected = c
+                    .sys
                     .project(t_new, &mut ynew)
-                    .map_err(|message| OdeError::Model { t_s: t_new, message })?
-                {
-                    f2 = c.f(t_new, &ynew)?;
-                    stats.projections += 1;
-                }
+                    .map_err(|message| OdeError::Model { t_s: t_new, message })?;
+                let f2 = match (f_new, projected) {
+                    (Some(f), false) => f,
+                    (_, true) | (None, false) => c.f(t_new, &ynew)?,
+                };
+                stats.projections += usize::from(projected);
                 while next_out < t_out.len() && t_out[next_out] <= t_new + 1e-12 {
                     let to = t_out[next_out];
                     let yi = hermite(t, &y, &f0, t_new, &ynew, &f2, to);
@@ -377,6 +533,10 @@ pub fn integrate<S: System>(
             }
             other => {
                 stats.rejected += 1;
+                // ode23s never counted its rejections, so its "second in a row" below
+                // never fired; counting them would change every 3D run and the twin's
+                // campaign, so it keeps that until the campaign is next regenerated
+                rejected_in_a_row += usize::from(opts.method == Method::Ros34pw2);
                 let err = other.map_or(f64::INFINITY, |o| o.2);
                 h *= if err.is_finite() {
                     (0.8 * err.powf(-1.0 / 3.0)).clamp(0.1, 0.5)
@@ -398,8 +558,9 @@ pub fn integrate<S: System>(
     Ok(stats)
 }
 
-/// An attempted step: the new state, its derivative and the scaled error norm.
-type Trial = (Vec<f64>, Vec<f64>, f64);
+/// An attempted step: the new state, its derivative where the formula computed it, and
+/// the scaled error norm.
+type Trial = (Vec<f64>, Option<Vec<f64>>, f64);
 
 fn hermite(t0: f64, y0: &[f64], f0: &[f64], t1: f64, y1: &[f64], f1: &[f64], t: f64) -> Vec<f64> {
     let h = t1 - t0;
@@ -442,6 +603,7 @@ mod tests {
 
     fn opts() -> Options {
         Options {
+            method: Method::Ode23s,
             rtol: 1e-5,
             atol: vec![1e-8; 3],
             h_initial_s: 1e-4,
@@ -454,24 +616,82 @@ mod tests {
 
     #[test]
     fn tracks_a_stiff_problem_with_few_steps_and_the_analytic_answer() {
-        let mut s = Stiff { lambda: 1e6 };
-        let mut at = Vec::new();
-        let stats = integrate(&mut s, 0.0, &[1.0, 0.0, 1.0], 3.0, &[1.0, 3.0], &opts(), |_, t, y| {
-            at.push((t, y.to_vec()));
+        for method in [Method::Ode23s, Method::Ros34pw2] {
+            let mut s = Stiff { lambda: 1e6 };
+            let mut at = Vec::new();
+            let o = Options { method, ..opts() };
+            let stats = integrate(&mut s, 0.0, &[1.0, 0.0, 1.0], 3.0, &[1.0, 3.0], &o, |_, t, y| {
+                at.push((t, y.to_vec()));
+                Ok(())
+            })
+            .unwrap();
+            let w = 2.0 * std::f64::consts::PI;
+            let (zeta, wd) = (0.1, w * (1.0f64 - 0.01).sqrt());
+            let exact = |t: f64| (-zeta * w * t).exp() * ((wd * t).cos() + zeta * w / wd * (wd * t).sin());
+            for (t, y) in &at {
+                assert!((y[0] - exact(*t)).abs() < 2e-3, "{method:?} t {t}: {} vs {}", y[0], exact(*t));
+                // the stiff component sits on its slow manifold, z = cos t + O(1/lambda)
+                assert!((y[2] - t.cos()).abs() < 1e-4, "{method:?} t {t}: {}", y[2]);
+            }
+            // an explicit method would need ~1e6 steps for stability
+            assert!(stats.steps < 3000, "{method:?} {stats:?}");
+            assert!(stats.jacobians < stats.steps, "{method:?} {stats:?}");
+        }
+    }
+
+    /// Non-autonomous and nonlinear, with its Jacobian changing along the solution:
+    /// y0' = -2 t y0^2 (y0 = 1 / (1 + t^2)) and y1' = -y1 + sin t
+    /// (y1 = (sin t - cos t + e^-t) / 2).
+    struct Smooth;
+    impl System for Smooth {
+        fn dim(&self) -> usize {
+            2
+        }
+        fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) -> Result<(), String> {
+            dy[0] = -2.0 * t * y[0] * y[0];
+            dy[1] = -y[1] + t.sin();
+            Ok(())
+        }
+    }
+
+    /// The error at t = 2 of fixed steps of `h` (a relative tolerance so loose that every
+    /// step is accepted; the absolute one sets the Jacobian's differencing steps), with
+    /// the Jacobian refreshed every `jacobian_max_age` steps.
+    fn fixed_step_error(method: Method, h: f64, jacobian_max_age: usize) -> f64 {
+        let o = Options {
+            method,
+            rtol: 1e9,
+            atol: vec![1e-9; 2],
+            h_initial_s: h,
+            h_max_s: h,
+            h_min_s: 1e-12,
+            jacobian_max_age,
+            max_steps: 1_000_000,
+        };
+        let mut end = Vec::new();
+        let stats = integrate(&mut Smooth, 0.0, &[1.0, 0.0], 2.0, &[2.0], &o, |_, _, y| {
+            end.extend_from_slice(y);
             Ok(())
         })
         .unwrap();
-        let w = 2.0 * std::f64::consts::PI;
-        let (zeta, wd) = (0.1, w * (1.0f64 - 0.01).sqrt());
-        let exact = |t: f64| (-zeta * w * t).exp() * ((wd * t).cos() + zeta * w / wd * (wd * t).sin());
-        for (t, y) in &at {
-            assert!((y[0] - exact(*t)).abs() < 2e-3, "t {t}: {} vs {}", y[0], exact(*t));
-            // the stiff component sits on its slow manifold, z = cos t + O(1/lambda)
-            assert!((y[2] - t.cos()).abs() < 1e-4, "t {t}: {}", y[2]);
-        }
-        // an explicit method would need ~1e6 steps for stability
-        assert!(stats.steps < 3000, "{stats:?}");
-        assert!(stats.jacobians < stats.steps, "{stats:?}");
+        assert_eq!(stats.rejected, 0, "{stats:?}");
+        let t: f64 = 2.0;
+        let exact = [1.0 / (1.0 + t * t), 0.5 * (t.sin() - t.cos() + (-t).exp())];
+        (end[0] - exact[0]).hypot(end[1] - exact[1])
+    }
+
+    #[test]
+    fn ros34pw2_converges_at_third_order_with_a_fresh_or_a_stale_jacobian() {
+        // halving the step divides the error by 2^order
+        let order = |method, age| (fixed_step_error(method, 0.1, age) / fixed_step_error(method, 0.05, age)).log2();
+        let fresh = order(Method::Ros34pw2, 1);
+        // the Jacobian of t = 0 only (where df0/dy0 = 0): a W-method keeps its order
+        let stale = order(Method::Ros34pw2, usize::MAX);
+        assert!((2.7..3.5).contains(&fresh), "{fresh}");
+        assert!((2.7..3.5).contains(&stale), "{stale}");
+        // ode23s advances its second-order solution: the test tells the orders apart
+        let ode23s = order(Method::Ode23s, usize::MAX);
+        assert!((1.7..2.5).contains(&ode23s), "{ode23s}");
     }
 
     struct Blows;

@@ -704,6 +704,11 @@ pub struct Sample {
 /// Integration tolerances suited to the model: displacements to 1 um and 1 mm/s,
 /// angles to 10 urad and 10 mrad/s (an angle of 10 urad moves a point at the wheel's
 /// half gauge by 0.6 um).
+///
+/// ROS34PW2, whose error estimate holds with the aged Jacobian: with ode23s, whose
+/// estimate does not, the run over the track took twice the steps (17 900 against
+/// 8 000 at 2.5 m/s), most of them in the curves where the creep forces saturate and
+/// the Jacobian ages fastest. Now most steps are the largest allowed (`max_step_s`).
 pub fn default_options(h_max_s: f64) -> crate::models::ode::Options {
     const ANGLES: [usize; 5] = [1, 3, FRAME + 2, FRAME + 3, FRAME + 4];
     let mut atol = vec![0.0; STATE];
@@ -717,6 +722,7 @@ pub fn default_options(h_max_s: f64) -> crate::models::ode::Options {
         };
     }
     crate::models::ode::Options {
+        method: crate::models::ode::Method::Ros34pw2,
         rtol: 1e-4,
         atol,
         h_initial_s: 1e-5,
