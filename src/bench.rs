@@ -187,17 +187,19 @@ pub fn bench(p: &Pipeline, iterations: usize) -> anyhow::Result<String> {
         "twin, a whole campaign with its six runs (as a process): {}\n",
         stats_ms(twin)
     ));
-    out.push_str(&bench_simulations(&scratch.join("artifacts"))?);
+    out.push_str(&bench_simulations(&scratch.join("artifacts"), "both")?);
     let _ = std::fs::remove_dir_all(&scratch);
     Ok(out)
 }
 
-/// Both vehicle simulations on the fitted track and rails of a store's artifacts
-/// (`bench --simulation` on the project's own, after a run).
-pub fn bench_simulations(artifacts: &Path) -> anyhow::Result<String> {
+/// The vehicle simulations (`model`: reduced, full_3d or both) on the fitted track and
+/// rails of a store's artifacts (`bench --simulation` on the project's own, after a run).
+pub fn bench_simulations(artifacts: &Path, model: &str) -> anyhow::Result<String> {
     let mut out = String::new();
-    for kind in ["simulation", "simulation_3d"] {
-        out.push_str(&simulation(artifacts, kind)?);
+    for (name, kind) in [("reduced", "simulation"), ("full_3d", "simulation_3d")] {
+        if model == name || model == "both" {
+            out.push_str(&simulation(artifacts, kind)?);
+        }
     }
     Ok(out)
 }

@@ -196,10 +196,10 @@ enum Command {
         /// the project, run it cold, and time its up-to-date runs.
         #[arg(long, value_name = "N")]
         sweep: Option<usize>,
-        /// Instead: time only the two vehicle simulations, on the store's artifacts of
-        /// the last run (no cold run first).
-        #[arg(long, conflicts_with = "sweep")]
-        simulation: bool,
+        /// Instead: time only the vehicle simulations (`reduced`, `full_3d`, or both
+        /// without a value), on the store's artifacts of the last run (no cold run first).
+        #[arg(long, conflicts_with = "sweep", value_name = "MODEL", num_args = 0..=1, default_missing_value = "both", value_parser = ["reduced", "full_3d", "both"])]
+        simulation: Option<String>,
     },
     /// List the objects and key records no kept lock references, with their bytes; delete
     /// them with --delete. Kept: the working tree's lock and those of --keep revisions.
@@ -591,10 +591,10 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             simulation,
         } => {
             let p = pipeline::load(&loc)?;
-            match (sweep, simulation) {
-                (_, true) => print!("{}", bench::bench_simulations(&p.project.artifacts())?),
-                (Some(n), false) => print!("{}", bench::bench_sweep(&p, n.max(1), iterations.max(1))?),
-                (None, false) => print!("{}", bench::bench(&p, iterations.max(1))?),
+            match (sweep, simulation.as_deref()) {
+                (_, Some(model)) => print!("{}", bench::bench_simulations(&p.project.artifacts(), model)?),
+                (Some(n), None) => print!("{}", bench::bench_sweep(&p, n.max(1), iterations.max(1))?),
+                (None, None) => print!("{}", bench::bench(&p, iterations.max(1))?),
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -47,14 +47,18 @@ fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
         }
     }
     let mut len = 2;
+    let mut twiddles: Vec<(f64, f64)> = Vec::with_capacity(n / 2);
     while len <= n {
         let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
-        // each twiddle once per level, not once per butterfly: the butterflies of a
-        // level are independent, so the order does not change the result
-        for k in 0..len / 2 {
-            let (ws, wc) = (angle * k as f64).sin_cos();
-            for start in (0..n).step_by(len) {
-                let (a, b) = (start + k, start + k + len / 2);
+        // each twiddle once per level, not once per butterfly; the butterflies of a
+        // level are independent, so running them block by block (contiguous memory)
+        // gives the same bytes as running them twiddle by twiddle
+        let half = len / 2;
+        twiddles.clear();
+        twiddles.extend((0..half).map(|k| (angle * k as f64).sin_cos()));
+        for start in (0..n).step_by(len) {
+            for (k, &(ws, wc)) in twiddles.iter().enumerate() {
+                let (a, b) = (start + k, start + k + half);
                 let (tr, ti) = (re[b] * wc - im[b] * ws, re[b] * ws + im[b] * wc);
                 re[b] = re[a] - tr;
                 im[b] = im[a] - ti;

@@ -145,10 +145,46 @@ pub fn knife_edge(y: f64, rails: &Rails, conicity: f64, r0: f64, half_gauge: f64
     Err(format!("knife-edge contact did not converge at y = {y} m"))
 }
 
+/// The rates of the knife-edge solution `ke` at lateral displacement `y` as the
+/// wheelset moves sideways at `y_rate` and along the rails at `speed` (the rails'
+/// first derivatives along the track times the speed), by the implicit function
+/// theorem on the roll equation g(phi) = 0 that `knife_edge` solves:
+/// phi' = -(dg/dal al' + dg/dar ar' - uzl' + uzr') / (dg/dphi), with al = u_yl - y and
+/// ar = u_yr - y; the contact coordinates and z* follow by the chain rule.
+#[allow(clippy::too_many_arguments)]
+pub fn knife_edge_rate(
+    ke: &KnifeEdge,
+    y: f64,
+    y_rate: f64,
+    rails: &Rails,
+    speed: f64,
+    conicity: f64,
+    r0: f64,
+    half_gauge: f64,
+) -> KnifeEdge {
+    let (a, l, phi) = (conicity, half_gauge, ke.roll_rad);
+    let (al, ar) = (rails.y_left[0] - y, rails.y_right[0] - y);
+    let (al_rate, ar_rate) = (speed * rails.y_left[1] - y_rate, speed * rails.y_right[1] - y_rate);
+    let (uzl_rate, uzr_rate) = (speed * rails.z_left[1], speed * rails.z_right[1]);
+    let (dl, dr) = (1.0 - a * phi, 1.0 + a * phi);
+    let (sl, sr) = (ke.s_left_m, ke.s_right_m);
+    let dsl = (a * al - r0) / (dl * dl);
+    let dsr = (-a * ar - r0) / (dr * dr);
+    let dg = sl + (phi + a) * dsl - sr - (phi - a) * dsr + 2.0 * l;
+    let phi_rate = -((phi + a) / dl * al_rate - (phi - a) / dr * ar_rate - uzl_rate + uzr_rate) / dg;
+    let sl_rate = dsl * phi_rate + al_rate / dl;
+    let sr_rate = dsr * phi_rate + ar_rate / dr;
+    KnifeEdge {
+        z_star_m: uzl_rate - phi_rate * sl - (phi + a) * sl_rate - l * phi_rate,
+        roll_rad: phi_rate,
+        s_left_m: sl_rate,
+        s_right_m: sr_rate,
+    }
+}
+
 /// The pose of a body in its track frame, and that frame.
 #[derive(Debug, Clone, Copy)]
 struct Pose {
-    sigma: f64,
     frame: TrackFrame,
     rails: Rails,
     centre: Vector3<f64>,
@@ -192,6 +228,9 @@ pub struct Vehicle<'a> {
     half_gauge: f64,
     elements: Vec<Element>,
     creep: contact::CreepLaw,
+    /// sin and cos of the conicity taken as the tread's angle, and of the flange angle
+    sin_cos_conicity: (f64, f64),
+    sin_cos_flange: (f64, f64),
     pub last: Snapshot,
     pub record: bool,
 }
@@ -208,6 +247,8 @@ impl<'a> Vehicle<'a> {
             p.poisson_ratio,
             p.shear_modulus_pa,
         );
+        let sin_cos_conicity = p.conicity.sin_cos();
+        let sin_cos_flange = p.flange_angle_deg.to_radians().sin_cos();
         Vehicle {
             params,
             track,
@@ -215,6 +256,8 @@ impl<'a> Vehicle<'a> {
             half_gauge: 0.5 * gauge_m,
             elements,
             creep,
+            sin_cos_conicity,
+            sin_cos_flange,
             last: Snapshot::default(),
             record: false,
         }
@@ -231,7 +274,6 @@ impl<'a> Vehicle<'a> {
             let (frame, rails) = self.track.at(s);
             ke[w] = knife_edge(q[2 * w], &rails, p.conicity, p.nominal_radius_m, self.half_gauge)?;
             poses.push(Pose {
-                sigma: s,
                 frame,
                 rails,
                 centre: Vector3::new(0.0, q[2 * w], p.nominal_radius_m + ke[w].z_star_m),
@@ -240,7 +282,6 @@ impl<'a> Vehicle<'a> {
         }
         let s = sigma + x[2];
         poses.push(Pose {
-            sigma: s,
             frame: self.track.frame(s),
             rails: Rails::default(),
             centre: Vector3::new(0.0, q[FRAME], p.nominal_radius_m + p.frame_cg_z_m + q[FRAME + 1]),
@@ -407,7 +448,25 @@ impl<'a> Vehicle<'a> {
         let (ydot, psidot) = rates;
         let psi = pose_yaw(pose);
         let phi = ke.roll_rad;
-        let yaw = rot_z(psi);
+        // the body's first column is Rz(psi)'s exactly (Rx leaves x alone), and every
+        // rotation about x below is phi plus or minus a constant angle: one sine and
+        // cosine per wheelset instead of five
+        let yaw = Matrix3::new(
+            pose.rotation[(0, 0)],
+            -pose.rotation[(1, 0)],
+            0.0,
+            pose.rotation[(1, 0)],
+            pose.rotation[(0, 0)],
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let (sin_phi, cos_phi) = phi.sin_cos();
+        let roll_by = |(sin_b, cos_b): (f64, f64), sign: f64| {
+            let (s, c) = (sin_phi * cos_b + sign * cos_phi * sin_b, cos_phi * cos_b - sign * sin_phi * sin_b);
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+        };
         let axes = pose.rotation;
         let v_creep = v.max(p.creep_speed_floor_m_s);
         let omega_spin = v / r0;
@@ -416,8 +475,8 @@ impl<'a> Vehicle<'a> {
         let arm = |s: f64, side: f64| axes * Vector3::new(0.0, side * l + s, -r0 + side * a * s);
         let r_l = arm(ke.s_left_m, 1.0);
         let r_r = arm(ke.s_right_m, -1.0);
-        let c_l = yaw * rot_x(phi + a);
-        let c_r = yaw * rot_x(phi - a);
+        let c_l = yaw * roll_by(self.sin_cos_conicity, 1.0);
+        let c_r = yaw * roll_by(self.sin_cos_conicity, -1.0);
         let (n_l, n_r) = (c_l * Vector3::z(), c_r * Vector3::z());
         // creepages (thesis 5.2.11, small angles)
         let radius_l = r0 - a * ke.s_left_m;
@@ -429,7 +488,6 @@ impl<'a> Vehicle<'a> {
         let spin_r = (yaw_rate_abs - omega_spin * (phi - a)) / v_creep;
         // flange (Eqs. 5.50-5.52): left flange when s_l < -h, right when s_r > h
         let h = p.flange_clearance_m;
-        let beta = p.flange_angle_deg.to_radians();
         let flange = |delta: f64, delta_rate: f64| {
             if delta > 0.0 {
                 (p.flange_stiffness_n_per_m_n * delta.powf(p.flange_exponent) + p.flange_damping_n_s_per_m2 * delta_rate * delta).max(0.0)
@@ -439,8 +497,8 @@ impl<'a> Vehicle<'a> {
         };
         let f_lf = flange(-ke.s_left_m - h, -ke_rate.s_left_m);
         let f_rf = flange(ke.s_right_m - h, ke_rate.s_right_m);
-        let nf_l = yaw * rot_x(phi + beta) * Vector3::z();
-        let nf_r = yaw * rot_x(phi - beta) * Vector3::z();
+        let nf_l = yaw * roll_by(self.sin_cos_flange, 1.0) * Vector3::z();
+        let nf_r = yaw * roll_by(self.sin_cos_flange, -1.0) * Vector3::z();
         let fric = p.friction_coefficient * (v / 0.05).tanh();
         let forward = yaw * Vector3::x();
         let rf_l = arm(-h, 1.0);
@@ -537,22 +595,21 @@ impl System for Vehicle<'_> {
         let (sigma, v, a) = self.speed.at(t);
         let (q, qd) = (&x[..DOF], &x[DOF..]);
         let (poses, ke) = self.poses(sigma, q)?;
-        // the wheelsets' constrained rates (vertical, roll, contact coordinates) by a
-        // forward difference of the knife-edge solution a short time ahead
-        let h = 1e-5;
-        let mut ke_p = [KnifeEdge::default(); 2];
-        for w in 0..2 {
-            let rails = self.track.rails(poses[w].sigma + v * h);
-            ke_p[w] = knife_edge(q[2 * w] + h * qd[2 * w], &rails, p.conicity, p.nominal_radius_m, self.half_gauge)?;
-        }
-        let rate = |a: &KnifeEdge, b: &KnifeEdge| KnifeEdge {
-            z_star_m: (a.z_star_m - b.z_star_m) / h,
-            roll_rad: (a.roll_rad - b.roll_rad) / h,
-            s_left_m: (a.s_left_m - b.s_left_m) / h,
-            s_right_m: (a.s_right_m - b.s_right_m) / h,
-        };
+        // the wheelsets' constrained rates (vertical, roll, contact coordinates)
+        let ke_rates: [KnifeEdge; 2] = std::array::from_fn(|w| {
+            knife_edge_rate(
+                &ke[w],
+                q[2 * w],
+                qd[2 * w],
+                &poses[w].rails,
+                v,
+                p.conicity,
+                p.nominal_radius_m,
+                self.half_gauge,
+            )
+        });
         let body_rates = |w: usize| {
-            let kr = rate(&ke_p[w], &ke[w]);
+            let kr = ke_rates[w];
             BodyRate::new(
                 Vector3::new(0.0, qd[2 * w], kr.z_star_m),
                 &poses[w].rotation,
@@ -582,6 +639,7 @@ impl System for Vehicle<'_> {
         let frame_axes = poses[2].frame.rotation * poses[2].rotation;
         let mut force = [Vector3::zeros(); 3];
         let mut moment = [Vector3::zeros(); 3];
+        let body_centres: [Vector3<f64>; 3] = std::array::from_fn(|b| poses[b].point(&Vector3::zeros(), &origin));
         for e in &self.elements {
             let (pw, pf) = (
                 poses[e.wheelset].point(&e.on_wheelset, &origin),
@@ -592,8 +650,7 @@ impl System for Vehicle<'_> {
                 - point_velocity(&poses[e.wheelset], &rates[e.wheelset], &e.on_wheelset, v);
             let f_global = e.force(p, &d, &d_rate, &frame_axes);
             let w = e.wheelset;
-            let body_w = poses[w].point(&Vector3::zeros(), &origin);
-            let body_f = poses[2].point(&Vector3::zeros(), &origin);
+            let (body_w, body_f) = (body_centres[w], body_centres[2]);
             force[w] += f_global;
             moment[w] += (pw - body_w).cross(&f_global);
             force[2] -= f_global;
@@ -627,7 +684,7 @@ impl System for Vehicle<'_> {
             let rot_t = pose.frame.rotation.transpose();
             let m = p.wheelset_mass_kg[w];
             let [ixx, iyy, izz] = p.wheelset_inertia_kg_m2[w];
-            let kr = rate(&ke_p[w], &ke[w]);
+            let kr = ke_rates[w];
             let (zdd, phidd) = accel(w);
             let vel_rel = Vector3::new(0.0, qd[2 * w], kr.z_star_m);
             let (acc_t, alpha_t, omega_t) = Self::frame_motion(pose, &vel_rel, v, a);
@@ -952,6 +1009,39 @@ mod tests {
                         x[2 * w]
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn knife_edge_rates_match_central_differences_of_the_solution() {
+        // the rails off their nominal places, wider and twisted, changing along the track
+        let rails_at = |sigma: f64| Rails {
+            y_left: [3e-4 + 2e-4 * sigma, 2e-4, 0.0],
+            y_right: [-1e-4 * sigma, -1e-4, 0.0],
+            z_left: [4e-4 * sigma, 4e-4, 0.0],
+            z_right: [-2e-4 + 1e-4 * sigma, 1e-4, 0.0],
+        };
+        let p = VehicleParams::default();
+        let (a, r0, l) = (p.conicity, p.nominal_radius_m, 0.5 * GAUGE);
+        for (y, y_rate, speed) in [(0.0, 0.0, 2.0), (1.5e-3, 0.02, 1.5), (-2e-3, -0.05, 2.5)] {
+            let sigma = 0.7;
+            let ke = knife_edge(y, &rails_at(sigma), a, r0, l).unwrap();
+            let rate = knife_edge_rate(&ke, y, y_rate, &rails_at(sigma), speed, a, r0, l);
+            let h = 1e-6;
+            let ahead = knife_edge(y + h * y_rate, &rails_at(sigma + h * speed), a, r0, l).unwrap();
+            let behind = knife_edge(y - h * y_rate, &rails_at(sigma - h * speed), a, r0, l).unwrap();
+            let fd = |f: fn(&KnifeEdge) -> f64| (f(&ahead) - f(&behind)) / (2.0 * h);
+            for (name, analytic, difference) in [
+                ("z*", rate.z_star_m, fd(|k| k.z_star_m)),
+                ("roll", rate.roll_rad, fd(|k| k.roll_rad)),
+                ("s_left", rate.s_left_m, fd(|k| k.s_left_m)),
+                ("s_right", rate.s_right_m, fd(|k| k.s_right_m)),
+            ] {
+                assert!(
+                    (analytic - difference).abs() <= 1e-6 * difference.abs().max(1e-4),
+                    "y {y}, rate {y_rate}: {name} {analytic} vs {difference}"
+                );
             }
         }
     }
