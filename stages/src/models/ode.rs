@@ -283,6 +283,8 @@ struct Ros34pw2 {
 }
 
 impl Ros34pw2 {
+    // the tableau's index loops read as the formulas do
+    #[allow(clippy::needless_range_loop)]
     fn new() -> Ros34pw2 {
         let g = 0.435_866_521_508_459;
         let gam = [
