@@ -52,6 +52,19 @@ pub enum Method {
     Ros34pw2,
 }
 
+impl Method {
+    /// The formula's diagonal coefficient: each step factors I - h diagonal J.
+    fn diagonal(self) -> f64 {
+        match self {
+            Method::Ode23s => 1.0 / (2.0 + 2f64.sqrt()),
+            Method::Ros34pw2 => ROS34PW2_GAMMA,
+        }
+    }
+}
+
+/// ROS34PW2's gamma, 0.4358665215...: the middle root of 6 g^3 - 18 g^2 + 9 g - 1.
+const ROS34PW2_GAMMA: f64 = 0.435_866_521_508_459;
+
 #[derive(Debug, Clone)]
 pub struct Options {
     pub method: Method,
@@ -273,7 +286,6 @@ fn time_derivative<S: System>(c: &mut Counted<S>, t: f64, y: &[f64], f0: &[f64])
 /// y1 = y + sum_j m_j u_j, and the embedded solution's difference sum_j e_j u_j;
 /// a = alpha G^-1, c = -(G^-1) below its diagonal, m = b G^-1, e = (b - b_hat) G^-1.
 struct Ros34pw2 {
-    gamma: f64,
     alpha: [f64; 4],
     gamma_sum: [f64; 4],
     a: [[f64; 4]; 4],
@@ -286,7 +298,7 @@ impl Ros34pw2 {
     // the tableau's index loops read as the formulas do
     #[allow(clippy::needless_range_loop)]
     fn new() -> Ros34pw2 {
-        let g = 0.435_866_521_508_459;
+        let g = ROS34PW2_GAMMA;
         let gam = [
             [g, 0.0, 0.0, 0.0],
             [-0.871_733_043_016_918, g, 0.0, 0.0],
@@ -321,7 +333,6 @@ impl Ros34pw2 {
         }
         let diff: [f64; 4] = std::array::from_fn(|k| b[k] - b_hat[k]);
         Ros34pw2 {
-            gamma: g,
             alpha: std::array::from_fn(|i| alpha[i].iter().sum()),
             gamma_sum: std::array::from_fn(|i| gam[i].iter().sum()),
             a,
@@ -360,7 +371,7 @@ fn error_norm(err: impl Iterator<Item = f64>, y: &[f64], ynew: &[f64], opts: &Op
 fn ode23s_step<S: System>(c: &mut Counted<S>, at: &StepAt, solve: &mut Solve, opts: &Options) -> Result<Option<Trial>, OdeError> {
     let StepAt { t, h, y, f0, tcol } = *at;
     let n = y.len();
-    let d = 1.0 / (2.0 + 2f64.sqrt());
+    let d = Method::Ode23s.diagonal();
     let e32 = 6.0 + 2f64.sqrt();
     let Some(k1) = solve((0..n).map(|i| f0[i] + h * d * tcol[i]).collect()) else {
         return Ok(None);
@@ -406,9 +417,9 @@ fn ros34pw2_step<S: System>(
         };
         let rhs: Vec<f64> = (0..n)
             .map(|k| {
-                h * r.gamma * fi[k]
-                    + r.gamma * (0..i).map(|j| r.c[i][j] * u[j][k]).sum::<f64>()
-                    + r.gamma * r.gamma_sum[i] * h * h * tcol[k]
+                h * ROS34PW2_GAMMA * fi[k]
+                    + ROS34PW2_GAMMA * (0..i).map(|j| r.c[i][j] * u[j][k]).sum::<f64>()
+                    + ROS34PW2_GAMMA * r.gamma_sum[i] * h * h * tcol[k]
             })
             .collect();
         let Some(ui) = solve(rhs) else {
@@ -434,11 +445,7 @@ pub fn integrate<S: System>(
 ) -> Result<Stats, OdeError> {
     let n = sys.dim();
     let ros = Ros34pw2::new();
-    // W = I - scale h J: the formula's diagonal coefficient
-    let w_scale = match opts.method {
-        Method::Ode23s => 1.0 / (2.0 + 2f64.sqrt()),
-        Method::Ros34pw2 => ros.gamma,
-    };
+    let w_scale = opts.method.diagonal();
     let mut stats = Stats::default();
     let mut c = Counted { sys, evals: 0 };
     let mut t = t0;

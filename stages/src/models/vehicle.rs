@@ -105,6 +105,40 @@ pub struct KnifeEdge {
     pub s_right_m: f64,
 }
 
+/// Eqs. 5.20's first and third rows at roll phi (al = u_yl - y, ar = u_yr - y): the
+/// contact coordinates, their derivatives in phi, and the derivative in phi of the roll
+/// equation g that the difference of the second and fourth rows leaves; what Newton's
+/// iteration in `knife_edge` and the rates in `knife_edge_rate` both need.
+struct RollEquation {
+    dl: f64,
+    dr: f64,
+    sl: f64,
+    sr: f64,
+    dsl: f64,
+    dsr: f64,
+    dg: f64,
+}
+
+impl RollEquation {
+    fn at(phi: f64, al: f64, ar: f64, a: f64, r0: f64, l: f64) -> RollEquation {
+        let (dl, dr) = (1.0 - a * phi, 1.0 + a * phi);
+        let sl = (al - r0 * phi) / dl;
+        let sr = (ar - r0 * phi) / dr;
+        let dsl = (a * al - r0) / (dl * dl);
+        let dsr = (-a * ar - r0) / (dr * dr);
+        let dg = sl + (phi + a) * dsl - sr - (phi - a) * dsr + 2.0 * l;
+        RollEquation {
+            dl,
+            dr,
+            sl,
+            sr,
+            dsl,
+            dsr,
+            dg,
+        }
+    }
+}
+
 /// Solves Eqs. 5.20 exactly. Their first and third rows give the contact coordinates
 /// for a roll angle, s_l = (u_yl - y - r0 phi) / (1 - alpha phi) and
 /// s_r = (u_yr - y - r0 phi) / (1 + alpha phi); the difference of the second and fourth
@@ -116,29 +150,23 @@ pub fn knife_edge(y: f64, rails: &Rails, conicity: f64, r0: f64, half_gauge: f64
     let (al, ar) = (uyl - y, uyr - y);
     let mut phi = 0.0f64;
     for _ in 0..20 {
-        let (dl, dr) = (1.0 - a * phi, 1.0 + a * phi);
-        if dl <= 0.0 || dr <= 0.0 {
+        let e = RollEquation::at(phi, al, ar, a, r0, l);
+        if e.dl <= 0.0 || e.dr <= 0.0 {
             break;
         }
-        let sl = (al - r0 * phi) / dl;
-        let sr = (ar - r0 * phi) / dr;
-        let g = (phi + a) * sl - (phi - a) * sr + 2.0 * l * phi - (uzl - uzr);
-        let dsl = (a * al - r0) / (dl * dl);
-        let dsr = (-a * ar - r0) / (dr * dr);
-        let dg = sl + (phi + a) * dsl - sr - (phi - a) * dsr + 2.0 * l;
-        if dg == 0.0 || !dg.is_finite() {
+        let g = (phi + a) * e.sl - (phi - a) * e.sr + 2.0 * l * phi - (uzl - uzr);
+        if e.dg == 0.0 || !e.dg.is_finite() {
             break;
         }
-        let step = g / dg;
+        let step = g / e.dg;
         phi -= step;
         if step.abs() < 1e-15 {
-            let sl = (al - r0 * phi) / (1.0 - a * phi);
-            let sr = (ar - r0 * phi) / (1.0 + a * phi);
+            let e = RollEquation::at(phi, al, ar, a, r0, l);
             return Ok(KnifeEdge {
-                z_star_m: uzl - (phi + a) * sl - l * phi,
+                z_star_m: uzl - (phi + a) * e.sl - l * phi,
                 roll_rad: phi,
-                s_left_m: sl,
-                s_right_m: sr,
+                s_left_m: e.sl,
+                s_right_m: e.sr,
             });
         }
     }
@@ -166,11 +194,9 @@ pub fn knife_edge_rate(
     let (al, ar) = (rails.y_left[0] - y, rails.y_right[0] - y);
     let (al_rate, ar_rate) = (speed * rails.y_left[1] - y_rate, speed * rails.y_right[1] - y_rate);
     let (uzl_rate, uzr_rate) = (speed * rails.z_left[1], speed * rails.z_right[1]);
-    let (dl, dr) = (1.0 - a * phi, 1.0 + a * phi);
-    let (sl, sr) = (ke.s_left_m, ke.s_right_m);
-    let dsl = (a * al - r0) / (dl * dl);
-    let dsr = (-a * ar - r0) / (dr * dr);
-    let dg = sl + (phi + a) * dsl - sr - (phi - a) * dsr + 2.0 * l;
+    let RollEquation {
+        dl, dr, sl, dsl, dsr, dg, ..
+    } = RollEquation::at(phi, al, ar, a, r0, l);
     let phi_rate = -((phi + a) / dl * al_rate - (phi - a) / dr * ar_rate - uzl_rate + uzr_rate) / dg;
     let sl_rate = dsl * phi_rate + al_rate / dl;
     let sr_rate = dsr * phi_rate + ar_rate / dr;
