@@ -255,6 +255,42 @@ mod build_support {
         out
     }
 
+    /// The tokens without the commas that rustfmt adds or removes as it rewraps a list,
+    /// which change no meaning: one before a closing `]`, `}` or `>`, one before `)` in a
+    /// group with another comma at its depth (`(a,)` is a tuple, `(a)` is not), and one
+    /// after the block of a match arm (after `}` where no closer follows).
+    pub fn without_layout_commas(toks: Vec<Tok>) -> Vec<Tok> {
+        let closer = |t: Option<&Tok>| matches!(t, Some(Tok::Punct { c: ')' | ']' | '}' | '>', .. }));
+        // per open delimiter: whether a comma has been seen at its depth
+        let mut groups: Vec<bool> = Vec::new();
+        let mut out: Vec<Tok> = Vec::with_capacity(toks.len());
+        for (i, t) in toks.iter().enumerate() {
+            match t {
+                Tok::Punct { c: '(' | '[' | '{', .. } => groups.push(false),
+                Tok::Punct { c: ')' | ']' | '}', .. } => {
+                    groups.pop();
+                }
+                Tok::Punct { c: ',', .. } => {
+                    let next = toks.get(i + 1);
+                    let drop = match next {
+                        Some(Tok::Punct { c: ')', .. }) => groups.last().copied().unwrap_or(false),
+                        _ if closer(next) => true,
+                        _ => is_punct(out.last(), '}'),
+                    };
+                    if let Some(seen) = groups.last_mut() {
+                        *seen = true;
+                    }
+                    if drop {
+                        continue;
+                    }
+                }
+                _ => {}
+            }
+            out.push(t.clone());
+        }
+        out
+    }
+
     /// The canonical text of a token stream: what the fingerprint hashes.
     pub fn canonical(toks: &[Tok]) -> String {
         let mut out = String::new();
@@ -282,10 +318,10 @@ mod build_support {
         out
     }
 
-    /// Blake3 (hex) of a source file's code: its tokens, without comments, formatting or
-    /// test modules.
+    /// Blake3 (hex) of a source file's code: its tokens, without comments, formatting
+    /// (layout commas too) or test modules.
     pub fn code_hash(text: &str) -> String {
-        let toks = without_test_modules(lex(text));
+        let toks = without_layout_commas(without_test_modules(lex(text)));
         blake3::hash(canonical(&toks).as_bytes()).to_hex().to_string()
     }
 

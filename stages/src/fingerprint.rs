@@ -109,6 +109,25 @@ mod tests {
         assert_ne!(code_hash("let s = \"// not a comment\";"), code_hash("let s = \"\";"));
         assert_eq!(code_hash("let c = '\\''; // x"), code_hash("let c = '\\'';"));
         assert_ne!(code_hash("fn f<'a>(x: &'a str) {}"), code_hash("fn f<'b>(x: &'b str) {}"));
+        // the commas rustfmt adds or drops as it rewraps change nothing; a tuple's do
+        for (wrapped, unwrapped) in [
+            ("let v = vec![1, 2, 3,];", "let v = vec![1, 2, 3];"),
+            ("f(a, b,);", "f(a, b);"),
+            ("let s = S { a: 1, b: 2, };", "let s = S { a: 1, b: 2 };"),
+            ("match x { A => { 1 }, B => 2, }", "match x { A => { 1 } B => 2 }"),
+            ("fn f<A, B,>() {}", "fn f<A, B>() {}"),
+            ("let t = (g(a, b,), c,);", "let t = (g(a, b), c);"),
+        ] {
+            assert_eq!(code_hash(wrapped), code_hash(unwrapped), "{wrapped}");
+        }
+        for (tuple, not_a_tuple) in [
+            ("let t = (a,);", "let t = (a);"),
+            ("let t = ({},);", "let t = ({});"),
+            ("type T = (u8,);", "type T = (u8);"),
+        ] {
+            assert_ne!(code_hash(tuple), code_hash(not_a_tuple), "{tuple}");
+        }
+        assert_ne!(code_hash("f(a, b);"), code_hash("f(a b);"));
     }
 
     #[test]
@@ -176,6 +195,91 @@ mod tests {
         assert_ne!(after[sync], base[sync]);
         let after = prints("api.rs");
         assert!(after.iter().zip(&base).all(|(a, b)| a != b));
+    }
+
+    /// The release profile's crates at opt-level 0 are linked by none of its crates at
+    /// opt-level 1: those two levels share their generic instances, so an optimised
+    /// crate would run an unoptimised one's (see the profile in Cargo.toml). The graph is
+    /// this target's, from `cargo tree` (Cargo.lock also holds other platforms' crates).
+    #[test]
+    fn no_crate_at_opt_level_1_depends_on_one_at_opt_level_0() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+        let mut levels: Vec<(String, String)> = Vec::new();
+        let mut package: Option<String> = None;
+        for line in manifest.lines().map(str::trim) {
+            if line.starts_with('[') {
+                package = line
+                    .strip_prefix("[profile.release.package.")
+                    .and_then(|l| l.strip_suffix(']'))
+                    .map(|p| p.trim_matches('"').to_owned());
+            } else if let (Some(p), Some(level)) = (&package, line.strip_prefix("opt-level =")) {
+                levels.push((p.clone(), level.trim().to_owned()));
+            }
+        }
+        let at = |level: &str| -> Vec<&str> { levels.iter().filter(|(_, l)| l == level).map(|(p, _)| p.as_str()).collect() };
+        let (unoptimised, light) = (at("0"), at("1"));
+        assert!(
+            unoptimised.contains(&"polars-core") && light.contains(&"polars-parquet"),
+            "{levels:?}"
+        );
+        // the edges of the build's graph: `cargo tree --prefix depth` prints each crate
+        // under its parent, one depth more
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let tree = std::process::Command::new(cargo)
+            .args([
+                "tree",
+                "-e",
+                "normal",
+                "--prefix",
+                "depth",
+                "--format",
+                "{p}",
+                "--locked",
+                "--offline",
+                "--workspace",
+                "--manifest-path",
+            ])
+            .arg(root.join("Cargo.toml"))
+            .output()
+            .unwrap();
+        assert!(tree.status.success(), "cargo tree: {}", String::from_utf8_lossy(&tree.stderr));
+        let mut deps: std::collections::BTreeMap<String, std::collections::BTreeSet<String>> = Default::default();
+        let mut parents: Vec<String> = Vec::new();
+        for line in String::from_utf8(tree.stdout).unwrap().lines() {
+            let digits = line.len() - line.trim_start_matches(|c: char| c.is_ascii_digit()).len();
+            let (Ok(depth), Some(name)) = (line[..digits].parse::<usize>(), line[digits..].split_whitespace().next()) else {
+                continue;
+            };
+            parents.truncate(depth);
+            if let Some(parent) = parents.last() {
+                deps.entry(parent.clone()).or_default().insert(name.to_owned());
+            }
+            parents.push(name.to_owned());
+        }
+        let closure = |start: &str| {
+            let mut seen = std::collections::BTreeSet::new();
+            let mut todo = vec![start.to_owned()];
+            while let Some(p) = todo.pop() {
+                for d in deps.get(&p).into_iter().flatten() {
+                    if seen.insert(d.clone()) {
+                        todo.push(d.clone());
+                    }
+                }
+            }
+            seen
+        };
+        let built = closure("wheelrail");
+        for (p, _) in &levels {
+            assert!(built.contains(p), "Cargo.toml's profile names `{p}`, which the build does not have");
+        }
+        for p in &light {
+            let upstream = closure(p);
+            let shared: Vec<&&str> = unoptimised.iter().filter(|u| upstream.contains(**u)).collect();
+            assert!(shared.is_empty(), "`{p}` (opt-level 1) depends on {shared:?} (opt-level 0)");
+        }
+        // and the check can fail: regex is one of polars-parquet's
+        assert!(closure("polars-parquet").contains("regex-automata"));
     }
 
     #[test]

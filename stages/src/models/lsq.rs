@@ -169,6 +169,15 @@ pub enum LsqError {
     BadStart(String),
     #[error("no residuals")]
     Empty,
+    /// A caller's closed-form Jacobian of the wrong shape: a programming error, which
+    /// taking differences instead would hide as slowness.
+    #[error("the Jacobian has {got_rows} x {got_cols} entries, expected {rows} x {cols} (residuals x parameters)")]
+    JacobianShape {
+        rows: usize,
+        cols: usize,
+        got_rows: usize,
+        got_cols: usize,
+    },
 }
 
 /// `residuals(p)` returns the residual vector, or Err for an infeasible p.
@@ -212,7 +221,7 @@ where
 /// As `minimise`, with the Jacobian from `jacobian(p)` (m rows, one per residual, n
 /// columns), derived in closed form by the caller, instead of by differences: one
 /// evaluation per Jacobian instead of 2n. A Jacobian that cannot be formed at a point
-/// (Err) is taken by differences there.
+/// (Err) is taken by differences there; one of the wrong shape is an error.
 pub fn minimise_with_jacobian<F, J>(residuals: F, jacobian: J, start: &[f64], typical: &[f64], opts: &Options) -> Result<Report, LsqError>
 where
     F: Fn(&[f64]) -> Result<Vec<f64>, String>,
@@ -248,8 +257,14 @@ where
         out
     };
     let jacobian_at = |eval_batch: &mut _, p: &[f64], r: &[f64]| match analytic.map(|j| j(p)) {
-        Some(Ok(jac)) if jac.shape() == (r.len(), p.len()) => jac,
-        _ => jacobian(eval_batch, p, r, typical, opts),
+        Some(Ok(jac)) if jac.shape() != (r.len(), p.len()) => Err(LsqError::JacobianShape {
+            rows: r.len(),
+            cols: p.len(),
+            got_rows: jac.nrows(),
+            got_cols: jac.ncols(),
+        }),
+        Some(Ok(jac)) => Ok(jac),
+        _ => Ok(jacobian(eval_batch, p, r, typical, opts)),
     };
     let project = |p: &mut [f64]| {
         if let Some(b) = &opts.bounds {
@@ -278,7 +293,7 @@ where
     let mut jacobian_point: Vec<f64> = Vec::new();
     while iterations < opts.max_iterations {
         iterations += 1;
-        jac = jacobian_at(&mut eval_batch, &p, &r);
+        jac = jacobian_at(&mut eval_batch, &p, &r)?;
         jacobian_point.clone_from(&p);
         let rv = DVector::from_vec(r.clone());
         // a parameter on a bound that the gradient pushes outwards is held there: its
@@ -378,7 +393,7 @@ where
         }
     }
     if opts.jacobian_at_solution && jacobian_point != p {
-        jac = jacobian_at(&mut eval_batch, &p, &r);
+        jac = jacobian_at(&mut eval_batch, &p, &r)?;
         jacobian_point.clone_from(&p);
         let g = jac.transpose() * DVector::from_column_slice(&r);
         gradient_norm = (0..n).map(|j| (g[j] * typical[j]).abs()).fold(0.0, f64::max);
@@ -644,6 +659,40 @@ mod tests {
         )
         .unwrap();
         assert!(rep.covariance(1.0).is_none());
+    }
+
+    /// A closed-form Jacobian gives the differenced fit's answer in fewer evaluations; one
+    /// that cannot be formed (Err) is differenced; one of the wrong shape is an error, not
+    /// a silent fall-back to differences.
+    #[test]
+    fn a_closed_form_jacobian_is_used_and_a_misshapen_one_refused() {
+        let r = |p: &[f64]| Ok(vec![10.0 * (p[1] - p[0] * p[0]), 1.0 - p[0]]);
+        let exact = |p: &[f64]| Ok(DMatrix::from_row_slice(2, 2, &[-20.0 * p[0], 10.0, -1.0, 0.0]));
+        let opts = Options::default();
+        let differenced = minimise(r, &[-1.2, 1.0], &[1.0, 1.0], &opts).unwrap();
+        let closed = minimise_with_jacobian(r, exact, &[-1.2, 1.0], &[1.0, 1.0], &opts).unwrap();
+        for (a, b) in closed.params.iter().zip(&differenced.params) {
+            assert!((a - b).abs() < 1e-6 && (a - 1.0).abs() < 1e-6, "{:?}", closed.params);
+        }
+        assert!(
+            closed.evaluations < differenced.evaluations,
+            "{} {}",
+            closed.evaluations,
+            differenced.evaluations
+        );
+        let unavailable = |_: &[f64]| Err::<DMatrix<f64>, String>("not here".into());
+        let fallback = minimise_with_jacobian(r, unavailable, &[-1.2, 1.0], &[1.0, 1.0], &opts).unwrap();
+        assert_eq!(fallback.params, differenced.params);
+        let misshapen = |_: &[f64]| Ok(DMatrix::zeros(2, 3));
+        match minimise_with_jacobian(r, misshapen, &[-1.2, 1.0], &[1.0, 1.0], &opts) {
+            Err(LsqError::JacobianShape {
+                rows: 2,
+                cols: 2,
+                got_rows: 2,
+                got_cols: 3,
+            }) => {}
+            other => panic!("expected a shape error, got {:?}", other.map(|r| r.params)),
+        }
     }
 
     #[test]
