@@ -260,7 +260,6 @@ mod build_support {
     /// group with another comma at its depth (`(a,)` is a tuple, `(a)` is not), and one
     /// after the block of a match arm (after `}` where no closer follows).
     pub fn without_layout_commas(toks: Vec<Tok>) -> Vec<Tok> {
-        let closer = |t: Option<&Tok>| matches!(t, Some(Tok::Punct { c: ')' | ']' | '}' | '>', .. }));
         // per open delimiter: whether a comma has been seen at its depth
         let mut groups: Vec<bool> = Vec::new();
         let mut out: Vec<Tok> = Vec::with_capacity(toks.len());
@@ -271,10 +270,9 @@ mod build_support {
                     groups.pop();
                 }
                 Tok::Punct { c: ',', .. } => {
-                    let next = toks.get(i + 1);
-                    let drop = match next {
+                    let drop = match toks.get(i + 1) {
                         Some(Tok::Punct { c: ')', .. }) => groups.last().copied().unwrap_or(false),
-                        _ if closer(next) => true,
+                        Some(Tok::Punct { c: ']' | '}' | '>', .. }) => true,
                         _ => is_punct(out.last(), '}'),
                     };
                     if let Some(seen) = groups.last_mut() {
