@@ -977,7 +977,10 @@ fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) 
 }
 
 pub fn rot_x(a: f64) -> Matrix3<f64> {
-    let (s, c) = a.sin_cos();
+    rot_x_of(a.sin_cos())
+}
+/// `rot_x` from the angle's sine and cosine, for a caller that needs them too.
+pub fn rot_x_of((s, c): (f64, f64)) -> Matrix3<f64> {
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
 pub fn rot_y(a: f64) -> Matrix3<f64> {

@@ -35,7 +35,7 @@ use crate::models::ode::System;
 use crate::models::run_sample::{BodyMotion, Snapshot, WheelContact};
 use crate::models::run_track::{Rails, RunTrack, TrackFrame};
 use crate::models::suspension::{self, body_offsets, Element};
-use crate::models::track::{rot_x, rot_y, rot_z};
+use crate::models::track::{rot_x_of, rot_y, rot_z};
 use crate::models::vehicle_params::{VehicleParams, GRAVITY_M_S2};
 
 /// Degrees of freedom: wheelset 1 and 2 (y, psi), frame (y, z, roll, pitch, yaw).
@@ -215,6 +215,9 @@ struct Pose {
     rails: Rails,
     centre: Vector3<f64>,
     rotation: Matrix3<f64>,
+    /// Sine and cosine of the body's roll about its own x (the last factor of
+    /// `rotation`), kept for the contact geometry that needs them again.
+    roll_sin_cos: (f64, f64),
 }
 
 impl Pose {
@@ -222,7 +225,7 @@ impl Pose {
     /// origin keeps the suspension's millimetre deflections free of the rounding of
     /// coordinates tens of metres from the track's start.
     fn point(&self, u: &Vector3<f64>, origin: &Vector3<f64>) -> Vector3<f64> {
-        (self.frame.position - origin) + self.frame.rotation * (self.centre + self.rotation * u)
+        BodyPoint::new(self, u).position(self, origin)
     }
 }
 
@@ -294,26 +297,28 @@ impl<'a> Vehicle<'a> {
         let p = &self.params;
         let x = body_offsets(p);
         let mut ke = [KnifeEdge::default(); 2];
-        let mut poses = Vec::with_capacity(3);
-        for w in 0..2 {
-            let s = sigma + x[w];
-            let (frame, rails) = self.track.at(s);
+        let mut wheelset = |w: usize| -> Result<Pose, String> {
+            let (frame, rails) = self.track.at(sigma + x[w]);
             ke[w] = knife_edge(q[2 * w], &rails, p.conicity, p.nominal_radius_m, self.half_gauge)?;
-            poses.push(Pose {
+            let roll_sin_cos = ke[w].roll_rad.sin_cos();
+            Ok(Pose {
                 frame,
                 rails,
                 centre: Vector3::new(0.0, q[2 * w], p.nominal_radius_m + ke[w].z_star_m),
-                rotation: rot_z(q[2 * w + 1]) * rot_x(ke[w].roll_rad),
-            });
-        }
-        let s = sigma + x[2];
-        poses.push(Pose {
-            frame: self.track.frame(s),
+                rotation: rot_z(q[2 * w + 1]) * rot_x_of(roll_sin_cos),
+                roll_sin_cos,
+            })
+        };
+        let (rear, front) = (wheelset(0)?, wheelset(1)?);
+        let roll_sin_cos = q[FRAME + 2].sin_cos();
+        let frame = Pose {
+            frame: self.track.frame(sigma + x[2]),
             rails: Rails::default(),
             centre: Vector3::new(0.0, q[FRAME], p.nominal_radius_m + p.frame_cg_z_m + q[FRAME + 1]),
-            rotation: rot_z(q[FRAME + 4]) * rot_y(q[FRAME + 3]) * rot_x(q[FRAME + 2]),
-        });
-        Ok(([poses[0], poses[1], poses[2]], ke))
+            rotation: rot_z(q[FRAME + 4]) * rot_y(q[FRAME + 3]) * rot_x_of(roll_sin_cos),
+            roll_sin_cos,
+        };
+        Ok(([rear, front, frame], ke))
     }
 
     /// Velocity (global axes) of every element's two ends, from the bodies' rates.
@@ -475,8 +480,8 @@ impl<'a> Vehicle<'a> {
         let psi = pose_yaw(pose);
         let phi = ke.roll_rad;
         // the body's first column is Rz(psi)'s exactly (Rx leaves x alone), and every
-        // rotation about x below is phi plus or minus a constant angle: one sine and
-        // cosine per wheelset instead of five
+        // rotation about x below is phi plus or minus a constant angle: the pose's sine
+        // and cosine of phi serve them all
         let yaw = Matrix3::new(
             pose.rotation[(0, 0)],
             -pose.rotation[(1, 0)],
@@ -488,7 +493,7 @@ impl<'a> Vehicle<'a> {
             0.0,
             1.0,
         );
-        let (sin_phi, cos_phi) = phi.sin_cos();
+        let (sin_phi, cos_phi) = pose.roll_sin_cos;
         let roll_by = |(sin_b, cos_b): (f64, f64), sign: f64| {
             let (s, c) = (sin_phi * cos_b + sign * cos_phi * sin_b, cos_phi * cos_b - sign * sin_phi * sin_b);
             Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
@@ -587,20 +592,56 @@ impl<'a> Vehicle<'a> {
                 saturation: creep[k].factor,
             }
         };
-        let wheels = [
-            wheel(0, &c_l, &n_l, &flange_force_l, f_lf, ke.s_left_m, 1.0),
-            wheel(1, &c_r, &n_r, &flange_force_r, f_rf, ke.s_right_m, -1.0),
-        ];
+        // only an output sample reads them
+        let wheels = if self.record {
+            [
+                wheel(0, &c_l, &n_l, &flange_force_l, f_lf, ke.s_left_m, 1.0),
+                wheel(1, &c_r, &n_r, &flange_force_r, f_rf, ke.s_right_m, -1.0),
+            ]
+        } else {
+            [WheelContact::default(); 2]
+        };
         (force, moment, wheels)
     }
 }
 
 /// Velocity (global axes) of body point u: the track frame's travel and turn
 /// (dR/dt = V A x, dA/dt = V A [rate]x) plus the body's motion in it.
+#[cfg(test)]
 fn point_velocity(pose: &Pose, rate: &BodyRate, u: &Vector3<f64>, v: f64) -> Vector3<f64> {
-    let bu = pose.rotation * u;
-    let r = pose.centre + bu;
-    pose.frame.rotation * (Vector3::new(v, 0.0, 0.0) + (pose.frame.rate * v).cross(&r) + rate.centre + rate.angular.cross(&bu))
+    BodyPoint::new(pose, u).velocity(pose, rate, v)
+}
+
+/// A body point u turned into its track frame's axes (B u) and placed there (c + B u):
+/// what both its position (`Pose::point`) and its velocity start from, formed once.
+struct BodyPoint {
+    turned: Vector3<f64>,
+    in_track_frame: Vector3<f64>,
+}
+
+impl BodyPoint {
+    fn new(pose: &Pose, u: &Vector3<f64>) -> BodyPoint {
+        let turned = pose.rotation * u;
+        BodyPoint {
+            turned,
+            in_track_frame: pose.centre + turned,
+        }
+    }
+
+    /// As `Pose::point`: relative to `origin`, global axes.
+    fn position(&self, pose: &Pose, origin: &Vector3<f64>) -> Vector3<f64> {
+        (pose.frame.position - origin) + pose.frame.rotation * self.in_track_frame
+    }
+
+    /// Global axes: the track frame's travel and turn (dR/dt = V A x, dA/dt = V A [rate]x)
+    /// plus the body's motion in it.
+    fn velocity(&self, pose: &Pose, rate: &BodyRate, v: f64) -> Vector3<f64> {
+        pose.frame.rotation
+            * (Vector3::new(v, 0.0, 0.0)
+                + (pose.frame.rate * v).cross(&self.in_track_frame)
+                + rate.centre
+                + rate.angular.cross(&self.turned))
+    }
 }
 
 fn pose_yaw(pose: &Pose) -> f64 {
@@ -667,13 +708,13 @@ impl System for Vehicle<'_> {
         let mut moment = [Vector3::zeros(); 3];
         let body_centres: [Vector3<f64>; 3] = std::array::from_fn(|b| poses[b].point(&Vector3::zeros(), &origin));
         for e in &self.elements {
-            let (pw, pf) = (
-                poses[e.wheelset].point(&e.on_wheelset, &origin),
-                poses[2].point(&e.on_frame, &origin),
+            let (end_w, end_f) = (
+                BodyPoint::new(&poses[e.wheelset], &e.on_wheelset),
+                BodyPoint::new(&poses[2], &e.on_frame),
             );
+            let (pw, pf) = (end_w.position(&poses[e.wheelset], &origin), end_f.position(&poses[2], &origin));
             let d = pf - pw;
-            let d_rate = point_velocity(&poses[2], &rates[2], &e.on_frame, v)
-                - point_velocity(&poses[e.wheelset], &rates[e.wheelset], &e.on_wheelset, v);
+            let d_rate = end_f.velocity(&poses[2], &rates[2], v) - end_w.velocity(&poses[e.wheelset], &rates[e.wheelset], v);
             let f_global = e.force(p, &d, &d_rate, &frame_axes);
             let w = e.wheelset;
             let (body_w, body_f) = (body_centres[w], body_centres[2]);
