@@ -459,6 +459,9 @@ pub fn integrate<S: System>(
     }
     let mut jac = jacobian(&mut c, t, &y, &f0, &opts.atol)?;
     let mut w = Shifted::new(n, c.sys.second_order());
+    // the h gamma that `w` holds factored with the current `jac`: a step of the same
+    // size (every step at `h_max_s`) reuses it, which gives the same bytes
+    let mut factored_for: Option<f64> = None;
     stats.jacobians += 1;
     let mut age = 0usize;
     let mut fresh = true;
@@ -477,7 +480,8 @@ pub fn integrate<S: System>(
         // df/dt at this step's start: a stale one would force the stiff components
         // off their slow manifold (the Jacobian may be old, the time derivative not)
         let tcol = time_derivative(&mut c, t, &y, &f0)?;
-        let factored = w.factor(&jac, h * w_scale);
+        let factored = factored_for == Some(h * w_scale) || w.factor(&jac, h * w_scale);
+        factored_for = factored.then_some(h * w_scale);
         let mut solve = |mut rhs: Vec<f64>| -> Option<Vec<f64>> {
             if !factored {
                 return None;
@@ -535,6 +539,7 @@ pub fn integrate<S: System>(
                 h *= factor;
                 if age >= opts.jacobian_max_age && t < t_end {
                     jac = jacobian(&mut c, t, &y, &f0, &opts.atol)?;
+                    factored_for = None;
                     stats.jacobians += 1;
                     age = 0;
                     fresh = true;
@@ -556,6 +561,7 @@ pub fn integrate<S: System>(
                 // a failed solve, suggests the Jacobian no longer describes the system
                 if !fresh && (rejected_in_a_row >= 2 || !err.is_finite()) {
                     jac = jacobian(&mut c, t, &y, &f0, &opts.atol)?;
+                    factored_for = None;
                     stats.jacobians += 1;
                     age = 0;
                     fresh = true;
