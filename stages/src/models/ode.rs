@@ -480,8 +480,9 @@ pub fn integrate<S: System>(
         // df/dt at this step's start: a stale one would force the stiff components
         // off their slow manifold (the Jacobian may be old, the time derivative not)
         let tcol = time_derivative(&mut c, t, &y, &f0)?;
-        let factored = factored_for == Some(h * w_scale) || w.factor(&jac, h * w_scale);
-        factored_for = factored.then_some(h * w_scale);
+        let h_gamma = h * w_scale;
+        let factored = factored_for == Some(h_gamma) || w.factor(&jac, h_gamma);
+        factored_for = factored.then_some(h_gamma);
         let mut solve = |mut rhs: Vec<f64>| -> Option<Vec<f64>> {
             if !factored {
                 return None;

@@ -225,7 +225,7 @@ impl Pose {
     /// origin keeps the suspension's millimetre deflections free of the rounding of
     /// coordinates tens of metres from the track's start.
     fn point(&self, u: &Vector3<f64>, origin: &Vector3<f64>) -> Vector3<f64> {
-        BodyPoint::new(self, u).position(self, origin)
+        BodyPoint::new(self, u).position(origin)
     }
 }
 
@@ -328,8 +328,8 @@ impl<'a> Vehicle<'a> {
             .iter()
             .map(|e| {
                 (
-                    point_velocity(&poses[e.wheelset], &rates[e.wheelset], &e.on_wheelset, v),
-                    point_velocity(&poses[2], &rates[2], &e.on_frame, v),
+                    BodyPoint::new(&poses[e.wheelset], &e.on_wheelset).velocity(&rates[e.wheelset], v),
+                    BodyPoint::new(&poses[2], &e.on_frame).velocity(&rates[2], v),
                 )
             })
             .collect()
@@ -605,37 +605,33 @@ impl<'a> Vehicle<'a> {
     }
 }
 
-/// Velocity (global axes) of body point u: the track frame's travel and turn
-/// (dR/dt = V A x, dA/dt = V A [rate]x) plus the body's motion in it.
-#[cfg(test)]
-fn point_velocity(pose: &Pose, rate: &BodyRate, u: &Vector3<f64>, v: f64) -> Vector3<f64> {
-    BodyPoint::new(pose, u).velocity(pose, rate, v)
-}
-
-/// A body point u turned into its track frame's axes (B u) and placed there (c + B u):
-/// what both its position (`Pose::point`) and its velocity start from, formed once.
-struct BodyPoint {
+/// A body point u of a pose, turned into its track frame's axes (B u) and placed there
+/// (c + B u): what both its position and its velocity start from, formed once.
+struct BodyPoint<'p> {
+    pose: &'p Pose,
     turned: Vector3<f64>,
     in_track_frame: Vector3<f64>,
 }
 
-impl BodyPoint {
-    fn new(pose: &Pose, u: &Vector3<f64>) -> BodyPoint {
+impl BodyPoint<'_> {
+    fn new<'p>(pose: &'p Pose, u: &Vector3<f64>) -> BodyPoint<'p> {
         let turned = pose.rotation * u;
         BodyPoint {
+            pose,
             turned,
             in_track_frame: pose.centre + turned,
         }
     }
 
-    /// As `Pose::point`: relative to `origin`, global axes.
-    fn position(&self, pose: &Pose, origin: &Vector3<f64>) -> Vector3<f64> {
-        (pose.frame.position - origin) + pose.frame.rotation * self.in_track_frame
+    /// Relative to `origin`, global axes (`Pose::point`).
+    fn position(&self, origin: &Vector3<f64>) -> Vector3<f64> {
+        (self.pose.frame.position - origin) + self.pose.frame.rotation * self.in_track_frame
     }
 
-    /// Global axes: the track frame's travel and turn (dR/dt = V A x, dA/dt = V A [rate]x)
-    /// plus the body's motion in it.
-    fn velocity(&self, pose: &Pose, rate: &BodyRate, v: f64) -> Vector3<f64> {
+    /// Global axes, from the body's rates: the track frame's travel and turn
+    /// (dR/dt = V A x, dA/dt = V A [rate]x) plus the body's motion in it.
+    fn velocity(&self, rate: &BodyRate, v: f64) -> Vector3<f64> {
+        let pose = self.pose;
         pose.frame.rotation
             * (Vector3::new(v, 0.0, 0.0)
                 + (pose.frame.rate * v).cross(&self.in_track_frame)
@@ -712,9 +708,9 @@ impl System for Vehicle<'_> {
                 BodyPoint::new(&poses[e.wheelset], &e.on_wheelset),
                 BodyPoint::new(&poses[2], &e.on_frame),
             );
-            let (pw, pf) = (end_w.position(&poses[e.wheelset], &origin), end_f.position(&poses[2], &origin));
+            let (pw, pf) = (end_w.position(&origin), end_f.position(&origin));
             let d = pf - pw;
-            let d_rate = end_f.velocity(&poses[2], &rates[2], v) - end_w.velocity(&poses[e.wheelset], &rates[e.wheelset], v);
+            let d_rate = end_f.velocity(&rates[2], v) - end_w.velocity(&rates[e.wheelset], v);
             let f_global = e.force(p, &d, &d_rate, &frame_axes);
             let w = e.wheelset;
             let (body_w, body_f) = (body_centres[w], body_centres[2]);
