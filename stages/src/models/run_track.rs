@@ -166,15 +166,14 @@ impl RunTrack {
         let mut rotation = Vec::with_capacity(n);
         let mut angles: [Vec<f64>; 3] = Default::default();
         for &sg in &sig {
-            let s = s_of(sg);
-            let p = track.position(s);
-            for k in 0..3 {
-                pos[k].push(p[k]);
+            let placed = track.placement(s_of(sg));
+            for (column, value) in pos.iter_mut().zip(placed.position.iter()) {
+                column.push(*value);
             }
-            rotation.push(track.frame(s) * turn);
-            // track.frame is R_z(heading) R_y(-atan(slope)) R_x(roll); turned round by
+            rotation.push(placed.frame() * turn);
+            // the track frame is R_z(heading) R_y(-atan(slope)) R_x(roll); turned round by
             // R_z(pi), R_y(a) R_x(b) R_z(pi) = R_z(pi) R_y(-a) R_x(-b)
-            let (heading, pitch, roll) = (track.heading(s), -track.slope(s).atan(), track.roll(s));
+            let (heading, pitch, roll) = (placed.heading_rad, -placed.slope.atan(), placed.roll_rad);
             let (heading, pitch, roll) = match direction {
                 Direction::Forward => (heading, pitch, roll),
                 Direction::Backward => (heading + std::f64::consts::PI, -pitch, -roll),

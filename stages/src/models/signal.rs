@@ -30,6 +30,33 @@ pub fn grid(s0: f64, s1: f64, step: f64) -> Vec<f64> {
     (first..=last).map(|k| k as f64 * step).collect()
 }
 
+/// (sin, cos) of each twiddle's angle.
+type Twiddles = std::rc::Rc<[(f64, f64)]>;
+
+/// The twiddles e^(-+2 pi i k / n), k < n/2, of an FFT of size n. Every level's twiddle
+/// is one of these: len and n are powers of two, so (2 pi / len) k is (2 pi / n) (k n /
+/// len) to the last bit, and the table gives what a sine and cosine per level would.
+/// Kept per thread for the sizes in use: the simulations band-pass four rails of the
+/// same length, forward and back, in every run.
+fn twiddles(n: usize, inverse: bool) -> Twiddles {
+    thread_local! {
+        static TABLES: std::cell::RefCell<Vec<(usize, bool, Twiddles)>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    TABLES.with_borrow_mut(|tables| {
+        if let Some((_, _, table)) = tables.iter().find(|(size, inv, _)| *size == n && *inv == inverse) {
+            return table.clone();
+        }
+        let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / n as f64;
+        let table: Twiddles = (0..n / 2).map(|k| (angle * k as f64).sin_cos()).collect();
+        // a handful of sizes at most in a process; drop the oldest beyond that
+        if tables.len() >= 8 {
+            tables.remove(0);
+        }
+        tables.push((n, inverse, table.clone()));
+        table
+    })
+}
+
 /// In-place radix-2 FFT; `re.len()` must be a power of two.
 fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
     let n = re.len();
@@ -46,24 +73,23 @@ fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
             im.swap(i, j);
         }
     }
+    let table = twiddles(n, inverse);
     let mut len = 2;
-    let mut twiddles: Vec<(f64, f64)> = Vec::with_capacity(n / 2);
     while len <= n {
-        let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
-        // each twiddle once per level, not once per butterfly; the butterflies of a
-        // level are independent, so running them block by block (contiguous memory)
-        // gives the same bytes as running them twiddle by twiddle
+        // the butterflies of a level are independent, so running them block by block
+        // (contiguous memory) gives the same bytes as running them twiddle by twiddle
         let half = len / 2;
-        twiddles.clear();
-        twiddles.extend((0..half).map(|k| (angle * k as f64).sin_cos()));
-        for start in (0..n).step_by(len) {
-            for (k, &(ws, wc)) in twiddles.iter().enumerate() {
-                let (a, b) = (start + k, start + k + half);
-                let (tr, ti) = (re[b] * wc - im[b] * ws, re[b] * ws + im[b] * wc);
-                re[b] = re[a] - tr;
-                im[b] = im[a] - ti;
-                re[a] += tr;
-                im[a] += ti;
+        let stride = n / len;
+        for (re_block, im_block) in re.chunks_exact_mut(len).zip(im.chunks_exact_mut(len)) {
+            let (re_a, re_b) = re_block.split_at_mut(half);
+            let (im_a, im_b) = im_block.split_at_mut(half);
+            let butterflies = re_a.iter_mut().zip(im_a.iter_mut()).zip(re_b.iter_mut().zip(im_b.iter_mut()));
+            for (((ra, ia), (rb, ib)), &(ws, wc)) in butterflies.zip(table.iter().step_by(stride)) {
+                let (tr, ti) = (*rb * wc - *ib * ws, *rb * ws + *ib * wc);
+                *rb = *ra - tr;
+                *ib = *ia - ti;
+                *ra += tr;
+                *ia += ti;
             }
         }
         len <<= 1;
@@ -170,6 +196,50 @@ mod tests {
         let low = band_pass(&sum, step, 0.5, f64::INFINITY);
         let err = rms(&inner.map(|i| low[i] - mid[i] - long[i]).collect::<Vec<_>>());
         assert!(err < 0.05, "low-pass error {err}");
+    }
+
+    #[test]
+    fn one_twiddle_table_gives_every_level_its_own_sines_to_the_bit() {
+        let n = 1 << 12;
+        for inverse in [false, true] {
+            let table = twiddles(n, inverse);
+            let mut len = 2;
+            while len <= n {
+                let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
+                for k in 0..len / 2 {
+                    let own = (angle * k as f64).sin_cos();
+                    let shared = table[k * (n / len)];
+                    assert_eq!(
+                        (own.0.to_bits(), own.1.to_bits()),
+                        (shared.0.to_bits(), shared.1.to_bits()),
+                        "len {len}, k {k}"
+                    );
+                }
+                len <<= 1;
+            }
+        }
+    }
+
+    #[test]
+    fn fft_matches_the_discrete_fourier_transform_and_inverts() {
+        let n = 64;
+        let re0: Vec<f64> = (0..n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.3).collect();
+        let im0: Vec<f64> = (0..n).map(|i| ((i * 13 % 7) as f64 - 3.0) * 0.2).collect();
+        let (mut re, mut im) = (re0.clone(), im0.clone());
+        fft(&mut re, &mut im, false);
+        for k in 0..n {
+            let (mut sr, mut si) = (0.0, 0.0);
+            for j in 0..n {
+                let (s, c) = (-std::f64::consts::TAU * (j * k) as f64 / n as f64).sin_cos();
+                sr += re0[j] * c - im0[j] * s;
+                si += re0[j] * s + im0[j] * c;
+            }
+            assert!((re[k] - sr).abs() < 1e-12 && (im[k] - si).abs() < 1e-12, "bin {k}");
+        }
+        fft(&mut re, &mut im, true);
+        for j in 0..n {
+            assert!((re[j] - re0[j]).abs() < 1e-14 && (im[j] - im0[j]).abs() < 1e-14, "sample {j}");
+        }
     }
 
     #[test]

@@ -618,12 +618,20 @@ impl Track {
 
     /// Rotation from the track frame at s to the global frame: columns are the
     /// tangent, the lateral (left) and the normal (up) vectors.
-    /// A_t = R_z(heading) R_y(-atan(slope)) R_x(roll).
     pub fn frame(&self, s: f64) -> Matrix3<f64> {
-        let psi = self.heading(s);
-        let theta = self.slope(s).atan();
-        let phi = self.roll(s);
-        rot_z(psi) * rot_y(-theta) * rot_x(phi)
+        frame_of(self.heading(s), self.slope(s), self.roll(s))
+    }
+
+    /// What `position`, `heading`, `slope` and `roll` give at s, from one evaluation of
+    /// the plan (each of them integrates it afresh).
+    pub fn placement(&self, s: f64) -> Placement {
+        let (x, y, heading_rad) = self.plan(s);
+        Placement {
+            position: Vector3::new(x, y, self.elevation(s)),
+            heading_rad,
+            slope: self.slope(s),
+            roll_rad: self.roll(s),
+        }
     }
 
     /// dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length).
@@ -976,6 +984,29 @@ fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) 
     Ok(())
 }
 
+/// A track frame from its angles: A_t = R_z(heading) R_y(-atan(slope)) R_x(roll).
+pub fn frame_of(heading_rad: f64, slope: f64, roll_rad: f64) -> Matrix3<f64> {
+    rot_z(heading_rad) * rot_y(-slope.atan()) * rot_x(roll_rad)
+}
+
+/// The centre line at one s (`Track::placement`): its point in the global frame and
+/// the angles of its frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Placement {
+    pub position: Vector3<f64>,
+    pub heading_rad: f64,
+    /// dz/ds.
+    pub slope: f64,
+    pub roll_rad: f64,
+}
+
+impl Placement {
+    /// `Track::frame` at this s.
+    pub fn frame(&self) -> Matrix3<f64> {
+        frame_of(self.heading_rad, self.slope, self.roll_rad)
+    }
+}
+
 pub fn rot_x(a: f64) -> Matrix3<f64> {
     rot_x_of(a.sin_cos())
 }
@@ -1217,6 +1248,24 @@ mod tests {
             let pp = t.position(s) + Vector3::new(-t.heading(s).sin(), t.heading(s).cos(), 0.0) * off.y;
             let (sp, lateral) = t.project_plan(pp.x, pp.y, Some(s + 0.1));
             assert!((sp - s).abs() < 1e-9 && (lateral - off.y).abs() < 1e-9, "plan projection at {s}");
+        }
+    }
+
+    #[test]
+    fn a_placement_is_what_position_heading_slope_roll_and_frame_give_one_by_one() {
+        let t = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
+        let bits = |m: &Matrix3<f64>| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        // beyond both ends too, where the plan extends the end tangents
+        for i in 0..300 {
+            let s = -1.0 + 92.0 * i as f64 / 299.0;
+            let p = t.placement(s);
+            assert_eq!(p.position, t.position(s), "position at {s}");
+            assert_eq!(
+                (p.heading_rad.to_bits(), p.slope.to_bits(), p.roll_rad.to_bits()),
+                (t.heading(s).to_bits(), t.slope(s).to_bits(), t.roll(s).to_bits()),
+                "angles at {s}"
+            );
+            assert_eq!(bits(&p.frame()), bits(&t.frame(s)), "frame at {s}");
         }
     }
 

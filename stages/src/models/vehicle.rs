@@ -721,7 +721,8 @@ impl System for Vehicle<'_> {
         }
 
         let g = Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
-        let mut snapshot = Snapshot {
+        // only an output sample reads it
+        let mut snapshot = self.record.then(|| Snapshot {
             t_s: t,
             sigma_m: sigma,
             speed_m_s: v,
@@ -740,7 +741,7 @@ impl System for Vehicle<'_> {
             // no spin coordinate in this model: the wheels roll at V / r0
             front_wheel_angle_rad: f64::NAN,
             ..Snapshot::default()
-        };
+        });
         // wheelsets
         for w in 0..2 {
             let pose = &poses[w];
@@ -772,8 +773,10 @@ impl System for Vehicle<'_> {
             dx[2 * w + 1] = qd[2 * w + 1];
             dx[DOF + 2 * w] = fy / m - acc_t.y;
             dx[DOF + 2 * w + 1] = (mz - spin * kr.roll_rad) / izz - alpha_t.z;
-            snapshot.wheels[w] = wheels;
-            if w == 1 && self.record {
+            if let Some(snapshot) = snapshot.as_mut() {
+                snapshot.wheels[w] = wheels;
+            }
+            if let (1, Some(snapshot)) = (w, snapshot.as_mut()) {
                 // the front-left bearing box: specific force and angular velocity, box axes
                 let axes = pose.rotation;
                 let r_box = axes * Vector3::new(0.0, p.spring_wheelset_point_m[1], 0.0);
@@ -801,7 +804,7 @@ impl System for Vehicle<'_> {
         dx[DOF + FRAME + 2] = mm.x / ixx - alpha_t.x;
         dx[DOF + FRAME + 3] = mm.y / iyy - alpha_t.y;
         dx[DOF + FRAME + 4] = mm.z / izz - alpha_t.z;
-        if self.record {
+        if let Some(mut snapshot) = snapshot {
             let axes = pose.rotation;
             let omega = omega_t + Vector3::new(qd[FRAME + 2], qd[FRAME + 3], qd[FRAME + 4]);
             let acc = acc_t + Vector3::new(0.0, dx[DOF + FRAME], dx[DOF + FRAME + 1]);
