@@ -747,7 +747,7 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     )
     .map_err(|e| StageError::Numerical(e.to_string()))?;
     // each point's plan position on the track, fixed by the horizontal phase
-    let plan_xy: Vec<(f64, f64)> = h.s.iter().map(|&s| (plan.position(s).x, plan.position(s).y)).collect();
+    let plan_xy: Vec<(f64, f64)> = h.s.iter().map(|&s| plan.position(s)).map(|p| (p.x, p.y)).collect();
     let length = |i: usize| {
         if i == 0 {
             0.0

@@ -76,7 +76,8 @@ pub struct Survey {
 /// (left) and vertical irregularities in the track frame.
 pub fn true_centre(track: &Track, irr: &Irregularities, s: f64) -> Vector3<f64> {
     let v = irr.at(s);
-    track.position(s) + track.frame(s) * Vector3::new(0.0, v.alignment_mm * 1e-3, v.vertical_mm * 1e-3)
+    let placed = track.placement(s);
+    placed.position + placed.frame() * Vector3::new(0.0, v.alignment_mm * 1e-3, v.vertical_mm * 1e-3)
 }
 
 fn place_station(track: &Track, cfg: &SurveyConfig, range: [f64; 2], rng: &mut Rng) -> RigidTransform {
