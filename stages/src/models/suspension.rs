@@ -93,16 +93,27 @@ impl Element {
     /// its line, free at its reference length.
     pub fn force(&self, p: &VehicleParams, d: &Vector3<f64>, d_rate: &Vector3<f64>, frame_axes: &Matrix3<f64>) -> Vector3<f64> {
         match self.kind {
-            ElementKind::Spring { reference } => {
+            ElementKind::Spring { .. } => {
                 let local = frame_axes.transpose() * d;
                 let local_rate = frame_axes.transpose() * d_rate;
+                frame_axes * self.force_in_frame_axes(p, &local, &local_rate)
+            }
+            ElementKind::Rod { .. } => self.force_in_frame_axes(p, d, d_rate),
+        }
+    }
+
+    /// `force` with `d` and its rate, and the force returned, in the frame's axes: what
+    /// a model that works in those axes calls directly (a rod's law is the same in any
+    /// axes).
+    pub fn force_in_frame_axes(&self, p: &VehicleParams, d: &Vector3<f64>, d_rate: &Vector3<f64>) -> Vector3<f64> {
+        match self.kind {
+            ElementKind::Spring { reference } => {
                 let ks = p.spring_stiffness_n_per_m * p.spring_shear_ratio;
-                let f = Vector3::new(
-                    ks * (local.x - reference.x),
-                    ks * (local.y - reference.y),
-                    p.spring_stiffness_n_per_m * (local.z - p.spring_free_length_m) + p.spring_damping_n_s_per_m * local_rate.z,
-                );
-                frame_axes * f
+                Vector3::new(
+                    ks * (d.x - reference.x),
+                    ks * (d.y - reference.y),
+                    p.spring_stiffness_n_per_m * (d.z - p.spring_free_length_m) + p.spring_damping_n_s_per_m * d_rate.z,
+                )
             }
             ElementKind::Rod { free_length } => {
                 let len = d.norm();

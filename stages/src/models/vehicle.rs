@@ -220,15 +220,6 @@ struct Pose {
     roll_sin_cos: (f64, f64),
 }
 
-impl Pose {
-    /// A body point relative to `origin` (global axes). Working relative to a nearby
-    /// origin keeps the suspension's millimetre deflections free of the rounding of
-    /// coordinates tens of metres from the track's start.
-    fn point(&self, u: &Vector3<f64>, origin: &Vector3<f64>) -> Vector3<f64> {
-        BodyPoint::new(self, u).position(origin)
-    }
-}
-
 /// A body's velocity in its track frame: its centre's, and its angular velocity
 /// relative to the track frame (track-frame axes).
 #[derive(Debug, Clone, Copy)]
@@ -296,20 +287,22 @@ impl<'a> Vehicle<'a> {
     fn poses(&self, sigma: f64, q: &[f64]) -> Result<([Pose; 3], [KnifeEdge; 2]), String> {
         let p = &self.params;
         let x = body_offsets(p);
-        let mut ke = [KnifeEdge::default(); 2];
-        let mut wheelset = |w: usize| -> Result<Pose, String> {
-            let (frame, rails) = self.track.at(sigma + x[w]);
-            ke[w] = knife_edge(q[2 * w], &rails, p.conicity, p.nominal_radius_m, self.half_gauge)?;
+        let (frame_rear, rails_rear) = self.track.at(sigma + x[0]);
+        let (frame_front, rails_front) = self.track.at(sigma + x[1]);
+        let contact = |y: f64, rails: &Rails| knife_edge(y, rails, p.conicity, p.nominal_radius_m, self.half_gauge);
+        // the fallible part first, so that the poses are built where they are returned
+        // (a pose is 47 numbers: each copy of the three showed in the profile)
+        let ke = [contact(q[0], &rails_rear)?, contact(q[2], &rails_front)?];
+        let wheelset = |w: usize, frame: TrackFrame, rails: Rails| {
             let roll_sin_cos = ke[w].roll_rad.sin_cos();
-            Ok(Pose {
+            Pose {
                 frame,
                 rails,
                 centre: Vector3::new(0.0, q[2 * w], p.nominal_radius_m + ke[w].z_star_m),
                 rotation: rot_z(q[2 * w + 1]) * rot_x_of(roll_sin_cos),
                 roll_sin_cos,
-            })
+            }
         };
-        let (rear, front) = (wheelset(0)?, wheelset(1)?);
         let roll_sin_cos = q[FRAME + 2].sin_cos();
         let frame = Pose {
             frame: self.track.frame(sigma + x[2]),
@@ -318,18 +311,23 @@ impl<'a> Vehicle<'a> {
             rotation: rot_z(q[FRAME + 4]) * rot_y(q[FRAME + 3]) * rot_x_of(roll_sin_cos),
             roll_sin_cos,
         };
-        Ok(([rear, front, frame], ke))
+        Ok((
+            [wheelset(0, frame_rear, rails_rear), wheelset(1, frame_front, rails_front), frame],
+            ke,
+        ))
     }
 
     /// Velocity (global axes) of every element's two ends, from the bodies' rates.
     #[cfg(test)]
     fn element_velocities(&self, poses: &[Pose; 3], rates: &[BodyRate; 3], v: f64) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        let origin = Vector3::zeros();
+        let bodies: [BodyInSpace; 3] = std::array::from_fn(|b| BodyInSpace::new(&poses[b], &rates[b], v, &origin));
         self.elements
             .iter()
             .map(|e| {
                 (
-                    BodyPoint::new(&poses[e.wheelset], &e.on_wheelset).velocity(&rates[e.wheelset], v),
-                    BodyPoint::new(&poses[2], &e.on_frame).velocity(&rates[2], v),
+                    bodies[e.wheelset].point(&e.on_wheelset).velocity,
+                    bodies[2].point(&e.on_frame).velocity,
                 )
             })
             .collect()
@@ -338,9 +336,19 @@ impl<'a> Vehicle<'a> {
     /// Both ends of every element, relative to `origin`.
     #[cfg(test)]
     fn element_points(&self, poses: &[Pose; 3], origin: &Vector3<f64>) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        let still = BodyRate {
+            centre: Vector3::zeros(),
+            angular: Vector3::zeros(),
+        };
+        let bodies: [BodyInSpace; 3] = std::array::from_fn(|b| BodyInSpace::new(&poses[b], &still, 0.0, origin));
         self.elements
             .iter()
-            .map(|e| (poses[e.wheelset].point(&e.on_wheelset, origin), poses[2].point(&e.on_frame, origin)))
+            .map(|e| {
+                (
+                    bodies[e.wheelset].point(&e.on_wheelset).position,
+                    bodies[2].point(&e.on_frame).position,
+                )
+            })
             .collect()
     }
 
@@ -605,38 +613,63 @@ impl<'a> Vehicle<'a> {
     }
 }
 
-/// A body point u of a pose, turned into its track frame's axes (B u) and placed there
-/// (c + B u): what both its position and its velocity start from, formed once.
-struct BodyPoint<'p> {
-    pose: &'p Pose,
-    turned: Vector3<f64>,
-    in_track_frame: Vector3<f64>,
+/// A body's placement and motion in global axes, relative to an origin near the bogie:
+/// its axes (its track frame's rotation times its own), its centre, the centre's
+/// velocity and the body's angular velocity. Working relative to a nearby origin keeps
+/// the suspension's millimetre deflections free of the rounding of coordinates tens of
+/// metres from the track's start.
+#[derive(Debug, Clone, Copy)]
+struct BodyInSpace {
+    axes: Matrix3<f64>,
+    centre: Vector3<f64>,
+    velocity: Vector3<f64>,
+    angular: Vector3<f64>,
 }
 
-impl BodyPoint<'_> {
-    fn new<'p>(pose: &'p Pose, u: &Vector3<f64>) -> BodyPoint<'p> {
-        let turned = pose.rotation * u;
-        BodyPoint {
-            pose,
-            turned,
-            in_track_frame: pose.centre + turned,
+/// One point of a body: its arm from the body's centre, its position and velocity.
+struct BodyEnd {
+    arm: Vector3<f64>,
+    position: Vector3<f64>,
+    velocity: Vector3<f64>,
+}
+
+impl BodyInSpace {
+    /// From the pose in its track frame and the rates there: the track frame travels
+    /// and turns (dR/dt = V A x, dA/dt = V A [rate]x), and the body moves in it; a
+    /// point's velocity is then the centre's plus the angular velocity across its arm.
+    fn new(pose: &Pose, rate: &BodyRate, v: f64, origin: &Vector3<f64>) -> BodyInSpace {
+        let f = &pose.frame;
+        let frame_angular = f.rate * v;
+        BodyInSpace {
+            axes: f.rotation * pose.rotation,
+            centre: (f.position - origin) + f.rotation * pose.centre,
+            velocity: f.rotation * (Vector3::new(v, 0.0, 0.0) + frame_angular.cross(&pose.centre) + rate.centre),
+            angular: f.rotation * (frame_angular + rate.angular),
         }
     }
 
-    /// Relative to `origin`, global axes (`Pose::point`).
-    fn position(&self, origin: &Vector3<f64>) -> Vector3<f64> {
-        (self.pose.frame.position - origin) + self.pose.frame.rotation * self.in_track_frame
+    /// The same body in other axes; `to_axes` turns global vectors into them.
+    fn seen_in(&self, to_axes: &Matrix3<f64>) -> BodyInSpace {
+        BodyInSpace {
+            axes: to_axes * self.axes,
+            centre: to_axes * self.centre,
+            velocity: to_axes * self.velocity,
+            angular: to_axes * self.angular,
+        }
     }
 
-    /// Global axes, from the body's rates: the track frame's travel and turn
-    /// (dR/dt = V A x, dA/dt = V A [rate]x) plus the body's motion in it.
-    fn velocity(&self, rate: &BodyRate, v: f64) -> Vector3<f64> {
-        let pose = self.pose;
-        pose.frame.rotation
-            * (Vector3::new(v, 0.0, 0.0)
-                + (pose.frame.rate * v).cross(&self.in_track_frame)
-                + rate.centre
-                + rate.angular.cross(&self.turned))
+    /// The body's point u (body axes).
+    fn point(&self, u: &Vector3<f64>) -> BodyEnd {
+        self.end(self.axes * u)
+    }
+
+    /// The point at `arm` from the centre, in the axes the body is seen in.
+    fn end(&self, arm: Vector3<f64>) -> BodyEnd {
+        BodyEnd {
+            position: self.centre + arm,
+            velocity: self.velocity + self.angular.cross(&arm),
+            arm,
+        }
     }
 }
 
@@ -697,28 +730,28 @@ impl System for Vehicle<'_> {
             let (zl, zr) = (r.z_left[2], r.z_right[2]);
             (0.5 * (zl + zr) * v * v, (zl - zr) / (2.0 * half) * v * v)
         };
-        // suspension forces (global), applied to wheelsets and frame
+        // suspension forces, applied to wheelsets and frame: every element end in the
+        // frame's axes, where the springs' law is written, each body turned into them
+        // once (its ends then cost one product with its axes; the frame's none)
         let origin = poses[2].frame.position;
-        let frame_axes = poses[2].frame.rotation * poses[2].rotation;
-        let mut force = [Vector3::zeros(); 3];
-        let mut moment = [Vector3::zeros(); 3];
-        let body_centres: [Vector3<f64>; 3] = std::array::from_fn(|b| poses[b].point(&Vector3::zeros(), &origin));
+        let in_space: [BodyInSpace; 3] = std::array::from_fn(|b| BodyInSpace::new(&poses[b], &rates[b], v, &origin));
+        let frame_axes = in_space[2].axes;
+        let to_frame = frame_axes.transpose();
+        let seen: [BodyInSpace; 3] = std::array::from_fn(|b| in_space[b].seen_in(&to_frame));
+        let mut force_in_frame = [Vector3::zeros(); 3];
+        let mut moment_in_frame = [Vector3::zeros(); 3];
         for e in &self.elements {
-            let (end_w, end_f) = (
-                BodyPoint::new(&poses[e.wheelset], &e.on_wheelset),
-                BodyPoint::new(&poses[2], &e.on_frame),
-            );
-            let (pw, pf) = (end_w.position(&origin), end_f.position(&origin));
-            let d = pf - pw;
-            let d_rate = end_f.velocity(&rates[2], v) - end_w.velocity(&rates[e.wheelset], v);
-            let f_global = e.force(p, &d, &d_rate, &frame_axes);
             let w = e.wheelset;
-            let (body_w, body_f) = (body_centres[w], body_centres[2]);
-            force[w] += f_global;
-            moment[w] += (pw - body_w).cross(&f_global);
-            force[2] -= f_global;
-            moment[2] -= (pf - body_f).cross(&f_global);
+            let end_w = seen[w].point(&e.on_wheelset);
+            let end_f = seen[2].end(e.on_frame);
+            let f = e.force_in_frame_axes(p, &(end_f.position - end_w.position), &(end_f.velocity - end_w.velocity));
+            force_in_frame[w] += f;
+            moment_in_frame[w] += end_w.arm.cross(&f);
+            force_in_frame[2] -= f;
+            moment_in_frame[2] -= end_f.arm.cross(&f);
         }
+        let force = force_in_frame.map(|f| frame_axes * f);
+        let moment = moment_in_frame.map(|m| frame_axes * m);
 
         let g = Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
         // only an output sample reads it
