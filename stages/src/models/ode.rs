@@ -97,15 +97,21 @@ struct Counted<'a, S: System> {
 impl<S: System> Counted<'_, S> {
     fn f(&mut self, t: f64, y: &[f64]) -> Result<Vec<f64>, OdeError> {
         let mut dy = vec![0.0; y.len()];
+        self.f_into(t, y, &mut dy)?;
+        Ok(dy)
+    }
+
+    /// `f` into a buffer of the state's length: what every step's stages call.
+    fn f_into(&mut self, t: f64, y: &[f64], dy: &mut [f64]) -> Result<(), OdeError> {
         self.evals += 1;
-        self.sys.rhs(t, y, &mut dy).map_err(|message| OdeError::Model { t_s: t, message })?;
+        self.sys.rhs(t, y, dy).map_err(|message| OdeError::Model { t_s: t, message })?;
         if let Some(i) = dy.iter().position(|v| !v.is_finite()) {
             return Err(OdeError::NotFinite {
                 t_s: t,
                 detail: format!("component {i} of the derivative is {}", dy[i]),
             });
         }
-        Ok(dy)
+        Ok(())
     }
 }
 
@@ -272,11 +278,15 @@ fn jacobian<S: System>(c: &mut Counted<S>, t: f64, y: &[f64], f0: &[f64], atol: 
     Ok(j)
 }
 
-/// df/dt by a forward difference, for the non-autonomous terms of the formula.
-fn time_derivative<S: System>(c: &mut Counted<S>, t: f64, y: &[f64], f0: &[f64]) -> Result<Vec<f64>, OdeError> {
+/// df/dt by a forward difference, for the non-autonomous terms of the formula, into
+/// `tcol` (`ft` holds f at the later time).
+fn time_derivative<S: System>(c: &mut Counted<S>, t: f64, y: &[f64], f0: &[f64], tcol: &mut [f64], ft: &mut [f64]) -> Result<(), OdeError> {
     let dt = 1e-7 * t.abs().max(1e-2);
-    let ft = c.f(t + dt, y)?;
-    Ok(ft.iter().zip(f0).map(|(a, b)| (a - b) / dt).collect())
+    c.f_into(t + dt, y, ft)?;
+    for ((d, a), b) in tcol.iter_mut().zip(ft.iter()).zip(f0) {
+        *d = (a - b) / dt;
+    }
+    Ok(())
 }
 
 /// The coefficients of ROS34PW2 (Rang & Angermann 2005, Table 4.1) in the form that
@@ -353,9 +363,27 @@ struct StepAt<'a> {
     tcol: &'a [f64],
 }
 
-/// Solves with the factored I - gamma J; None when it is singular or the solution is
-/// not finite (the step is then retried smaller).
-type Solve<'a> = dyn FnMut(Vec<f64>) -> Option<Vec<f64>> + 'a;
+/// Solves with the factored I - gamma J in place; false when it is singular or the
+/// solution is not finite (the step is then retried smaller).
+type Solve<'a> = dyn FnMut(&mut [f64]) -> bool + 'a;
+
+/// The buffers of a ROS34PW2 step, kept over the steps (a step allocated a dozen
+/// vectors of the state's length before).
+struct Stages {
+    u: [Vec<f64>; 4],
+    y_stage: Vec<f64>,
+    f_stage: Vec<f64>,
+}
+
+impl Stages {
+    fn new(n: usize) -> Stages {
+        Stages {
+            u: std::array::from_fn(|_| vec![0.0; n]),
+            y_stage: vec![0.0; n],
+            f_stage: vec![0.0; n],
+        }
+    }
+}
 
 /// The scaled RMS norm of an error estimate.
 fn error_norm(err: impl Iterator<Item = f64>, y: &[f64], ynew: &[f64], opts: &Options) -> f64 {
@@ -373,24 +401,25 @@ fn ode23s_step<S: System>(c: &mut Counted<S>, at: &StepAt, solve: &mut Solve, op
     let n = y.len();
     let d = Method::Ode23s.diagonal();
     let e32 = 6.0 + 2f64.sqrt();
-    let Some(k1) = solve((0..n).map(|i| f0[i] + h * d * tcol[i]).collect()) else {
+    let mut k1: Vec<f64> = (0..n).map(|i| f0[i] + h * d * tcol[i]).collect();
+    if !solve(&mut k1) {
         return Ok(None);
-    };
+    }
     let y1: Vec<f64> = (0..n).map(|i| y[i] + 0.5 * h * k1[i]).collect();
     let f1 = c.f(t + 0.5 * h, &y1)?;
-    let Some(k2a) = solve((0..n).map(|i| f1[i] - k1[i]).collect()) else {
+    let mut k2a: Vec<f64> = (0..n).map(|i| f1[i] - k1[i]).collect();
+    if !solve(&mut k2a) {
         return Ok(None);
-    };
+    }
     let k2: Vec<f64> = (0..n).map(|i| k2a[i] + k1[i]).collect();
     let ynew: Vec<f64> = (0..n).map(|i| y[i] + h * k2[i]).collect();
     let f2 = c.f(t + h, &ynew)?;
-    let Some(k3) = solve(
-        (0..n)
-            .map(|i| f2[i] - e32 * (k2[i] - f1[i]) - 2.0 * (k1[i] - f0[i]) + h * d * tcol[i])
-            .collect(),
-    ) else {
+    let mut k3: Vec<f64> = (0..n)
+        .map(|i| f2[i] - e32 * (k2[i] - f1[i]) - 2.0 * (k1[i] - f0[i]) + h * d * tcol[i])
+        .collect();
+    if !solve(&mut k3) {
         return Ok(None);
-    };
+    }
     let err = error_norm((0..n).map(|i| h / 6.0 * (k1[i] - 2.0 * k2[i] + k3[i])), y, &ynew, opts);
     Ok(Some((ynew, Some(f2), err)))
 }
@@ -403,29 +432,29 @@ fn ros34pw2_step<S: System>(
     solve: &mut Solve,
     opts: &Options,
     r: &Ros34pw2,
+    stages: &mut Stages,
 ) -> Result<Option<Trial>, OdeError> {
     let StepAt { t, h, y, f0, tcol } = *at;
     let n = y.len();
-    let mut u: Vec<Vec<f64>> = Vec::with_capacity(4);
+    let Stages { u, y_stage, f_stage } = stages;
     for i in 0..4 {
-        let fi = match i {
-            0 => f0.to_vec(),
-            _ => {
-                let yi: Vec<f64> = (0..n).map(|k| y[k] + (0..i).map(|j| r.a[i][j] * u[j][k]).sum::<f64>()).collect();
-                c.f(t + r.alpha[i] * h, &yi)?
+        let (done, rest) = u.split_at_mut(i);
+        if i > 0 {
+            for (k, yk) in y_stage.iter_mut().enumerate() {
+                *yk = y[k] + (0..i).map(|j| r.a[i][j] * done[j][k]).sum::<f64>();
             }
-        };
-        let rhs: Vec<f64> = (0..n)
-            .map(|k| {
-                h * ROS34PW2_GAMMA * fi[k]
-                    + ROS34PW2_GAMMA * (0..i).map(|j| r.c[i][j] * u[j][k]).sum::<f64>()
-                    + ROS34PW2_GAMMA * r.gamma_sum[i] * h * h * tcol[k]
-            })
-            .collect();
-        let Some(ui) = solve(rhs) else {
+            c.f_into(t + r.alpha[i] * h, y_stage, f_stage)?;
+        }
+        let fi: &[f64] = if i == 0 { f0 } else { f_stage };
+        let ui = &mut rest[0];
+        for (k, uk) in ui.iter_mut().enumerate() {
+            *uk = h * ROS34PW2_GAMMA * fi[k]
+                + ROS34PW2_GAMMA * (0..i).map(|j| r.c[i][j] * done[j][k]).sum::<f64>()
+                + ROS34PW2_GAMMA * r.gamma_sum[i] * h * h * tcol[k];
+        }
+        if !solve(ui) {
             return Ok(None);
-        };
-        u.push(ui);
+        }
     }
     let ynew: Vec<f64> = (0..n).map(|k| y[k] + (0..4).map(|j| r.m[j] * u[j][k]).sum::<f64>()).collect();
     let err = error_norm((0..n).map(|k| (0..4).map(|j| r.e[j] * u[j][k]).sum::<f64>()), y, &ynew, opts);
@@ -459,6 +488,7 @@ pub fn integrate<S: System>(
     }
     let mut jac = jacobian(&mut c, t, &y, &f0, &opts.atol)?;
     let mut w = Shifted::new(n, c.sys.second_order());
+    let (mut tcol, mut f_later, mut stages) = (vec![0.0; n], vec![0.0; n], Stages::new(n));
     // the h gamma that `w` holds factored with the current `jac`: a step of the same
     // size (every step at `h_max_s`) reuses it, which gives the same bytes
     let mut factored_for: Option<f64> = None;
@@ -479,16 +509,16 @@ pub fn integrate<S: System>(
         }
         // df/dt at this step's start: a stale one would force the stiff components
         // off their slow manifold (the Jacobian may be old, the time derivative not)
-        let tcol = time_derivative(&mut c, t, &y, &f0)?;
+        time_derivative(&mut c, t, &y, &f0, &mut tcol, &mut f_later)?;
         let h_gamma = h * w_scale;
         let factored = factored_for == Some(h_gamma) || w.factor(&jac, h_gamma);
         factored_for = factored.then_some(h_gamma);
-        let mut solve = |mut rhs: Vec<f64>| -> Option<Vec<f64>> {
+        let mut solve = |rhs: &mut [f64]| -> bool {
             if !factored {
-                return None;
+                return false;
             }
-            w.solve(&mut rhs);
-            rhs.iter().all(|v| v.is_finite()).then_some(rhs)
+            w.solve(rhs);
+            rhs.iter().all(|v| v.is_finite())
         };
         let at = StepAt {
             t,
@@ -499,7 +529,7 @@ pub fn integrate<S: System>(
         };
         let attempt = match opts.method {
             Method::Ode23s => ode23s_step(&mut c, &at, &mut solve, opts),
-            Method::Ros34pw2 => ros34pw2_step(&mut c, &at, &mut solve, opts, &ros),
+            Method::Ros34pw2 => ros34pw2_step(&mut c, &at, &mut solve, opts, &ros, &mut stages),
         };
         let outcome = match attempt {
             Ok(v) => v,
