@@ -314,7 +314,8 @@ pub fn creep_forces(f: &CreepStiffness, xi_x: f64, xi_y: f64, xi_spin_1_m: f64, 
     let fx = -f.f11_n * xi_x;
     let fy = -f.f22_n * xi_y - f.f23_n_m * xi_spin_1_m;
     let mz = f.f23_n_m * xi_y - f.f33_n_m2 * xi_spin_1_m;
-    let linear = fx.hypot(fy);
+    // forces of newtons: nothing for hypot's scaling to guard against
+    let linear = (fx * fx + fy * fy).sqrt();
     let limit = mu * normal_n.max(0.0);
     let factor = if linear <= 0.0 || limit <= 0.0 {
         if limit <= 0.0 {

@@ -111,7 +111,27 @@ impl Weights {
     fn derivative(&self, d: usize, v: &[f64]) -> f64 {
         (0..4).map(|k| self.w[d][k] * v[self.index[k]]).sum()
     }
+
+    /// The four neighbouring records of the run's grid.
+    fn neighbours<'a>(&self, points: &'a [Sampled]) -> [&'a Sampled; 4] {
+        self.index.map(|i| &points[i])
+    }
+
+    /// `derivative` of one column of the records `neighbours` gave.
+    fn derivative_of(&self, d: usize, rows: &[&Sampled; 4], column: usize) -> f64 {
+        (0..4).map(|k| self.w[d][k] * rows[k][column]).sum()
+    }
 }
+
+/// What the models read of the grid at every evaluation, one record per point: the
+/// position (`POSITION`..+3), the curvature vector (`CURVATURE`..+3), the rotation rate
+/// (`RATE`..+3) and the four rails (`RAILS`..+4, as `Rails` orders them). A lookup's
+/// four neighbours are then four records, not thirteen columns.
+type Sampled = [f64; 13];
+const POSITION: usize = 0;
+const CURVATURE: usize = 3;
+const RATE: usize = 6;
+const RAILS: usize = 9;
 
 /// The matrix of the cross product with v.
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -131,17 +151,15 @@ pub struct RunTrack {
     s_start_m: f64,
     sigma0_m: f64,
     step_m: f64,
-    pos: [Vec<f64>; 3],
+    /// Positions, the components of the curvature vector and of the rotation rate,
+    /// and the rails, per grid point: all interpolated by cubics, so that the forces
+    /// they drive have no kinks at grid nodes.
+    points: Vec<Sampled>,
     rotation: Vec<Matrix3<f64>>,
-    /// Components of the curvature vector and of the rotation rate, per grid point:
-    /// interpolated by cubics so the forces they drive have no kinks at grid nodes.
-    curvature: [Vec<f64>; 3],
-    rate: [Vec<f64>; 3],
     /// The frame's angles per grid point, A = R_z(heading) R_y(pitch) R_x(roll) in the
     /// vehicle's orientation: for the 3D model, which differentiates the frame exactly
     /// (`pose_jet`).
     angles: [Vec<f64>; 3],
-    rails: [Vec<f64>; 4],
 }
 
 impl RunTrack {
@@ -218,17 +236,28 @@ impl RunTrack {
                 rail_cols[k].push(v[k]);
             }
         }
+        let points = (0..n)
+            .map(|i| {
+                let mut record = [0.0; 13];
+                for k in 0..3 {
+                    record[POSITION + k] = pos[k][i];
+                    record[CURVATURE + k] = curvature[k][i];
+                    record[RATE + k] = rate[k][i];
+                }
+                for (k, column) in rail_cols.iter().enumerate() {
+                    record[RAILS + k] = column[i];
+                }
+                record
+            })
+            .collect();
         RunTrack {
             direction,
             s_start_m,
             sigma0_m: sigma_from_m,
             step_m,
-            pos,
+            points,
             rotation,
-            curvature,
-            rate,
             angles,
-            rails: rail_cols,
         }
     }
 
@@ -254,30 +283,35 @@ impl RunTrack {
     /// The track frame and the rails at sigma, sharing one interpolation.
     pub fn at(&self, sigma_m: f64) -> (TrackFrame, Rails) {
         let w = Weights::new(self.rotation.len(), self.sigma0_m, self.step_m, sigma_m);
-        let r = |k: usize| w.apply(&self.rails[k]);
-        let rails = Rails {
+        let rows = w.neighbours(&self.points);
+        (self.frame_with(sigma_m, &w, &rows), Self::rails_with(&w, &rows))
+    }
+
+    fn rails_with(w: &Weights, rows: &[&Sampled; 4]) -> Rails {
+        let r = |k: usize| std::array::from_fn(|d| w.derivative_of(d, rows, RAILS + k));
+        Rails {
             y_left: r(0),
             y_right: r(1),
             z_left: r(2),
             z_right: r(3),
-        };
-        (self.frame_with(sigma_m, &w), rails)
+        }
     }
 
     pub fn frame(&self, sigma_m: f64) -> TrackFrame {
         let w = Weights::new(self.rotation.len(), self.sigma0_m, self.step_m, sigma_m);
-        self.frame_with(sigma_m, &w)
+        self.frame_with(sigma_m, &w, &w.neighbours(&self.points))
     }
 
-    fn frame_with(&self, sigma_m: f64, w: &Weights) -> TrackFrame {
+    fn frame_with(&self, sigma_m: f64, w: &Weights, rows: &[&Sampled; 4]) -> TrackFrame {
         let (i, f) = self.locate(sigma_m);
         // only the rows the frame uses: this runs several times per right-hand side
+        let of = |d: usize, column: usize| w.derivative_of(d, rows, column);
         TrackFrame {
-            position: Vector3::from_fn(|k, _| w.derivative(0, &self.pos[k])),
+            position: Vector3::from_fn(|k, _| of(0, POSITION + k)),
             rotation: self.rotation[i] * (1.0 - f) + self.rotation[i + 1] * f,
-            curvature: Vector3::from_fn(|k, _| w.derivative(0, &self.curvature[k])),
-            rate: Vector3::from_fn(|k, _| w.derivative(0, &self.rate[k])),
-            rate_slope: Vector3::from_fn(|k, _| w.derivative(1, &self.rate[k])),
+            curvature: Vector3::from_fn(|k, _| of(0, CURVATURE + k)),
+            rate: Vector3::from_fn(|k, _| of(0, RATE + k)),
+            rate_slope: Vector3::from_fn(|k, _| of(1, RATE + k)),
         }
     }
 
@@ -286,8 +320,12 @@ impl RunTrack {
     /// same cubics, so that their derivatives are the interpolants' own, exactly.
     pub fn pose_jet(&self, sigma: Jet) -> (V3, M3) {
         let w = Weights::new(self.rotation.len(), self.sigma0_m, self.step_m, sigma.v);
-        let at = |v: &[f64]| sigma.chain(w.derivative(0, v), w.derivative(1, v), w.derivative(2, v));
-        let position = V3([at(&self.pos[0]), at(&self.pos[1]), at(&self.pos[2])]);
+        let rows = w.neighbours(&self.points);
+        let at = |column: usize| {
+            let of = |d: usize| w.derivative_of(d, &rows, column);
+            sigma.chain(of(0), of(1), of(2))
+        };
+        let position = V3([at(POSITION), at(POSITION + 1), at(POSITION + 2)]);
         // A = R_z(heading) R_y(pitch) R_x(roll) and its first two derivatives in s, in
         // plain matrices (each angle's rotation R has R' = R K a', R'' = R K^2 a'^2 +
         // R K a'' for its axis' K), then each entry carried by the distance's jet
@@ -319,21 +357,16 @@ impl RunTrack {
     /// The four rail components (y left, y right, z left, z right) at a jet distance.
     pub fn rails_jet(&self, sigma: Jet) -> [Jet; 4] {
         let w = Weights::new(self.rotation.len(), self.sigma0_m, self.step_m, sigma.v);
+        let rows = w.neighbours(&self.points);
         std::array::from_fn(|k| {
-            let v = &self.rails[k];
-            sigma.chain(w.derivative(0, v), w.derivative(1, v), w.derivative(2, v))
+            let of = |d: usize| w.derivative_of(d, &rows, RAILS + k);
+            sigma.chain(of(0), of(1), of(2))
         })
     }
 
     pub fn rails(&self, sigma_m: f64) -> Rails {
         let w = Weights::new(self.rotation.len(), self.sigma0_m, self.step_m, sigma_m);
-        let r = |k: usize| w.apply(&self.rails[k]);
-        Rails {
-            y_left: r(0),
-            y_right: r(1),
-            z_left: r(2),
-            z_right: r(3),
-        }
+        Self::rails_with(&w, &w.neighbours(&self.points))
     }
 }
 

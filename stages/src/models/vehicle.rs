@@ -218,6 +218,8 @@ struct Pose {
     /// Sine and cosine of the body's roll about its own x (the last factor of
     /// `rotation`), kept for the contact geometry that needs them again.
     roll_sin_cos: (f64, f64),
+    /// The body's yaw in its track frame, the angle `rotation` was built from.
+    yaw_rad: f64,
 }
 
 /// A body's velocity in its track frame: its centre's, and its angular velocity
@@ -234,7 +236,8 @@ impl BodyRate {
     fn new(centre: Vector3<f64>, rotation: &Matrix3<f64>, rates: [f64; 3]) -> BodyRate {
         let [phi_rate, theta_rate, psi_rate] = rates;
         let roll_axis = rotation.column(0).into_owned();
-        let heading = roll_axis.x.hypot(roll_axis.y);
+        // no overflow to guard against in a unit vector's components
+        let heading = (roll_axis.x * roll_axis.x + roll_axis.y * roll_axis.y).sqrt();
         let pitch_axis = Vector3::new(-roll_axis.y / heading, roll_axis.x / heading, 0.0);
         let angular = Vector3::z() * psi_rate + pitch_axis * theta_rate + roll_axis * phi_rate;
         BodyRate { centre, angular }
@@ -301,6 +304,7 @@ impl<'a> Vehicle<'a> {
                 centre: Vector3::new(0.0, q[2 * w], p.nominal_radius_m + ke[w].z_star_m),
                 rotation: rot_z(q[2 * w + 1]) * rot_x_of(roll_sin_cos),
                 roll_sin_cos,
+                yaw_rad: q[2 * w + 1],
             }
         };
         let roll_sin_cos = q[FRAME + 2].sin_cos();
@@ -310,6 +314,7 @@ impl<'a> Vehicle<'a> {
             centre: Vector3::new(0.0, q[FRAME], p.nominal_radius_m + p.frame_cg_z_m + q[FRAME + 1]),
             rotation: rot_z(q[FRAME + 4]) * rot_y(q[FRAME + 3]) * rot_x_of(roll_sin_cos),
             roll_sin_cos,
+            yaw_rad: q[FRAME + 4],
         };
         Ok((
             [wheelset(0, frame_rear, rails_rear), wheelset(1, frame_front, rails_front), frame],
@@ -485,27 +490,19 @@ impl<'a> Vehicle<'a> {
         let p = &self.params;
         let (a, r0, l) = (p.conicity, p.nominal_radius_m, self.half_gauge);
         let (ydot, psidot) = rates;
-        let psi = pose_yaw(pose);
+        let psi = pose.yaw_rad;
         let phi = ke.roll_rad;
         // the body's first column is Rz(psi)'s exactly (Rx leaves x alone), and every
         // rotation about x below is phi plus or minus a constant angle: the pose's sine
-        // and cosine of phi serve them all
-        let yaw = Matrix3::new(
-            pose.rotation[(0, 0)],
-            -pose.rotation[(1, 0)],
-            0.0,
-            pose.rotation[(1, 0)],
-            pose.rotation[(0, 0)],
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
+        // and cosine of phi serve them all. Rz(psi) Rx(phi +- b) is written out (a
+        // product of the two did 27 multiplications for 4 that are not trivial)
+        let (cos_psi, sin_psi) = (pose.rotation[(0, 0)], pose.rotation[(1, 0)]);
         let (sin_phi, cos_phi) = pose.roll_sin_cos;
-        let roll_by = |(sin_b, cos_b): (f64, f64), sign: f64| {
-            let (s, c) = (sin_phi * cos_b + sign * cos_phi * sin_b, cos_phi * cos_b - sign * sin_phi * sin_b);
-            Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
-        };
+        let rolled_by =
+            |(sin_b, cos_b): (f64, f64), sign: f64| (sin_phi * cos_b + sign * cos_phi * sin_b, cos_phi * cos_b - sign * sin_phi * sin_b);
+        let yaw_roll = |(s, c): (f64, f64)| Matrix3::new(cos_psi, -sin_psi * c, sin_psi * s, sin_psi, cos_psi * c, -cos_psi * s, 0.0, s, c);
+        // its third column: the normal of a surface rolled by phi +- b
+        let yaw_roll_normal = |(s, c): (f64, f64)| Vector3::new(sin_psi * s, -cos_psi * s, c);
         let axes = pose.rotation;
         let v_creep = v.max(p.creep_speed_floor_m_s);
         let omega_spin = v / r0;
@@ -514,9 +511,9 @@ impl<'a> Vehicle<'a> {
         let arm = |s: f64, side: f64| axes * Vector3::new(0.0, side * l + s, -r0 + side * a * s);
         let r_l = arm(ke.s_left_m, 1.0);
         let r_r = arm(ke.s_right_m, -1.0);
-        let c_l = yaw * roll_by(self.sin_cos_conicity, 1.0);
-        let c_r = yaw * roll_by(self.sin_cos_conicity, -1.0);
-        let (n_l, n_r) = (c_l * Vector3::z(), c_r * Vector3::z());
+        let (tread_l, tread_r) = (rolled_by(self.sin_cos_conicity, 1.0), rolled_by(self.sin_cos_conicity, -1.0));
+        let (c_l, c_r) = (yaw_roll(tread_l), yaw_roll(tread_r));
+        let (n_l, n_r) = (yaw_roll_normal(tread_l), yaw_roll_normal(tread_r));
         // creepages (thesis 5.2.11, small angles)
         let radius_l = r0 - a * ke.s_left_m;
         let radius_r = r0 + a * ke.s_right_m;
@@ -536,10 +533,10 @@ impl<'a> Vehicle<'a> {
         };
         let f_lf = flange(-ke.s_left_m - h, -ke_rate.s_left_m);
         let f_rf = flange(ke.s_right_m - h, ke_rate.s_right_m);
-        let nf_l = yaw * roll_by(self.sin_cos_flange, 1.0) * Vector3::z();
-        let nf_r = yaw * roll_by(self.sin_cos_flange, -1.0) * Vector3::z();
+        let nf_l = yaw_roll_normal(rolled_by(self.sin_cos_flange, 1.0));
+        let nf_r = yaw_roll_normal(rolled_by(self.sin_cos_flange, -1.0));
         let fric = p.friction_coefficient * (v / 0.05).tanh();
-        let forward = yaw * Vector3::x();
+        let forward = Vector3::new(cos_psi, sin_psi, 0.0);
         let rf_l = arm(-h, 1.0);
         let rf_r = arm(h, -1.0);
         let flange_force_l = nf_l * f_lf + forward * (fric * f_lf);
@@ -671,10 +668,6 @@ impl BodyInSpace {
             arm,
         }
     }
-}
-
-fn pose_yaw(pose: &Pose) -> f64 {
-    pose.rotation[(1, 0)].atan2(pose.rotation[(0, 0)])
 }
 
 impl System for Vehicle<'_> {
