@@ -180,14 +180,14 @@ impl RunTrack {
         let n = ((sigma_to_m - sigma_from_m) / step_m).ceil() as usize + 1;
         let sig: Vec<f64> = (0..n).map(|i| sigma_from_m + i as f64 * step_m).collect();
         let s_of = |sigma: f64| (s_start_m + sign * sigma).clamp(track.s_start(), track.s_end());
-        let mut pos: [Vec<f64>; 3] = Default::default();
+        // every point's record filled in place: position here, curvature and rate from
+        // the positions and frames below, then the rails
+        let mut points: Vec<Sampled> = vec![[0.0; 13]; n];
         let mut rotation = Vec::with_capacity(n);
         let mut angles: [Vec<f64>; 3] = Default::default();
-        for &sg in &sig {
+        for (record, &sg) in points.iter_mut().zip(&sig) {
             let placed = track.placement(s_of(sg));
-            for (column, value) in pos.iter_mut().zip(placed.position.iter()) {
-                column.push(*value);
-            }
+            record[POSITION..POSITION + 3].copy_from_slice(placed.position.as_slice());
             rotation.push(placed.frame() * turn);
             // the track frame is R_z(heading) R_y(-atan(slope)) R_x(roll); turned round by
             // R_z(pi), R_y(a) R_x(b) R_z(pi) = R_z(pi) R_y(-a) R_x(-b)
@@ -200,22 +200,18 @@ impl RunTrack {
             angles[1].push(pitch);
             angles[2].push(roll);
         }
-        let mut curvature: [Vec<f64>; 3] = Default::default();
-        let mut rate: [Vec<f64>; 3] = Default::default();
         for i in 0..n {
             let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
             let span = (b - a) as f64 * step_m;
             // second differences of the positions: exact for the sampled curve
-            let d2 = Vector3::from_fn(|k, _| (pos[k][b] - 2.0 * pos[k][i] + pos[k][a]) / (0.25 * span * span));
+            let p = |j: usize, k: usize| points[j][POSITION + k];
+            let d2 = Vector3::from_fn(|k, _| (p(b, k) - 2.0 * p(i, k) + p(a, k)) / (0.25 * span * span));
             let c = rotation[i].transpose() * if b - a == 2 { d2 } else { Vector3::zeros() };
             let r = axial(&(rotation[i].transpose() * (rotation[b] - rotation[a]) / span));
-            for k in 0..3 {
-                curvature[k].push(c[k]);
-                rate[k].push(r[k]);
-            }
+            points[i][CURVATURE..CURVATURE + 3].copy_from_slice(c.as_slice());
+            points[i][RATE..RATE + 3].copy_from_slice(r.as_slice());
         }
-        let mut rail_cols: [Vec<f64>; 4] = Default::default();
-        for &sg in &sig {
+        for (record, &sg) in points.iter_mut().zip(&sig) {
             let s = s_start_m + sign * sg;
             let v = rails.map_or([0.0; 4], |r| {
                 let inside = s >= r.s0_m && s <= r.s0_m + (r.y_left_m.len().max(1) - 1) as f64 * r.step_m;
@@ -232,24 +228,8 @@ impl RunTrack {
                     Direction::Backward => [-yr, -yl, zr, zl],
                 }
             });
-            for k in 0..4 {
-                rail_cols[k].push(v[k]);
-            }
+            record[RAILS..RAILS + 4].copy_from_slice(&v);
         }
-        let points = (0..n)
-            .map(|i| {
-                let mut record = [0.0; 13];
-                for k in 0..3 {
-                    record[POSITION + k] = pos[k][i];
-                    record[CURVATURE + k] = curvature[k][i];
-                    record[RATE + k] = rate[k][i];
-                }
-                for (k, column) in rail_cols.iter().enumerate() {
-                    record[RAILS + k] = column[i];
-                }
-                record
-            })
-            .collect();
         RunTrack {
             direction,
             s_start_m,
