@@ -337,7 +337,7 @@ const IDENTIFIED_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "target" => "runs (the campaign's measured runs along both curves) or thesis_table_6_2 (the six strain-gauge means of Table 6.2)",
     "parameter" => "the VehicleParams field fitted",
     "value" => "identified value, in `units`",
-    "ci_low" => "95 % interval from the Jacobian at the optimum (Student's t; for runs with the residuals' autocorrelation); null on a bound or for a singular Jacobian",
+    "ci_low" => "95 % interval from the Jacobian at the optimum (Student's t; for runs with the residuals' autocorrelation); null on a bound, for a singular Jacobian, or for a fit that found no descent from its start (calibration.fit's stop)",
     "ci_high" => "upper end of the interval",
     "units" => "units of value and interval (- for a ratio)",
     "standard_error" => "the interval's standard error, in `units`",
@@ -963,7 +963,11 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         .collect();
     let dof = (effective_residuals.floor() as usize).saturating_sub(free.len()).max(1);
     let t = lsq::student_t_quantile(0.95, dof);
-    let covariance = report.covariance_of(&free, inflation);
+    // a fit that never left its start has no optimum for the Jacobian to describe
+    let covariance = match report.stop {
+        lsq::Stop::NoDescent => None,
+        _ => report.covariance_of(&free, inflation),
+    };
     let intervals = (0..parameters.len())
         .map(|j| match (&covariance, free.iter().position(|&f| f == j)) {
             (Some(c), Some(k)) => {
@@ -1099,8 +1103,8 @@ impl Fit {
     }
 }
 
-/// Null where a value is unknown (the interval of a param on its bound, or of a
-/// singular Jacobian).
+/// Null where a value is unknown (the interval of a param on its bound, of a singular
+/// Jacobian, or of a fit that found no descent).
 fn finite(v: Vec<f64>) -> Vec<Option<f64>> {
     v.into_iter().map(|x| x.is_finite().then_some(x)).collect()
 }

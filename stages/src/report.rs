@@ -1863,7 +1863,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             start,
         ]);
     }
-    t.note = "The intervals count only the scatter of the residuals about the model: the track's survey, the model's own assumptions and the gauges' calibration each bias a fit by more, so that a fit may miss a known value (a twin's) by several of its widths. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm).".into();
+    t.note = "The intervals count only the scatter of the residuals about the model: the track's survey, the model's own assumptions and the gauges' calibration each bias a fit by more, so that a fit may miss a known value (a twin's) by several of its widths. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that found no step lowering its cost from the start (its stop, below), whose value is then the start's, not an identified one, and whose calibrated simulations are the uncalibrated ones.".into();
     t.sources = vec![identified.source.clone()];
     page.table(&t);
 

@@ -14,7 +14,10 @@
 //!   augmented least-squares system [J; sqrt(lambda D)] d = [-r; 0] by QR (faer), not
 //!   through the normal equations, which would square J's condition number.
 //! - Stopping: gradient, step and relative cost-reduction tolerances, or the iteration
-//!   limit; the reason and final figures are reported, never hidden.
+//!   limit; the reason and final figures are reported, never hidden. Steps that shrink
+//!   below the tolerance while rejected end the fit as converged (as MINPACK's xtol
+//!   does) only once a step has been accepted: a fit that never left its start did not
+//!   converge there.
 //! - Bounds (optional): every trial point is projected onto the box, and the gain
 //!   ratio is taken on the step actually made (the projected Levenberg-Marquardt method
 //!   of Kanzow, Yamashita and Fukushima 2004), and a parameter on a bound that the
@@ -90,6 +93,10 @@ pub enum Stop {
     MaxIterations,
     /// The damping grew without finding a better point.
     NoProgress,
+    /// The steps shrank below the step tolerance without one lowering the cost below
+    /// the start's: on a rough cost (a model whose response to the params jumps, as a
+    /// flange contact's timing does) the start is where the fit gave up, not a minimum.
+    NoDescent,
 }
 
 impl Stop {
@@ -100,6 +107,7 @@ impl Stop {
             Stop::Cost => "cost reduction below tolerance",
             Stop::MaxIterations => "iteration limit",
             Stop::NoProgress => "no progress (damping exhausted)",
+            Stop::NoDescent => "no step lowered the cost from the start",
         }
     }
     pub fn converged(self) -> bool {
@@ -291,6 +299,7 @@ where
     let mut gradient_norm = f64::INFINITY;
     let mut jac = DMatrix::<f64>::zeros(m, n);
     let mut jacobian_point: Vec<f64> = Vec::new();
+    let mut descended = false;
     while iterations < opts.max_iterations {
         iterations += 1;
         jac = jacobian_at(&mut eval_batch, &p, &r)?;
@@ -369,6 +378,7 @@ where
                 lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
                 nu = 2.0;
                 accepted = true;
+                descended = true;
                 if small_step {
                     stop = Stop::Step;
                 } else if reduction < opts.cost_tolerance {
@@ -377,7 +387,7 @@ where
                 break;
             }
             if small_step {
-                stop = Stop::Step;
+                stop = if descended { Stop::Step } else { Stop::NoDescent };
                 accepted = true;
                 break;
             }
@@ -584,6 +594,24 @@ mod tests {
             minimise(r, &[0.1], &[1.0], &Options::default()),
             Err(LsqError::BadStart(_))
         ));
+    }
+
+    /// A start in a narrow pit of the cost (the residual's trend points to 2, but every
+    /// step out of the pit costs more than staying): the steps shrink below the
+    /// tolerance rejected, and the fit says it found no descent instead of claiming
+    /// convergence at its start.
+    #[test]
+    fn a_fit_that_never_leaves_its_start_is_not_called_converged() {
+        let r = |p: &[f64]| Ok(vec![p[0] - 2.0 + 0.9 * (1.0 - ((p[0] - 1.0).abs() / 1e-3).min(1.0))]);
+        let rep = minimise(r, &[1.0], &[1.0], &Options::default()).unwrap();
+        assert_eq!(rep.stop, Stop::NoDescent);
+        assert!(!rep.stop.converged());
+        assert_eq!(rep.params, vec![1.0]);
+        assert_eq!(rep.cost, rep.initial_cost);
+        // outside the pit the same function is fitted as before
+        let rep = minimise(r, &[1.5], &[1.0], &Options::default()).unwrap();
+        assert!(rep.stop.converged(), "{:?}", rep.stop);
+        assert!((rep.params[0] - 2.0).abs() < 1e-8);
     }
 
     /// A minimum outside the box is found on its face, the bound held exactly, and the
