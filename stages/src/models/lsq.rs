@@ -94,8 +94,10 @@ pub enum Stop {
     /// The damping grew without finding a better point.
     NoProgress,
     /// The steps shrank below the step tolerance without one lowering the cost below
-    /// the start's: on a rough cost (a model whose response to the params jumps, as a
-    /// flange contact's timing does) the start is where the fit gave up, not a minimum.
+    /// the start's. On a rough cost (a model whose response to the params jumps, as a
+    /// flange contact's timing does) the start is then a pit of the roughness at most,
+    /// not the minimum the Jacobian's trend points to; on a smooth one, a start already
+    /// at the minimum to rounding.
     NoDescent,
 }
 
