@@ -103,11 +103,7 @@ impl Weights {
         }
     }
 
-    fn apply(&self, v: &[f64]) -> [f64; 3] {
-        std::array::from_fn(|d| self.derivative(d, v))
-    }
-
-    /// One row of `apply`: the value (0) or the first or second derivative.
+    /// The value (0) or the first or second derivative of the samples `v` at the point.
     fn derivative(&self, d: usize, v: &[f64]) -> f64 {
         (0..4).map(|k| self.w[d][k] * v[self.index[k]]).sum()
     }
@@ -219,7 +215,7 @@ impl RunTrack {
                     return [0.0; 4];
                 }
                 let w = Weights::new(r.y_left_m.len(), r.s0_m, r.step_m, s);
-                let at = |c: &[f64]| w.apply(c)[0];
+                let at = |c: &[f64]| w.derivative(0, c);
                 let (yl, yr, zl, zr) = (at(&r.y_left_m), at(&r.y_right_m), at(&r.z_left_m), at(&r.z_right_m));
                 match direction {
                     Direction::Forward => [yl, yr, zl, zr],
