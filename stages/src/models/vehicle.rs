@@ -286,21 +286,32 @@ impl<'a> Vehicle<'a> {
         }
     }
 
-    /// Poses of the three bodies at (sigma, q).
-    fn poses(&self, sigma: f64, q: &[f64]) -> Result<([Pose; 3], [KnifeEdge; 2]), String> {
+    /// The track frame and the rails under each wheelset at sigma.
+    fn under_wheelsets(&self, sigma: f64) -> [(TrackFrame, Rails); 2] {
+        let x = body_offsets(&self.params);
+        [self.track.at(sigma + x[0]), self.track.at(sigma + x[1])]
+    }
+
+    /// The knife-edge contacts of both wheelsets at q on the rails under them: the
+    /// fallible part of placing the bodies.
+    fn contacts(&self, q: &[f64], under: &[(TrackFrame, Rails); 2]) -> Result<[KnifeEdge; 2], String> {
+        let p = &self.params;
+        let contact = |y: f64, rails: &Rails| knife_edge(y, rails, p.conicity, p.nominal_radius_m, self.half_gauge);
+        Ok([contact(q[0], &under[0].1)?, contact(q[2], &under[1].1)?])
+    }
+
+    /// Poses of the three bodies at (sigma, q), on the track under the wheelsets and
+    /// their contacts. Infallible, so that the poses are built where they are returned
+    /// (a pose is 48 numbers: moving the three out of a Result copied them, which
+    /// showed in the profile).
+    fn place(&self, sigma: f64, q: &[f64], under: &[(TrackFrame, Rails); 2], ke: &[KnifeEdge; 2]) -> [Pose; 3] {
         let p = &self.params;
         let x = body_offsets(p);
-        let (frame_rear, rails_rear) = self.track.at(sigma + x[0]);
-        let (frame_front, rails_front) = self.track.at(sigma + x[1]);
-        let contact = |y: f64, rails: &Rails| knife_edge(y, rails, p.conicity, p.nominal_radius_m, self.half_gauge);
-        // the fallible part first, so that the poses are built where they are returned
-        // (a pose is 47 numbers: each copy of the three showed in the profile)
-        let ke = [contact(q[0], &rails_rear)?, contact(q[2], &rails_front)?];
-        let wheelset = |w: usize, frame: TrackFrame, rails: Rails| {
+        let wheelset = |w: usize| {
             let roll_sin_cos = ke[w].roll_rad.sin_cos();
             Pose {
-                frame,
-                rails,
+                frame: under[w].0,
+                rails: under[w].1,
                 centre: Vector3::new(0.0, q[2 * w], p.nominal_radius_m + ke[w].z_star_m),
                 rotation: rot_z(q[2 * w + 1]) * rot_x_of(roll_sin_cos),
                 roll_sin_cos,
@@ -316,10 +327,15 @@ impl<'a> Vehicle<'a> {
             roll_sin_cos,
             yaw_rad: q[FRAME + 4],
         };
-        Ok((
-            [wheelset(0, frame_rear, rails_rear), wheelset(1, frame_front, rails_front), frame],
-            ke,
-        ))
+        [wheelset(0), wheelset(1), frame]
+    }
+
+    /// Poses of the three bodies at (sigma, q) and the wheelsets' contacts.
+    #[cfg(test)]
+    fn poses(&self, sigma: f64, q: &[f64]) -> Result<([Pose; 3], [KnifeEdge; 2]), String> {
+        let under = self.under_wheelsets(sigma);
+        let ke = self.contacts(q, &under)?;
+        Ok((self.place(sigma, q, &under, &ke), ke))
     }
 
     /// Velocity (global axes) of every element's two ends, from the bodies' rates.
@@ -683,7 +699,9 @@ impl System for Vehicle<'_> {
         let p = &self.params;
         let (sigma, v, a) = self.speed.at(t);
         let (q, qd) = (&x[..DOF], &x[DOF..]);
-        let (poses, ke) = self.poses(sigma, q)?;
+        let under = self.under_wheelsets(sigma);
+        let ke = self.contacts(q, &under)?;
+        let poses = self.place(sigma, q, &under, &ke);
         // the wheelsets' constrained rates (vertical, roll, contact coordinates)
         let ke_rates: [KnifeEdge; 2] = std::array::from_fn(|w| {
             knife_edge_rate(
@@ -727,10 +745,16 @@ impl System for Vehicle<'_> {
         // frame's axes, where the springs' law is written, each body turned into them
         // once (its ends then cost one product with its axes; the frame's none)
         let origin = poses[2].frame.position;
-        let in_space: [BodyInSpace; 3] = std::array::from_fn(|b| BodyInSpace::new(&poses[b], &rates[b], v, &origin));
+        // arrays written out, not from_fn: that built them elsewhere and copied them in
+        let in_space_of = |b: usize| BodyInSpace::new(&poses[b], &rates[b], v, &origin);
+        let in_space = [in_space_of(0), in_space_of(1), in_space_of(2)];
         let frame_axes = in_space[2].axes;
         let to_frame = frame_axes.transpose();
-        let seen: [BodyInSpace; 3] = std::array::from_fn(|b| in_space[b].seen_in(&to_frame));
+        let seen = [
+            in_space[0].seen_in(&to_frame),
+            in_space[1].seen_in(&to_frame),
+            in_space[2].seen_in(&to_frame),
+        ];
         let mut force_in_frame = [Vector3::zeros(); 3];
         let mut moment_in_frame = [Vector3::zeros(); 3];
         for e in &self.elements {
