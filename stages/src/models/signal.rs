@@ -36,18 +36,41 @@ type Twiddles = std::rc::Rc<[(f64, f64)]>;
 /// The twiddles e^(-+2 pi i k / n), k < n/2, of an FFT of size n. Every level's twiddle
 /// is one of these: len and n are powers of two, so (2 pi / len) k is (2 pi / n) (k n /
 /// len) to the last bit, and the table gives what a sine and cosine per level would.
-/// Kept per thread for the sizes in use: the simulations band-pass four rails of the
-/// same length, forward and back, in every run.
 fn twiddles(n: usize, inverse: bool) -> Twiddles {
+    let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / n as f64;
+    (0..n / 2).map(|k| (angle * k as f64).sin_cos()).collect()
+}
+
+/// Each level's twiddles in the order its butterflies use them: the level of blocks
+/// of `len` holds, from `len / 2 - 1` on, the sines and cosines of `twiddles(n)`'s
+/// every (n / len)-th entry. Contiguous, so a level's butterflies vectorize; the same
+/// values, so the same bytes as reading the shared table with a stride.
+struct LevelTwiddles {
+    sin: Vec<f64>,
+    cos: Vec<f64>,
+}
+
+/// The level twiddles of an FFT of size n, kept per thread for the sizes in use: the
+/// simulations band-pass four rails of the same length, forward and back, in every run.
+fn level_twiddles(n: usize, inverse: bool) -> std::rc::Rc<LevelTwiddles> {
     thread_local! {
-        static TABLES: std::cell::RefCell<Vec<(usize, bool, Twiddles)>> = const { std::cell::RefCell::new(Vec::new()) };
+        static TABLES: std::cell::RefCell<Vec<(usize, bool, std::rc::Rc<LevelTwiddles>)>> = const { std::cell::RefCell::new(Vec::new()) };
     }
     TABLES.with_borrow_mut(|tables| {
         if let Some((_, _, table)) = tables.iter().find(|(size, inv, _)| *size == n && *inv == inverse) {
             return table.clone();
         }
-        let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / n as f64;
-        let table: Twiddles = (0..n / 2).map(|k| (angle * k as f64).sin_cos()).collect();
+        let shared = twiddles(n, inverse);
+        let (mut sin, mut cos) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut len = 2;
+        while len <= n {
+            for &(s, c) in shared.iter().step_by(n / len).take(len / 2) {
+                sin.push(s);
+                cos.push(c);
+            }
+            len <<= 1;
+        }
+        let table = std::rc::Rc::new(LevelTwiddles { sin, cos });
         // a handful of sizes at most in a process; drop the oldest beyond that
         if tables.len() >= 8 {
             tables.remove(0);
@@ -55,6 +78,24 @@ fn twiddles(n: usize, inverse: bool) -> Twiddles {
         tables.push((n, inverse, table.clone()));
         table
     })
+}
+
+/// One level of butterflies, on blocks of twice the twiddles' length (`HALF` of them
+/// when not 0, which unrolls the block).
+fn butterflies<const HALF: usize>(re: &mut [f64], im: &mut [f64], (sin, cos): (&[f64], &[f64])) {
+    let half = if HALF == 0 { sin.len() } else { HALF };
+    for (re_block, im_block) in re.chunks_exact_mut(2 * half).zip(im.chunks_exact_mut(2 * half)) {
+        let (re_a, re_b) = re_block.split_at_mut(half);
+        let (im_a, im_b) = im_block.split_at_mut(half);
+        for k in 0..half {
+            let (rb, ib, ws, wc) = (re_b[k], im_b[k], sin[k], cos[k]);
+            let (tr, ti) = (rb * wc - ib * ws, rb * ws + ib * wc);
+            re_b[k] = re_a[k] - tr;
+            im_b[k] = im_a[k] - ti;
+            re_a[k] += tr;
+            im_a[k] += ti;
+        }
+    }
 }
 
 /// In-place radix-2 FFT; `re.len()` must be a power of two.
@@ -73,31 +114,29 @@ fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
             im.swap(i, j);
         }
     }
-    let table = twiddles(n, inverse);
+    let table = level_twiddles(n, inverse);
     let mut len = 2;
     while len <= n {
         // the butterflies of a level are independent, so running them block by block
         // (contiguous memory) gives the same bytes as running them twiddle by twiddle
         let half = len / 2;
-        let stride = n / len;
-        for (re_block, im_block) in re.chunks_exact_mut(len).zip(im.chunks_exact_mut(len)) {
-            let (re_a, re_b) = re_block.split_at_mut(half);
-            let (im_a, im_b) = im_block.split_at_mut(half);
-            let butterflies = re_a.iter_mut().zip(im_a.iter_mut()).zip(re_b.iter_mut().zip(im_b.iter_mut()));
-            for (((ra, ia), (rb, ib)), &(ws, wc)) in butterflies.zip(table.iter().step_by(stride)) {
-                let (tr, ti) = (*rb * wc - *ib * ws, *rb * ws + *ib * wc);
-                *rb = *ra - tr;
-                *ib = *ia - ti;
-                *ra += tr;
-                *ia += ti;
-            }
+        let twiddles = (&table.sin[half - 1..len - 1], &table.cos[half - 1..len - 1]);
+        // the first levels' blocks are short: unrolled, their loops cost more than
+        // their butterflies
+        match half {
+            1 => butterflies::<1>(re, im, twiddles),
+            2 => butterflies::<2>(re, im, twiddles),
+            4 => butterflies::<4>(re, im, twiddles),
+            _ => butterflies::<0>(re, im, twiddles),
         }
         len <<= 1;
     }
     if inverse {
+        // n is a power of two: times 1/n is over n, to the bit
+        let scale = 1.0 / n as f64;
         for k in 0..n {
-            re[k] /= n as f64;
-            im[k] /= n as f64;
+            re[k] *= scale;
+            im[k] *= scale;
         }
     }
 }
@@ -202,13 +241,13 @@ mod tests {
     fn one_twiddle_table_gives_every_level_its_own_sines_to_the_bit() {
         let n = 1 << 12;
         for inverse in [false, true] {
-            let table = twiddles(n, inverse);
+            let table = level_twiddles(n, inverse);
             let mut len = 2;
             while len <= n {
                 let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
                 for k in 0..len / 2 {
                     let own = (angle * k as f64).sin_cos();
-                    let shared = table[k * (n / len)];
+                    let shared = (table.sin[len / 2 - 1 + k], table.cos[len / 2 - 1 + k]);
                     assert_eq!(
                         (own.0.to_bits(), own.1.to_bits()),
                         (shared.0.to_bits(), shared.1.to_bits()),
