@@ -214,6 +214,15 @@ impl Section {
             self.k0
         }
     }
+    /// The plan's move from local abscissa u0 to u1 within one node piece, h0 the
+    /// heading at the section start: Gauss-Legendre on the unit tangent.
+    fn plan_offset(&self, h0: f64, u0: f64, u1: f64) -> (f64, f64) {
+        gauss_legendre6(u0, u1, |u| {
+            let (sin, cos) = (h0 + self.heading_gain(u)).sin_cos();
+            (cos, sin)
+        })
+    }
+
     /// Heading change from the section start to local abscissa u.
     fn heading_gain(&self, u: f64) -> f64 {
         let dk = if self.length > 0.0 {
@@ -223,6 +232,15 @@ impl Section {
         };
         self.k0 * u + 0.5 * dk * u * u
     }
+}
+
+/// A point of the centre line in plan, and the sine and cosine of its heading.
+#[derive(Debug, Clone, Copy)]
+struct PlanPoint {
+    x_m: f64,
+    y_m: f64,
+    sin: f64,
+    cos: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -434,9 +452,14 @@ impl Track {
     pub fn project_plan(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64) {
         let guess = hint.unwrap_or_else(|| self.nearest_sample(|q| (q.x - x).powi(2) + (q.y - y).powi(2)));
         let along = |s: f64| {
-            let (cx, cy, h) = self.plan(s);
+            let PlanPoint {
+                x_m: cx,
+                y_m: cy,
+                sin: sh,
+                cos: ch,
+                ..
+            } = self.plan_point(s);
             let (dx, dy) = (x - cx, y - cy);
-            let (sh, ch) = h.sin_cos();
             let lateral = -dx * sh + dy * ch;
             let k = if s < self.s_start() || s > self.s_end() {
                 0.0
@@ -449,8 +472,8 @@ impl Track {
         if hint.is_some() && at_edge {
             return self.project_plan(x, y, None);
         }
-        let (cx, cy, h) = self.plan(s);
-        (s, -(x - cx) * h.sin() + (y - cy) * h.cos())
+        let at = self.plan_point(s);
+        (s, -(x - at.x_m) * at.sin + (y - at.y_m) * at.cos)
     }
 
     /// s of the coarse centre-line sample nearest by `distance2`.
@@ -504,15 +527,28 @@ impl Track {
     /// (x, y, heading) of the centre line at s; beyond the ends the track is extended
     /// along its end tangents so that projections near the ends stay well defined.
     fn plan(&self, s: f64) -> (f64, f64, f64) {
+        let (x, y, heading, _) = self.plan_and_free_direction(s);
+        (x, y, heading)
+    }
+
+    /// `plan`, with the sine and cosine of the heading: what a closest-point search
+    /// needs at every Newton step.
+    fn plan_point(&self, s: f64) -> PlanPoint {
+        let (x_m, y_m, heading_rad, direction) = self.plan_and_free_direction(s);
+        let (sin, cos) = direction.unwrap_or_else(|| heading_rad.sin_cos());
+        PlanPoint { x_m, y_m, sin, cos }
+    }
+
+    /// `plan`, and (sin, cos) of the heading where they came with it: on a tangent, and
+    /// beyond the ends, where the heading is one angle along the whole piece.
+    fn plan_and_free_direction(&self, s: f64) -> (f64, f64, f64, Option<(f64, f64)>) {
         let first = &self.nodes[0];
         let last = &self.nodes[self.nodes.len() - 1];
-        if s <= first.s {
-            let d = s - first.s;
-            return (first.x + d * first.heading.cos(), first.y + d * first.heading.sin(), first.heading);
-        }
-        if s >= last.s {
-            let d = s - last.s;
-            return (last.x + d * last.heading.cos(), last.y + d * last.heading.sin(), last.heading);
+        if s <= first.s || s >= last.s {
+            let end = if s <= first.s { first } else { last };
+            let d = s - end.s;
+            let (sin, cos) = end.heading.sin_cos();
+            return (end.x + d * cos, end.y + d * sin, end.heading, Some((sin, cos)));
         }
         let i = self.nodes.partition_point(|n| n.s <= s).saturating_sub(1);
         let node = &self.nodes[i];
@@ -520,11 +556,17 @@ impl Track {
         let u0 = node.s - sec.s0;
         let u1 = s - sec.s0;
         let h0 = node.heading - sec.heading_gain(u0);
-        let (dx, dy) = gauss_legendre6(u0, u1, |u| {
-            let (sin, cos) = (h0 + sec.heading_gain(u)).sin_cos();
-            (cos, sin)
-        });
-        (node.x + dx, node.y + dy, h0 + sec.heading_gain(u1))
+        let heading = h0 + sec.heading_gain(u1);
+        if sec.k0 == 0.0 && sec.k1 == 0.0 {
+            // a tangent: its heading gain is +0 at every u (0 u is a signed zero, and
+            // adding 0.5 dk u^2 = +0 makes it +0), so every quadrature node's angle has
+            // the bits of `heading`: one sin_cos, and the same sum as taking six
+            let (sin, cos) = heading.sin_cos();
+            let (dx, dy) = gauss_legendre6(u0, u1, |_| (cos, sin));
+            return (node.x + dx, node.y + dy, heading, Some((sin, cos)));
+        }
+        let (dx, dy) = sec.plan_offset(h0, u0, u1);
+        (node.x + dx, node.y + dy, heading, None)
     }
 
     /// What the derivatives of the plan with respect to the horizontal table need,
@@ -636,14 +678,14 @@ impl Track {
 
     /// dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length).
     fn derivatives(&self, s: f64) -> (Vector3<f64>, Vector3<f64>) {
-        let (_, _, h) = self.plan(s);
+        let PlanPoint { sin, cos, .. } = self.plan_point(s);
         let k = if s < self.s_start() || s > self.s_end() {
             0.0
         } else {
             self.curvature(s)
         };
-        let d1 = Vector3::new(h.cos(), h.sin(), self.slope(s));
-        let d2 = Vector3::new(-h.sin() * k, h.cos() * k, self.vertical_curvature(s));
+        let d1 = Vector3::new(cos, sin, self.slope(s));
+        let d2 = Vector3::new(-sin * k, cos * k, self.vertical_curvature(s));
         (d1, d2)
     }
 
@@ -1026,6 +1068,39 @@ pub fn rot_z(a: f64) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tangent_plan_from_one_sin_cos_has_the_bits_of_the_six_node_quadrature() {
+        let track = layout();
+        let mut tangent_points = 0;
+        for i in 0..=4000 {
+            let s = -1.0 + 42.0 * i as f64 / 4000.0;
+            let (x, y, heading, direction) = track.plan_and_free_direction(s);
+            let Some((sin, cos)) = direction else { continue };
+            assert_eq!(
+                (sin.to_bits(), cos.to_bits()),
+                (heading.sin().to_bits(), heading.cos().to_bits()),
+                "s = {s}"
+            );
+            if s <= track.nodes[0].s || s >= track.nodes[track.nodes.len() - 1].s {
+                continue;
+            }
+            tangent_points += 1;
+            let node = &track.nodes[track.nodes.partition_point(|n| n.s <= s) - 1];
+            let sec = &track.sections[node.section];
+            assert_eq!((sec.k0, sec.k1), (0.0, 0.0), "s = {s}");
+            let h0 = node.heading - sec.heading_gain(node.s - sec.s0);
+            let (dx, dy) = sec.plan_offset(h0, node.s - sec.s0, s - sec.s0);
+            let general = (node.x + dx, node.y + dy, h0 + sec.heading_gain(s - sec.s0));
+            assert_eq!(
+                (x.to_bits(), y.to_bits(), heading.to_bits()),
+                (general.0.to_bits(), general.1.to_bits(), general.2.to_bits()),
+                "s = {s}"
+            );
+        }
+        // both tangents, the one after the curve at a heading of 0.75 rad
+        assert!(tangent_points > 1500, "{tangent_points} tangent points");
+    }
 
     /// straight 10 m, clothoid 5 m to R 20 m (left), circle 10 m, clothoid 5 m back, straight.
     fn layout() -> Track {
