@@ -531,6 +531,11 @@ impl Track {
         (x, y, heading)
     }
 
+    /// The node piece s lies in (the first before the start).
+    fn node_index(&self, s: f64) -> usize {
+        self.nodes.partition_point(|n| n.s <= s).saturating_sub(1)
+    }
+
     /// `plan`, with the sine and cosine of the heading: what a closest-point search
     /// needs at every Newton step.
     fn plan_point(&self, s: f64) -> PlanPoint {
@@ -550,15 +555,14 @@ impl Track {
             let (sin, cos) = end.heading.sin_cos();
             return (end.x + d * cos, end.y + d * sin, end.heading, Some((sin, cos)));
         }
-        let i = self.nodes.partition_point(|n| n.s <= s).saturating_sub(1);
-        let node = &self.nodes[i];
+        let node = &self.nodes[self.node_index(s)];
         let sec = &self.sections[node.section];
         let u0 = node.s - sec.s0;
         let u1 = s - sec.s0;
         let h0 = node.heading - sec.heading_gain(u0);
         let heading = h0 + sec.heading_gain(u1);
-        if sec.k0 == 0.0 && sec.k1 == 0.0 {
-            // a tangent: its heading gain is +0 at every u (0 u is a signed zero, and
+        if sec.kind == SectionKind::Tangent {
+            // a tangent (k0 = k1 = 0): its heading gain is +0 at every u (0 u is a signed zero, and
             // adding 0.5 dk u^2 = +0 makes it +0), so every quadrature node's angle has
             // the bits of `heading`: one sin_cos, and the same sum as taking six
             let (sin, cos) = heading.sin_cos();
@@ -676,9 +680,10 @@ impl Track {
         }
     }
 
-    /// dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length).
-    fn derivatives(&self, s: f64) -> (Vector3<f64>, Vector3<f64>) {
-        let PlanPoint { sin, cos, .. } = self.plan_point(s);
+    /// R, dR/ds and d2R/ds2 of the centre line (s is the horizontal arc length), from
+    /// one evaluation of the plan.
+    fn position_and_derivatives(&self, s: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        let PlanPoint { x_m, y_m, sin, cos } = self.plan_point(s);
         let k = if s < self.s_start() || s > self.s_end() {
             0.0
         } else {
@@ -686,7 +691,7 @@ impl Track {
         };
         let d1 = Vector3::new(cos, sin, self.slope(s));
         let d2 = Vector3::new(-sin * k, cos * k, self.vertical_curvature(s));
-        (d1, d2)
+        (Vector3::new(x_m, y_m, self.elevation(s)), d1, d2)
     }
 
     /// The closest point Q on the centre line of P: (R_P - R_Q) . R'(s_Q) = 0, found by a
@@ -694,8 +699,8 @@ impl Track {
     pub fn project(&self, p: &Vector3<f64>, hint: Option<f64>) -> Projection {
         let guess = hint.unwrap_or_else(|| self.nearest_sample(|q| (q - p).norm_squared()));
         let along = |s: f64| {
-            let (d1, d2) = self.derivatives(s);
-            let r = p - self.position(s);
+            let (position, d1, d2) = self.position_and_derivatives(s);
+            let r = p - position;
             (r.dot(&d1), -d1.norm_squared() + r.dot(&d2))
         };
         let (s, at_edge) = bracketed_newton(guess, 1e-13, along);
@@ -885,7 +890,7 @@ impl PlanDerivatives<'_> {
         let (whole, partial) = if s >= track.s_end() {
             (track.sections.len(), None)
         } else {
-            let i = track.nodes.partition_point(|n| n.s <= s).saturating_sub(1);
+            let i = track.node_index(s);
             let node = &track.nodes[i];
             let piece = track.plan_moments(node.section, node.s, s);
             let b = self.before[i];
@@ -1086,9 +1091,9 @@ mod tests {
                 continue;
             }
             tangent_points += 1;
-            let node = &track.nodes[track.nodes.partition_point(|n| n.s <= s) - 1];
+            let node = &track.nodes[track.node_index(s)];
             let sec = &track.sections[node.section];
-            assert_eq!((sec.k0, sec.k1), (0.0, 0.0), "s = {s}");
+            assert_eq!(sec.kind, SectionKind::Tangent, "s = {s}");
             let h0 = node.heading - sec.heading_gain(node.s - sec.s0);
             let (dx, dy) = sec.plan_offset(h0, node.s - sec.s0, s - sec.s0);
             let general = (node.x + dx, node.y + dy, h0 + sec.heading_gain(s - sec.s0));
