@@ -189,14 +189,13 @@ struct Solver {
 
 impl Solver {
     fn new(mass: &[Matrix6<f64>; BODIES], rows: &[(usize, Vector6<f64>); CONSTRAINTS]) -> Result<Solver, String> {
-        let mut factors = Vec::with_capacity(BODIES);
-        for (b, m) in mass.iter().enumerate() {
-            factors.push(
-                m.cholesky()
-                    .ok_or_else(|| format!("the {}'s mass matrix is not positive definite", BODY_NAMES[b]))?,
-            );
-        }
-        let mass: [nalgebra::Cholesky<f64, nalgebra::U6>; BODIES] = factors.try_into().map_err(|_| "three bodies".to_string())?;
+        let factor = |b: usize| {
+            mass[b]
+                .cholesky()
+                .ok_or_else(|| format!("the {}'s mass matrix is not positive definite", BODY_NAMES[b]))
+        };
+        // an array literal, not a Vec turned into one: that moved the factors twice
+        let mass = [factor(0)?, factor(1)?, factor(FRAME)?];
         let m_inv_rows: [Vector6<f64>; CONSTRAINTS] = std::array::from_fn(|i| mass[rows[i].0].solve(&rows[i].1));
         let mut schur = Matrix5::<f64>::zeros();
         for i in 0..CONSTRAINTS {

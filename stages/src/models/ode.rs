@@ -135,37 +135,46 @@ impl Dense {
     /// Overwrites self with I - scale J and factors it; false when singular.
     fn factor_shifted(&mut self, j: &Dense, scale: f64) -> bool {
         let n = self.n;
-        for r in 0..n {
-            for c in 0..n {
-                self.a[r * n + c] = if r == c { 1.0 } else { 0.0 } - scale * j.a[r * n + c];
+        for (r, (row, j_row)) in self.a.chunks_exact_mut(n).zip(j.a.chunks_exact(n)).enumerate() {
+            for (c, (w, jv)) in row.iter_mut().zip(j_row).enumerate() {
+                *w = if r == c { 1.0 } else { 0.0 } - scale * jv;
             }
         }
         self.lu()
     }
 
-    /// LU with partial pivoting of self, in place; false when singular.
+    /// LU with partial pivoting of self, in place; false when singular. Rows are
+    /// slices, so the elimination's inner loop has no bounds checks and vectorizes:
+    /// each entry gets the same single update as an indexed loop gives it, so the
+    /// same bits (an 18 x 18 factor, the 3D model's every step, took 28 000
+    /// instructions indexed).
     fn lu(&mut self) -> bool {
         let n = self.n;
         for k in 0..n {
-            let p = (k..n)
-                .max_by(|&x, &y| self.a[x * n + k].abs().total_cmp(&self.a[y * n + k].abs()))
-                .unwrap_or(k);
+            // the last row of the largest magnitude, as `Iterator::max_by` picks it
+            let mut p = k;
+            for r in k + 1..n {
+                if self.a[p * n + k].abs().total_cmp(&self.a[r * n + k].abs()) != std::cmp::Ordering::Greater {
+                    p = r;
+                }
+            }
             self.pivot[k] = p;
             if self.a[p * n + k] == 0.0 || !self.a[p * n + k].is_finite() {
                 return false;
             }
+            let (above, below) = self.a.split_at_mut((k + 1) * n);
+            let pivot_row = &mut above[k * n..];
             if p != k {
-                for c in 0..n {
-                    self.a.swap(k * n + c, p * n + c);
-                }
+                pivot_row.swap_with_slice(&mut below[(p - k - 1) * n..(p - k) * n]);
             }
-            let d = self.a[k * n + k];
-            for r in k + 1..n {
-                let f = self.a[r * n + k] / d;
-                self.a[r * n + k] = f;
+            let d = pivot_row[k];
+            let pivot_tail = &pivot_row[k + 1..];
+            for row in below.chunks_exact_mut(n) {
+                let f = row[k] / d;
+                row[k] = f;
                 if f != 0.0 {
-                    for c in k + 1..n {
-                        self.a[r * n + c] -= f * self.a[k * n + c];
+                    for (x, u) in row[k + 1..].iter_mut().zip(pivot_tail) {
+                        *x -= f * u;
                     }
                 }
             }
@@ -232,13 +241,13 @@ impl Shifted {
         let Some(m) = self.second_order else {
             return self.w.factor_shifted(j, gamma);
         };
-        let n = j.n;
-        for r in 0..m {
-            for c in 0..m {
-                let a = j.a[(m + r) * n + c];
-                let b = j.a[(m + r) * n + m + c];
-                self.a[r * m + c] = a;
-                self.w.a[r * m + c] = if r == c { 1.0 } else { 0.0 } - gamma * b - gamma * gamma * a;
+        // J's lower rows are [A | B]
+        let lower = j.a[m * j.n..].chunks_exact(j.n);
+        for (r, ((a_row, w_row), j_row)) in self.a.chunks_exact_mut(m).zip(self.w.a.chunks_exact_mut(m)).zip(lower).enumerate() {
+            let (j_a, j_b) = j_row.split_at(m);
+            a_row.copy_from_slice(j_a);
+            for (c, ((w, a), b)) in w_row.iter_mut().zip(j_a).zip(j_b).enumerate() {
+                *w = if r == c { 1.0 } else { 0.0 } - gamma * b - gamma * gamma * a;
             }
         }
         self.w.lu()
@@ -628,6 +637,67 @@ fn hermite(t0: f64, y0: &[f64], f0: &[f64], t1: f64, y1: &[f64], f1: &[f64], t: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The LU on row slices against the indexed one it replaced: the same pivots
+    /// (ties to the last row of the largest magnitude, as `Iterator::max_by` gives
+    /// them), the same factors and the same solution, bit for bit.
+    #[test]
+    fn the_sliced_lu_pivots_factors_and_solves_as_the_indexed_one_bit_for_bit() {
+        fn indexed_lu(a: &mut [f64], pivot: &mut [usize], n: usize) {
+            for k in 0..n {
+                let p = (k..n)
+                    .max_by(|&x, &y| a[x * n + k].abs().total_cmp(&a[y * n + k].abs()))
+                    .unwrap_or(k);
+                pivot[k] = p;
+                if p != k {
+                    for c in 0..n {
+                        a.swap(k * n + c, p * n + c);
+                    }
+                }
+                let d = a[k * n + k];
+                for r in k + 1..n {
+                    let f = a[r * n + k] / d;
+                    a[r * n + k] = f;
+                    if f != 0.0 {
+                        for c in k + 1..n {
+                            a[r * n + c] -= f * a[k * n + c];
+                        }
+                    }
+                }
+            }
+        }
+        let n = 18;
+        // integer-valued entries with repeated magnitudes, so that pivots tie, and a
+        // dominant diagonal so that the matrix is regular
+        let entries: Vec<f64> = (0..n * n)
+            .map(|i| {
+                let (r, c) = (i / n, i % n);
+                let v = ((r * 7 + c * 3) % 5) as f64 - 2.0;
+                if r == c {
+                    v + 40.0 + r as f64 * 0.37
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let mut sliced = Dense::zeros(n);
+        sliced.a.copy_from_slice(&entries);
+        assert!(sliced.lu());
+        let (mut a, mut pivot) = (entries.clone(), vec![0; n]);
+        indexed_lu(&mut a, &mut pivot, n);
+        assert_eq!(sliced.pivot, pivot);
+        assert!(sliced.a.iter().zip(&a).all(|(x, y)| x.to_bits() == y.to_bits()));
+        // ties: the first column's magnitudes 2, 1, 0, 1, 2, ... below the diagonal
+        let mut tied = Dense::zeros(3);
+        tied.a.copy_from_slice(&[1.0, 2.0, 0.0, -3.0, 1.0, 1.0, 3.0, 0.0, 1.0]);
+        assert!(tied.lu());
+        assert_eq!(tied.pivot[0], 2, "the last row of the largest magnitude");
+        // and the solve recovers x of A x = b
+        let x: Vec<f64> = (0..n).map(|i| 0.5 * i as f64 - 3.0).collect();
+        let mut b: Vec<f64> = (0..n).map(|r| (0..n).map(|c| entries[r * n + c] * x[c]).sum()).collect();
+        sliced.solve(&mut b);
+        assert!(b.iter().zip(&x).all(|(u, v)| (u - v).abs() < 1e-12), "{b:?}");
+    }
 
     /// A stiff linear oscillator with a fast decaying mode: y'' + 2 zeta w y' + w^2 y = 0
     /// plus z' = -lambda (z - cos t).
