@@ -666,12 +666,23 @@ mod tests {
                 }
             }
         }
+        // factors `entries` both ways and compares pivots and factors bit for bit
+        let factor_both = |entries: &[f64], n: usize| -> Dense {
+            let mut sliced = Dense::zeros(n);
+            sliced.a.copy_from_slice(entries);
+            assert!(sliced.lu());
+            let (mut a, mut pivot) = (entries.to_vec(), vec![0; n]);
+            indexed_lu(&mut a, &mut pivot, n);
+            assert_eq!(sliced.pivot, pivot);
+            assert!(sliced.a.iter().zip(&a).all(|(x, y)| x.to_bits() == y.to_bits()));
+            sliced
+        };
+        // a diagonally dominant matrix with its rows in reverse order, so that the
+        // pivoting swaps rows
         let n = 18;
-        // integer-valued entries with repeated magnitudes, so that pivots tie, and a
-        // dominant diagonal so that the matrix is regular
         let entries: Vec<f64> = (0..n * n)
             .map(|i| {
-                let (r, c) = (i / n, i % n);
+                let (r, c) = ((n - 1 - i / n), i % n);
                 let v = ((r * 7 + c * 3) % 5) as f64 - 2.0;
                 if r == c {
                     v + 40.0 + r as f64 * 0.37
@@ -680,17 +691,10 @@ mod tests {
                 }
             })
             .collect();
-        let mut sliced = Dense::zeros(n);
-        sliced.a.copy_from_slice(&entries);
-        assert!(sliced.lu());
-        let (mut a, mut pivot) = (entries.clone(), vec![0; n]);
-        indexed_lu(&mut a, &mut pivot, n);
-        assert_eq!(sliced.pivot, pivot);
-        assert!(sliced.a.iter().zip(&a).all(|(x, y)| x.to_bits() == y.to_bits()));
-        // ties: the first column's magnitudes 2, 1, 0, 1, 2, ... below the diagonal
-        let mut tied = Dense::zeros(3);
-        tied.a.copy_from_slice(&[1.0, 2.0, 0.0, -3.0, 1.0, 1.0, 3.0, 0.0, 1.0]);
-        assert!(tied.lu());
+        let sliced = factor_both(&entries, n);
+        assert!(sliced.pivot.iter().enumerate().any(|(k, &p)| p != k), "no row was swapped");
+        // ties: the first column's magnitudes are 1, 3, 3
+        let tied = factor_both(&[1.0, 2.0, 0.0, -3.0, 1.0, 1.0, 3.0, 0.0, 1.0], 3);
         assert_eq!(tied.pivot[0], 2, "the last row of the largest magnitude");
         // and the solve recovers x of A x = b
         let x: Vec<f64> = (0..n).map(|i| 0.5 * i as f64 - 3.0).collect();
