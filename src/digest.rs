@@ -19,13 +19,19 @@ pub enum Params {}
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Build {}
 
-/// This binary's build identity, as a digest.
+/// This binary's build identity, as a digest: the crates and the compiler fixed when
+/// it was built, and the floating-point arithmetic of the machine it runs on (the
+/// system's libm and faer's kernels choose their code by the CPU; see
+/// stages/src/arithmetic.rs).
 pub fn this_build() -> Digest<Build> {
     static BUILD: std::sync::OnceLock<Digest<Build>> = std::sync::OnceLock::new();
     *BUILD.get_or_init(|| {
-        format!("blake3:{}", stages::api::build_identity().digest)
-            .parse()
-            .expect("build.rs writes a blake3 hex digest")
+        let mut hasher = blake3::Hasher::new();
+        hasher.update(b"wheelrail-build-v2\0");
+        hasher.update(stages::api::build_identity().digest.as_bytes());
+        hasher.update(b"\0");
+        hasher.update(stages::arithmetic::fingerprint().as_bytes());
+        Digest::from_hasher(&hasher)
     })
 }
 

@@ -87,6 +87,11 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
         identity.target,
         identity.crates.len()
     );
+    let _ = writeln!(
+        out,
+        "          this machine's floating-point arithmetic (libm, faer's kernels): {}",
+        &stages::arithmetic::fingerprint()[..16]
+    );
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);
     let _ = writeln!(
         out,

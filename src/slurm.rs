@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::digest::{Content, Digest, StageKey};
+use crate::digest::{Build, Content, Digest, StageKey};
 use crate::lock::{LockedInput, LockedOutput};
 use crate::pipeline::{Instance, Project};
 use crate::state::Current;
@@ -29,6 +29,9 @@ pub struct JobSpec {
     pub stage: String,
     pub key: Digest<StageKey>,
     pub inputs: Vec<LockedInput>,
+    /// The coordinator's build, arithmetic included: a node whose libm or CPU computes
+    /// other bits would store its results under keys that do not describe them.
+    pub build: Digest<Build>,
 }
 
 /// What a job leaves for the coordinator.
@@ -270,6 +273,7 @@ impl Slurm {
             stage: q.instance.name.clone(),
             key: q.current.key,
             inputs: q.current.inputs.clone(),
+            build: crate::digest::this_build(),
         };
         let bytes = serde_json::to_vec_pretty(&spec).map_err(|e| SlurmError::Command {
             command: "job spec".into(),

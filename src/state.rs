@@ -59,7 +59,10 @@ impl std::fmt::Display for Reason {
             Reason::NeverRun => write!(f, "never run"),
             Reason::Kind { old } => write!(f, "stage kind changed (was {old})"),
             Reason::Code => write!(f, "code changed"),
-            Reason::Build => write!(f, "another build (locked crates or compiler; `explain` shows it)"),
+            Reason::Build => write!(
+                f,
+                "another build (locked crates, compiler or floating-point arithmetic; `explain` shows it)"
+            ),
             Reason::Params { changed } => write!(f, "params changed: {}", changed.join(", ")),
             Reason::Input { slot, source } => write!(f, "input `{slot}` changed: {source}"),
             Reason::InputsRewired => write!(f, "inputs rewired"),

@@ -50,8 +50,10 @@ fn main() {
     table.push_str("pub const SOURCE_IMPORTS: &[(&str, &[&str])] = &[\n");
     for (rel, text) in &texts {
         let mut deps = imports(rel, text, &files);
-        // computes fingerprints; it takes no part in what a stage produces
+        // computes fingerprints, and probes the machine's arithmetic for the key's build
+        // part; neither takes part in what a stage produces
         deps.remove("fingerprint.rs");
+        deps.remove("arithmetic.rs");
         let _ = writeln!(table, "    ({rel:?}, &{:?}),", deps.iter().collect::<Vec<_>>());
     }
     table.push_str("];\n");

@@ -1973,6 +1973,83 @@ fn squeue_jobs(name_prefix: &str) -> Vec<String> {
         .collect()
 }
 
+/// The `build` line of `explain` and the arithmetic line under it.
+fn explained_build(out: &str) -> (String, String) {
+    let build = out.lines().find(|l| l.contains("build   ")).unwrap_or_default();
+    let arithmetic = out.lines().find(|l| l.contains("floating-point arithmetic")).unwrap_or_default();
+    (
+        build.split_whitespace().nth(2).unwrap_or_default().to_owned(),
+        arithmetic.rsplit(' ').next().unwrap_or_default().to_owned(),
+    )
+}
+
+#[test]
+fn a_job_spec_from_a_host_of_other_arithmetic_is_refused_before_the_stage_runs() {
+    let p = Scratch::new("job-build");
+    let (build, arithmetic) = explained_build(&p.ok(&["explain", "station_sync"]));
+    assert!(build.starts_with("blake3:") && arithmetic.len() == 16, "{build} {arithmetic}");
+    // a spec as a submitting host writes it, with that host's build
+    let spec = |build: &str| {
+        format!(
+            r#"{{"stage": "station_sync", "key": "blake3:{zero}", "inputs": [], "build": "{build}"}}"#,
+            zero = "0".repeat(64)
+        )
+    };
+    std::fs::create_dir_all(p.path("jobs")).unwrap();
+    let other = format!("blake3:{}", "1".repeat(64));
+    p.write("jobs/station_sync.job.json", &spec(&other));
+    p.write(
+        "jobs/tasks.tsv",
+        &format!("station_sync\t{}\n", p.path("jobs/station_sync.job.json").display()),
+    );
+    let out = p.run(&["exec-stage", "--tasks", p.path("jobs/tasks.tsv").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("this node computes other floating-point bits than the host that submitted the job")
+            && err.contains(&build.trim_start_matches("blake3:")[..8])
+            && err.contains("11111111"),
+        "{err}"
+    );
+    // the reason is left beside the job file for the coordinator, and nothing ran
+    assert!(std::fs::read_to_string(p.path("jobs/station_sync.failed.txt")).is_ok_and(|f| f.contains("floating-point")));
+    assert!(!p.path("artifacts/station_sync").exists(), "the stage ran");
+}
+
+#[test]
+fn a_machine_without_fma_is_another_build_with_its_own_keys() {
+    // qemu's user-mode emulator runs this binary as a CPU without AVX or FMA would:
+    // glibc's libm and faer then take their SSE2 code, whose last bits differ
+    let qemu = Command::new("qemu-x86_64")
+        .arg("-version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !qemu || !cfg!(target_arch = "x86_64") {
+        eprintln!("skipped: no qemu-x86_64 here (apt-get install qemu-user)");
+        return;
+    }
+    let p = Scratch::new("arithmetic");
+    let here = explained_build(&p.ok(&["explain", "station_sync"]));
+    let emulated = |cpu: &str| {
+        let out = Command::new("qemu-x86_64")
+            .args(["-cpu", cpu, BIN, "-C"])
+            .arg(&p.dir)
+            .args(["explain", "station_sync"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        explained_build(&text(&out.stdout))
+    };
+    let old = emulated("Nehalem");
+    assert_ne!(old.1, here.1, "the probes computed the same bits without FMA");
+    assert_ne!(old.0, here.0, "the same build part for other arithmetic");
+    // a CPU with AVX2 and FMA computes as this one does, if this one has them
+    let has_fma = std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|c| c.contains(" fma ") && c.contains(" avx2 "));
+    if has_fma {
+        assert_eq!(emulated("Haswell"), here, "an emulated Haswell is another build");
+    }
+}
+
 #[test]
 fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_failure() {
     if !slurm_available() {

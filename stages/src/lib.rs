@@ -5,6 +5,7 @@
 //! the lock; the engine owns those.
 
 pub mod api;
+pub mod arithmetic;
 pub mod fingerprint;
 pub mod identified;
 pub mod models;
