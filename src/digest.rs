@@ -28,9 +28,10 @@ pub fn this_build() -> Digest<Build> {
     *BUILD.get_or_init(|| {
         let mut hasher = blake3::Hasher::new();
         hasher.update(b"wheelrail-build-v2\0");
-        hasher.update(stages::api::build_identity().digest.as_bytes());
+        let identity = stages::api::build_identity();
+        hasher.update(identity.digest.as_bytes());
         hasher.update(b"\0");
-        hasher.update(stages::arithmetic::fingerprint().as_bytes());
+        hasher.update(identity.arithmetic.as_bytes());
         Digest::from_hasher(&hasher)
     })
 }

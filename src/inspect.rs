@@ -90,7 +90,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
     let _ = writeln!(
         out,
         "          this machine's floating-point arithmetic (libm, faer's kernels): {}",
-        &stages::arithmetic::fingerprint()[..16]
+        &identity.arithmetic[..16]
     );
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);
     let _ = writeln!(

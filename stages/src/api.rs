@@ -305,15 +305,20 @@ pub enum StageError {
 }
 
 /// What built this binary's stages, as the engine puts it in every key: the crates they
-/// link (from Cargo.lock) and the compiler (see build.rs).
+/// link (from Cargo.lock) and the compiler (see build.rs), and how the machine that runs
+/// them computes (arithmetic.rs).
 pub struct BuildIdentity {
-    /// Blake3 (hex) of all of it.
+    /// Blake3 (hex) of the crates and the compiler.
     pub digest: &'static str,
     /// `rustc -vV` as the build ran it.
     pub rustc: &'static str,
     pub target: &'static str,
     /// `name version checksum` of every linked crate, sorted.
     pub crates: &'static [&'static str],
+    /// Blake3 (hex) of this process's floating-point results on fixed arguments: the
+    /// system's libm and faer's kernels pick their code by the CPU, so one binary's
+    /// bits vary by machine.
+    pub arithmetic: &'static str,
 }
 
 pub fn build_identity() -> BuildIdentity {
@@ -322,6 +327,7 @@ pub fn build_identity() -> BuildIdentity {
         rustc: crate::fingerprint::BUILD_RUSTC,
         target: crate::fingerprint::BUILD_TARGET,
         crates: crate::fingerprint::BUILD_CRATES,
+        arithmetic: crate::arithmetic::fingerprint(),
     }
 }
 
