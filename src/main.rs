@@ -295,7 +295,8 @@ fn exec_stage(p: &pipeline::Pipeline, lock: &lock::LockFile, stage: &str, job: &
     anyhow::ensure!(
         spec.build == digest::this_build(),
         "this node computes other floating-point bits than the host that submitted the job \
-         (its build {} against {}: another libm, or a CPU without the instructions it chose), \
+         (this node's build {} against the host's {}: another libm, or a CPU without the \
+         instructions the host's chose), \
          so its results would not be those of the key; run the stage where the pipeline runs, \
          or on nodes like that host",
         digest::this_build().short(),

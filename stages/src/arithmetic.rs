@@ -42,7 +42,9 @@ fn probe_values() -> Vec<f64> {
         .collect();
     let unit: Vec<f64> = args.iter().map(|a| (a / 40.0).clamp(-1.0, 1.0) * 0.999).collect();
     let positive: Vec<f64> = args.iter().map(|a| a.abs() + 1e-3).collect();
-    let mut out = Vec::with_capacity(20 * args.len() + 16);
+    // nine results of each argument, one of each unit value, seven of each positive
+    // one, and the six of the least-squares solve
+    let mut out = Vec::with_capacity(17 * args.len() + 6);
     for &a in &args {
         let a = black_box(a);
         let (s, c) = a.sin_cos();
