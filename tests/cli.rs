@@ -1943,6 +1943,12 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
 
 /// Whether a SLURM cluster answers here (scripts/slurm-local.sh starts one); with
 /// WHEELRAIL_REQUIRE_SLURM set (CI, once the cluster is up), its absence is a failure.
+/// The SLURM tests share the one node, and the arrays test fails it on purpose (a job
+/// lost to a node failure), which would fail the jobs of another SLURM test running
+/// beside it (seen: the executor test's calibration job ended NODE_FAIL when the two
+/// ran at once). Each holds this for its whole run.
+static ONE_SLURM_TEST_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn slurm_available() -> bool {
     let up = Command::new("sinfo")
         .args(["-h", "-o", "%T"])
@@ -2052,6 +2058,7 @@ fn a_machine_without_fma_is_another_build_with_its_own_keys() {
 
 #[test]
 fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_failure() {
+    let _node = ONE_SLURM_TEST_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     if !slurm_available() {
         return;
     }
@@ -2556,6 +2563,7 @@ fn two_branches_that_add_experiments_merge_without_a_hand_edit_of_the_lock() {
 
 #[test]
 fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failure_is_retried() {
+    let _node = ONE_SLURM_TEST_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     if !slurm_available() {
         return;
     }
