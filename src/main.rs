@@ -292,14 +292,15 @@ fn exec_stage(p: &pipeline::Pipeline, lock: &lock::LockFile, stage: &str, job: &
         job.display(),
         spec.stage
     );
+    let here = digest::this_build();
     anyhow::ensure!(
-        spec.build == digest::this_build(),
+        spec.build == here,
         "this node computes other floating-point bits than the host that submitted the job \
          (this node's build {} against the host's {}: another libm, or a CPU without the \
          instructions the host's chose), \
          so its results would not be those of the key; run the stage where the pipeline runs, \
          or on nodes like that host",
-        digest::this_build().short(),
+        here.short(),
         spec.build.short()
     );
     let cur = state::Current {

@@ -1994,16 +1994,16 @@ fn a_job_spec_from_a_host_of_other_arithmetic_is_refused_before_the_stage_runs()
     let p = Scratch::new("job-build");
     let (build, arithmetic) = explained_build(&p.ok(&["explain", "station_sync"]));
     assert!(build.starts_with("blake3:") && arithmetic.len() == 16, "{build} {arithmetic}");
-    // a spec as a submitting host writes it, with that host's build
-    let spec = |build: &str| {
-        format!(
-            r#"{{"stage": "station_sync", "key": "blake3:{zero}", "inputs": [], "build": "{build}"}}"#,
-            zero = "0".repeat(64)
-        )
-    };
+    // a spec as a submitting host of another build writes it
     std::fs::create_dir_all(p.path("jobs")).unwrap();
-    let other = format!("blake3:{}", "1".repeat(64));
-    p.write("jobs/station_sync.job.json", &spec(&other));
+    p.write(
+        "jobs/station_sync.job.json",
+        &format!(
+            r#"{{"stage": "station_sync", "key": "blake3:{}", "inputs": [], "build": "blake3:{}"}}"#,
+            "0".repeat(64),
+            "1".repeat(64)
+        ),
+    );
     p.write(
         "jobs/tasks.tsv",
         &format!("station_sync\t{}\n", p.path("jobs/station_sync.job.json").display()),
