@@ -17,19 +17,30 @@ use crate::canon;
 use crate::digest::{Code, Digest, Params};
 use crate::store::atomic_write;
 
-#[derive(Serialize, Deserialize)]
+#[derive(Deserialize)]
 struct MemoFile {
     binary: String,
     /// `blake3(kind, code, params as written)` -> digest of the canonical params.
     entries: HashMap<String, Digest<Params>>,
 }
 
+/// Written from a borrow (`MemoFile`'s fields).
+#[derive(Serialize)]
+struct MemoFileOf<'a> {
+    binary: &'a str,
+    entries: &'a HashMap<String, Digest<Params>>,
+}
+
 pub struct ParamsMemo {
-    /// None where the store does not exist yet: nothing is written there.
+    /// None without a binary identity. Written only where the store's directory
+    /// exists: a `status` of a project that never ran creates nothing.
     path: Option<PathBuf>,
     binary: String,
     known: HashMap<String, Digest<Params>>,
     now: HashMap<String, Digest<Params>>,
+    /// Written by this process already: loading a pipeline saves it where the store
+    /// exists, and a run saves it again once it has made a new store.
+    written: std::sync::atomic::AtomicBool,
 }
 
 /// This executable, as precisely as a stat tells: a rebuild changes its mtime.
@@ -63,10 +74,11 @@ impl ParamsMemo {
         };
         ParamsMemo {
             // without a binary identity nothing is remembered
-            path: (artifacts.is_dir() && binary.is_some()).then_some(path),
+            path: binary.is_some().then_some(path),
             binary: binary.unwrap_or_default(),
             known,
             now: HashMap::new(),
+            written: std::sync::atomic::AtomicBool::new(false),
         }
     }
 
@@ -87,18 +99,21 @@ impl ParamsMemo {
         self.now.insert(key, digest);
     }
 
-    /// Writes the memo when it changed (a lost write only costs a canonicalization).
-    pub fn save(self) {
-        let Some(path) = self.path else { return };
-        if self.now == self.known {
+    /// Writes the memo when it changed and the store's directory exists, once (a lost
+    /// write only costs a canonicalization). A cold run into a new store calls it after
+    /// making the store, so that its first up-to-date run does not canonicalize again.
+    pub fn save(&self) {
+        use std::sync::atomic::Ordering;
+        let Some(path) = &self.path else { return };
+        if self.now == self.known || !path.parent().is_some_and(Path::is_dir) || self.written.load(Ordering::Relaxed) {
             return;
         }
-        let file = MemoFile {
-            binary: self.binary,
-            entries: self.now,
+        let file = MemoFileOf {
+            binary: &self.binary,
+            entries: &self.now,
         };
         if let Ok(bytes) = serde_json::to_vec(&file) {
-            let _ = atomic_write(&path, &bytes);
+            self.written.store(atomic_write(path, &bytes).is_ok(), Ordering::Relaxed);
         }
     }
 }
@@ -153,12 +168,15 @@ mod tests {
         assert_ne!(other, text);
         std::fs::write(&path, other).unwrap();
         assert_eq!(ParamsMemo::load(&dir).get("b"), None);
-        // a store that does not exist yet gets no memo written
+        // a store that does not exist yet gets no memo written, until a run makes it
         let missing = dir.join("not-yet");
         let mut memo = ParamsMemo::load(&missing);
         memo.record("a".into(), digest(1));
         memo.save();
         assert!(!missing.exists());
+        std::fs::create_dir_all(&missing).unwrap();
+        memo.save();
+        assert_eq!(ParamsMemo::load(&missing).get("a"), Some(digest(1)));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

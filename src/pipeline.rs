@@ -65,6 +65,9 @@ pub struct Pipeline {
     pub project: Project,
     /// Stage instances in a topological order (ties broken by file order).
     pub stages: Vec<Instance>,
+    /// The canonical params' digests, saved at load where the store exists and by a
+    /// run that made a new one.
+    pub params_memo: ParamsMemo,
 }
 
 /// How the CLI asked to locate the project.
@@ -452,7 +455,11 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     let mut slots: Vec<Option<Instance>> = instances.into_iter().map(Some).collect();
     let stages = order.into_iter().filter_map(|i| slots[i].take()).collect();
     memo.save();
-    Ok(Pipeline { project, stages })
+    Ok(Pipeline {
+        project,
+        stages,
+        params_memo: memo,
+    })
 }
 
 type Canonical = Result<(serde_yaml_ng::Value, Digest<Params>), String>;

@@ -88,6 +88,8 @@ struct Executed {
 pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
     let store = Store::new(p.project.artifacts());
     let _guard = store.lock(opts.wait)?;
+    // a cold run into a new store: the memo could not be saved when the pipeline loaded
+    p.params_memo.save();
     // temp files exist only where a run was killed: a clean end removes the marker
     let dirty = store.root().join(".run-in-progress");
     if dirty.exists() {

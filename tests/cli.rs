@@ -2733,9 +2733,13 @@ fn a_stage_s_slurm_resources_are_checked_like_params_naming_the_line() {
 }
 
 #[test]
-fn the_stat_cache_knows_a_cold_run_s_objects_at_once_and_a_write_after_it_is_still_seen() {
+fn a_cold_run_leaves_the_stat_cache_and_the_params_memo_ready_and_a_write_after_it_is_still_seen() {
     let p = Scratch::new("stat-written");
+    assert!(!p.path("artifacts").exists(), "a new store");
     p.ok(&["run", "-q", "geometry_fit"]);
+    // the params' digests too (params_memo.rs), though there was no store to write them
+    // to when the pipeline loaded: else the first up-to-date run canonicalizes again
+    assert!(p.path("artifacts/.params-memo.json").exists(), "the cold run wrote no params memo");
     // every object the run wrote is in the stat cache already, with an mtime in the past
     let stats: serde_json::Value = serde_json::from_str(&p.read("artifacts/.stat-cache.json")).unwrap();
     let known = stats.as_object().unwrap();
