@@ -9,8 +9,8 @@
 //! and a re-derivation on the other would not reproduce them.
 //!
 //! The fingerprint is the hash of what this process computes: every libm function the
-//! stages call, on fixed arguments across their ranges, and one least-squares solve by
-//! faer's QR, as the fits make it. Machines that agree on all of it share keys; any bit
+//! stages call, on fixed arguments across their ranges, and one damped least-squares
+//! step of the fits, which faer's QR solves. Machines that agree on all of it share keys; any bit
 //! of difference separates them. It takes well under a millisecond, once a process.
 
 use std::hint::black_box;
@@ -61,17 +61,17 @@ fn probe_values() -> Vec<f64> {
     out
 }
 
-/// A least-squares solve by faer's QR, as the fits' Levenberg-Marquardt step makes it
-/// (models/lsq.rs), on a fixed 40 x 6 system.
+/// One damped Gauss-Newton step of the fits' Levenberg-Marquardt (models/lsq.rs), the
+/// call that reaches faer's QR, on a fixed 40 x 6 system.
 fn least_squares_probe() -> Vec<f64> {
-    use faer::linalg::solvers::SolveLstsq;
     let (m, n) = (40, 6);
-    let a = faer::Mat::<f64>::from_fn(m, n, |i, j| {
+    let jac = nalgebra::DMatrix::<f64>::from_fn(m, n, |i, j| {
         black_box(((i * 7 + j * 13) % 17) as f64 / 17.0 - 0.4 + 0.01 * (i + j) as f64)
     });
-    let b = faer::Mat::<f64>::from_fn(m, 1, |i, _| black_box((i as f64 * 0.37).sin()));
-    let x = a.qr().solve_lstsq(&b);
-    (0..n).map(|j| x[(j, 0)]).collect()
+    let residual: Vec<f64> = (0..m).map(|i| black_box((i as f64 * 0.37).sin())).collect();
+    let scale: Vec<f64> = (0..n).map(|j| black_box(1.0 + 0.25 * j as f64)).collect();
+    crate::models::lsq::damped_step(&jac, &residual, black_box(1e-3), &scale)
+        .map_or_else(|| vec![f64::NAN; n], |step| step.iter().copied().collect())
 }
 
 #[cfg(test)]

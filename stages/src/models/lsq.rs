@@ -33,7 +33,8 @@ use faer::Mat;
 use nalgebra::{DMatrix, DVector};
 
 /// The damped Gauss-Newton step: least squares on [J; sqrt(lambda D)] d = [-r; 0].
-fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
+/// The arithmetic fingerprint (arithmetic.rs) probes this very call.
+pub(crate) fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
     let (m, n) = jac.shape();
     let a = Mat::<f64>::from_fn(m + n, n, |i, j| {
         if i < m {
