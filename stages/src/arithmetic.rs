@@ -10,8 +10,9 @@
 //!
 //! The fingerprint is the hash of what this process computes: every libm function the
 //! stages call, on fixed arguments across their ranges, and one damped least-squares
-//! step of the fits, which faer's QR solves. Machines that agree on all of it share keys; any bit
-//! of difference separates them. It takes well under a millisecond, once a process.
+//! step of the fits, which faer's QR solves. Machines that agree on all of it share
+//! keys; any bit of difference separates them. It takes well under a millisecond, once
+//! a process.
 
 use std::hint::black_box;
 
