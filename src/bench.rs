@@ -329,10 +329,11 @@ pub fn bench_sweep(p: &Pipeline, entries: usize, iterations: usize) -> anyhow::R
         "sweep of {entries} experiments beyond the project's ({stages} stages, lock {lock_mb:.1} MB):\n  cold run (as a process): {cold_s:.1} s, peak resident memory {peak} MB\n"
     );
     let mut warm = up_to_date_runs_ms(run, iterations + 1)?;
-    // the first hashes what the cold run wrote, for the stat cache
+    // the first hashes the lock, which the cold run wrote last (too new for the stat
+    // cache's racy rule); the objects it knows from the cold run (store.rs, `put`)
     let first = warm.remove(0);
     out.push_str(&format!(
-        "  first up-to-date run (hashes the cold run's outputs into the stat cache): {first:.0} ms\n  up-to-date run (as a process): {}\n",
+        "  first up-to-date run (hashes the lock the cold run wrote last): {first:.0} ms\n  up-to-date run (as a process): {}\n",
         stats_ms(warm)
     ));
     let _ = std::fs::remove_dir_all(&scratch);
