@@ -88,14 +88,15 @@ struct Executed {
 pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome, RunError> {
     let store = Store::new(p.project.artifacts());
     let _guard = store.lock(opts.wait)?;
-    // a cold run into a new store: the memo could not be saved when the pipeline loaded
-    p.params_memo.save();
     // temp files exist only where a run was killed: a clean end removes the marker
     let dirty = store.root().join(".run-in-progress");
     if dirty.exists() {
         store.clean_tmp(&p.project.store_root);
     }
     let _ = std::fs::write(&dirty, b"");
+    // a cold run into a new store: the memo could not be saved when the pipeline loaded.
+    // After the marker, so that a kill in its write leaves a temp file the next run removes
+    p.params_memo.save();
     let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
     let mut lock_file = lock::read_with_stats(&p.project.lock_path(), &mut stats)?;
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
