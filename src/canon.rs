@@ -14,57 +14,67 @@ pub fn str(h: &mut blake3::Hasher, s: &str) {
 }
 
 pub fn value(h: &mut blake3::Hasher, v: &Value) {
+    // encoded whole, then hashed in one update: the same bytes as an update per part,
+    // without a hasher call per number (a thousand experiments' params are many)
+    let mut encoded = Vec::with_capacity(512);
+    encode(&mut encoded, v);
+    h.update(&encoded);
+}
+
+/// `str`, into an encoding being built.
+pub fn encode_str(out: &mut Vec<u8>, s: &str) {
+    out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+    out.extend_from_slice(s.as_bytes());
+}
+
+fn encode(out: &mut Vec<u8>, v: &Value) {
     match v {
-        Value::Null => {
-            h.update(b"n");
-        }
-        Value::Bool(b) => {
-            h.update(if *b { b"t" } else { b"f" });
-        }
+        Value::Null => out.push(b'n'),
+        Value::Bool(b) => out.push(if *b { b't' } else { b'f' }),
         Value::Number(n) => {
             if let Some(i) = n.as_i64() {
-                h.update(b"i");
-                h.update(&i.to_le_bytes());
+                out.push(b'i');
+                out.extend_from_slice(&i.to_le_bytes());
             } else if let Some(u) = n.as_u64() {
-                h.update(b"u");
-                h.update(&u.to_le_bytes());
+                out.push(b'u');
+                out.extend_from_slice(&u.to_le_bytes());
             } else {
                 // integral floats hash as integers so that `20` and `20.0` agree
                 let f = n.as_f64().unwrap_or(f64::NAN);
                 if f.fract() == 0.0 && f.abs() < 9.0e15 {
-                    h.update(b"i");
-                    h.update(&(f as i64).to_le_bytes());
+                    out.push(b'i');
+                    out.extend_from_slice(&(f as i64).to_le_bytes());
                 } else {
-                    h.update(b"d");
-                    h.update(&f.to_bits().to_le_bytes());
+                    out.push(b'd');
+                    out.extend_from_slice(&f.to_bits().to_le_bytes());
                 }
             }
         }
         Value::String(s) => {
-            h.update(b"s");
-            str(h, s);
+            out.push(b's');
+            encode_str(out, s);
         }
         Value::Sequence(seq) => {
-            h.update(b"l");
-            h.update(&(seq.len() as u64).to_le_bytes());
+            out.push(b'l');
+            out.extend_from_slice(&(seq.len() as u64).to_le_bytes());
             for x in seq {
-                value(h, x);
+                encode(out, x);
             }
         }
         Value::Mapping(m) => {
-            let mut entries: Vec<(String, &Value)> = m.iter().map(|(k, v)| (key_text(k), v)).collect();
+            let mut entries: Vec<(std::borrow::Cow<'_, str>, &Value)> = m.iter().map(|(k, v)| (key_text(k), v)).collect();
             entries.sort_by(|a, b| a.0.cmp(&b.0));
-            h.update(b"m");
-            h.update(&(entries.len() as u64).to_le_bytes());
+            out.push(b'm');
+            out.extend_from_slice(&(entries.len() as u64).to_le_bytes());
             for (k, v) in entries {
-                str(h, &k);
-                value(h, v);
+                encode_str(out, &k);
+                encode(out, v);
             }
         }
         Value::Tagged(t) => {
-            h.update(b"g");
-            str(h, &t.tag.to_string());
-            value(h, &t.value);
+            out.push(b'g');
+            encode_str(out, &t.tag.to_string());
+            encode(out, &t.value);
         }
     }
 }
@@ -72,7 +82,7 @@ pub fn value(h: &mut blake3::Hasher, v: &Value) {
 /// A mapping key as YAML writes it (`name` then a newline), without running the emitter
 /// for the plain names params use; anything else goes through the emitter. The text is
 /// hashed, so both paths must agree (a test checks they do).
-fn key_text(k: &Value) -> String {
+fn key_text(k: &Value) -> std::borrow::Cow<'_, str> {
     if let Value::String(s) = k {
         let plain = s.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
             && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
@@ -81,10 +91,10 @@ fn key_text(k: &Value) -> String {
                 "true" | "false" | "null" | "yes" | "no" | "on" | "off" | "y" | "n"
             );
         if plain {
-            return format!("{s}\n");
+            return format!("{s}\n").into();
         }
     }
-    serde_yaml_ng::to_string(k).unwrap_or_default()
+    serde_yaml_ng::to_string(k).unwrap_or_default().into()
 }
 
 #[cfg(test)]
@@ -125,5 +135,16 @@ mod tests {
         assert_ne!(digest("{a: 1, b: 2.5}"), digest("{a: 1, b: 2.6}"));
         assert_ne!(digest("[1, 2]"), digest("[2, 1]"));
         assert_ne!(digest("'1'"), digest("1"));
+    }
+
+    #[test]
+    fn the_encoding_is_the_one_every_lock_was_keyed_with() {
+        // the digest the part-by-part hashing of earlier versions gave this value: a
+        // change here moves every stage's params digest, and so every key
+        let text = "{b: [1, 2.5, -3, 'x y', null, true], a: {c: 20.0, 'd-e': 1e-3}, 7: !t v}";
+        assert_eq!(
+            digest(text).to_hex().as_str(),
+            "029db468580aee75ab7420271f16e92ef2826578ef0a62c7a4dda63909fd6bf4"
+        );
     }
 }

@@ -83,7 +83,11 @@ impl<K> Digest<K> {
         }
     }
     pub fn hex(&self) -> String {
-        blake3::Hash::from_bytes(self.bytes).to_hex().to_string()
+        self.hex_display().to_string()
+    }
+    /// The hex digits, to format without allocating them first.
+    pub fn hex_display(&self) -> impl fmt::Display {
+        blake3::Hash::from_bytes(self.bytes).to_hex()
     }
     /// The first 8 hex digits, for log lines.
     pub fn short(&self) -> String {
@@ -110,15 +114,45 @@ impl<K> fmt::Debug for Digest<K> {
 #[error("`{0}` is not a digest of the form blake3:<64 hex digits>")]
 pub struct ParseDigestError(String);
 
+/// Each byte's value as a hex digit (either case), or 0xff.
+const HEX_VALUE: [u8; 256] = {
+    let mut table = [0xff; 256];
+    let mut c = 0;
+    while c < 256 {
+        table[c] = match c as u8 {
+            b @ b'0'..=b'9' => b - b'0',
+            b @ b'a'..=b'f' => b - b'a' + 10,
+            b @ b'A'..=b'F' => b - b'A' + 10,
+            _ => 0xff,
+        };
+        c += 1;
+    }
+    table
+};
+
 impl<K> FromStr for Digest<K> {
     type Err = ParseDigestError;
+    /// Decoded here rather than by `blake3::Hash::from_hex`: a thousand experiments put
+    /// some sixty thousand digests in the lock's parsed copy, and its per-digit
+    /// dispatch was most of reading them.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let hex = s.strip_prefix("blake3:").ok_or_else(|| ParseDigestError(s.to_owned()))?;
-        let hash = blake3::Hash::from_hex(hex).map_err(|_| ParseDigestError(s.to_owned()))?;
-        Ok(Digest {
-            bytes: *hash.as_bytes(),
-            kind: PhantomData,
-        })
+        let bad = || ParseDigestError(s.to_owned());
+        let hex = s.strip_prefix("blake3:").ok_or_else(bad)?.as_bytes();
+        if hex.len() != 64 {
+            return Err(bad());
+        }
+        let mut bytes = [0u8; 32];
+        // a non-digit sets the high bits of `invalid`: one test at the end
+        let mut invalid = 0u8;
+        for (byte, pair) in bytes.iter_mut().zip(hex.chunks_exact(2)) {
+            let (hi, lo) = (HEX_VALUE[pair[0] as usize], HEX_VALUE[pair[1] as usize]);
+            invalid |= hi | lo;
+            *byte = hi << 4 | lo & 0x0f;
+        }
+        if invalid & 0xf0 != 0 {
+            return Err(bad());
+        }
+        Ok(Digest { bytes, kind: PhantomData })
     }
 }
 
@@ -128,10 +162,23 @@ impl<K> serde::Serialize for Digest<K> {
     }
 }
 
+/// Reads a digest from the text the deserializer has at hand, without copying it
+/// into a `String` first (the lock's parsed copy holds tens of thousands).
+struct DigestVisitor<K>(PhantomData<K>);
+
+impl<K> serde::de::Visitor<'_> for DigestVisitor<K> {
+    type Value = Digest<K>;
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("a digest of the form blake3:<64 hex digits>")
+    }
+    fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Self::Value, E> {
+        s.parse().map_err(E::custom)
+    }
+}
+
 impl<'de, K> serde::Deserialize<'de> for Digest<K> {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
+        d.deserialize_str(DigestVisitor(PhantomData))
     }
 }
 
@@ -147,5 +194,19 @@ mod tests {
         assert!(d.to_string().starts_with("blake3:"));
         assert!("sha256:00".parse::<Digest<Content>>().is_err());
         assert!("blake3:zz".parse::<Digest<Content>>().is_err());
+        // the decoder takes either case, and nothing but 64 hex digits
+        let upper = format!("blake3:{}", d.hex().to_uppercase());
+        assert_eq!(upper.parse::<Digest<Content>>(), Ok(d));
+        let mut odd = d.to_string();
+        odd.replace_range(70..71, "g");
+        assert!(odd.parse::<Digest<Content>>().is_err());
+        assert!(d.to_string()[..70].parse::<Digest<Content>>().is_err());
+        assert!(format!("{d}0").parse::<Digest<Content>>().is_err());
+        // and a digest reads back from JSON and YAML text
+        let json = serde_json::to_string(&d).unwrap();
+        assert_eq!(serde_json::from_str::<Digest<Content>>(&json).unwrap(), d);
+        let yaml = serde_yaml_ng::to_string(&d).unwrap();
+        assert_eq!(serde_yaml_ng::from_str::<Digest<Content>>(&yaml).unwrap(), d);
+        assert!(serde_json::from_str::<Digest<Content>>("7").is_err());
     }
 }

@@ -21,27 +21,30 @@ pub struct KeyParts<'a> {
 
 impl KeyParts<'_> {
     pub fn key(&self) -> Digest<StageKey> {
-        let mut h = blake3::Hasher::new();
-        h.update(b"wheelrail-stage-key-v2\0");
-        canon::str(&mut h, self.kind);
-        h.update(self.code.as_bytes());
-        h.update(self.build.as_bytes());
-        h.update(self.params.as_bytes());
-        h.update(&(self.inputs.len() as u64).to_le_bytes());
+        // encoded whole, then hashed in one update (the same bytes as an update per part)
+        let mut e = Vec::with_capacity(160 + 56 * self.inputs.len() + 32 * self.producers.len());
+        e.extend_from_slice(b"wheelrail-stage-key-v2\0");
+        canon::encode_str(&mut e, self.kind);
+        e.extend_from_slice(self.code.as_bytes());
+        e.extend_from_slice(self.build.as_bytes());
+        e.extend_from_slice(self.params.as_bytes());
+        e.extend_from_slice(&(self.inputs.len() as u64).to_le_bytes());
         for (slot, index, hash) in &self.inputs {
-            canon::str(&mut h, slot);
-            h.update(&(*index as u64).to_le_bytes());
-            h.update(hash.as_bytes());
+            canon::encode_str(&mut e, slot);
+            e.extend_from_slice(&(*index as u64).to_le_bytes());
+            e.extend_from_slice(hash.as_bytes());
         }
         if !self.producers.is_empty() {
-            h.update(b"producers\0");
+            e.extend_from_slice(b"producers\0");
             for p in &self.producers {
                 match p {
-                    Some(k) => h.update(k.as_bytes()),
-                    None => h.update(b"-"),
+                    Some(k) => e.extend_from_slice(k.as_bytes()),
+                    None => e.push(b'-'),
                 };
             }
         }
+        let mut h = blake3::Hasher::new();
+        h.update(&e);
         Digest::from_hasher(&h)
     }
 }

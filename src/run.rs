@@ -118,7 +118,9 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         lock: LockFile::default(),
         failures: Vec::new(),
     };
-    let mut pending: Vec<&Instance> = order.clone();
+    // a queue: the stage dispatched is nearly always the first, and a thousand
+    // experiments make a list's removal from its front quadratic
+    let mut pending: std::collections::VecDeque<&Instance> = order.iter().copied().collect();
     let mut failed: HashSet<String> = HashSet::new();
     let mut running = 0usize;
     progress.begin(order.len());
@@ -715,13 +717,12 @@ fn covers_declared(s: &Instance, outputs: &BTreeMap<String, LockedOutput>) -> bo
 
 /// Points a stage's views at its outputs, and drops views of outputs it no longer has.
 fn publish(store: &Store, stage: &str, outputs: &BTreeMap<String, LockedOutput>) -> Result<(), StoreError> {
-    let mut keep = Vec::with_capacity(outputs.len());
     for (name, o) in outputs {
         store.set_view(stage, name, &o.hash, o.extension())?;
-        keep.push(format!("{name}.{}", o.extension()));
     }
     // only file families come and go (a figure per experiment); tables are declared
     if outputs.values().any(|o| o.rows.is_none()) {
+        let keep: Vec<String> = outputs.iter().map(|(name, o)| format!("{name}.{}", o.extension())).collect();
         store.prune_views(stage, &keep)?;
     }
     Ok(())

@@ -6,7 +6,7 @@
 //! Every write goes through a temp file, fsync and rename, then an fsync of the
 //! directory: a crash at any point leaves the old state or the new, never a torn file.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -127,7 +127,9 @@ impl Store {
 
     /// An object with the extension of its media (`parquet`, `html`, `svg`).
     pub fn object_path_with(&self, hash: &Digest<Content>, extension: &str) -> PathBuf {
-        self.root.join("objects").join(format!("{}.{extension}", hash.hex()))
+        let mut path = self.root.join("objects");
+        path.push(format!("{}.{extension}", hash.hex_display()));
+        path
     }
 
     /// The key record of a stage key: the local run-cache, laid out as the S3 cache's.
@@ -178,7 +180,7 @@ impl Store {
     /// Points the view of (stage, output) at an object, atomically.
     pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>, extension: &str) -> Result<(), StoreError> {
         let view = self.view_path(stage, output, extension);
-        let target = PathBuf::from("..").join("objects").join(format!("{}.{extension}", hash.hex()));
+        let target = PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()));
         if fs::read_link(&view).is_ok_and(|t| t == target) {
             return Ok(());
         }
@@ -247,7 +249,9 @@ struct StatEntry {
 #[derive(Debug, Default)]
 pub struct StatCache {
     path: PathBuf,
-    entries: BTreeMap<String, StatEntry>,
+    /// Hashed, not ordered: an up-to-date run with a thousand experiments looks up some
+    /// ten thousand paths that share their first fifty bytes. Written in path order.
+    entries: HashMap<String, StatEntry>,
     dirty: bool,
 }
 
@@ -271,7 +275,8 @@ impl StatCache {
 
     pub fn save(&mut self) {
         if self.dirty {
-            if let Ok(bytes) = serde_json::to_vec(&self.entries) {
+            let ordered: BTreeMap<&str, &StatEntry> = self.entries.iter().map(|(k, e)| (k.as_str(), e)).collect();
+            if let Ok(bytes) = serde_json::to_vec(&ordered) {
                 // a lost cache only costs a rehash
                 let _ = atomic_write(&self.path, &bytes);
             }
@@ -286,16 +291,16 @@ impl StatCache {
     pub fn record_written(&mut self, path: &Path, hash: Digest<Content>) {
         let Ok(meta) = fs::metadata(path) else { return };
         let Ok(mtime) = meta.modified() else { return };
-        self.remember(path.display().to_string(), meta.len(), mtime, hash);
+        self.remember(&path_key(path), meta.len(), mtime, hash);
     }
 
     /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
     /// and forgets the file otherwise: a write in the same clock tick as the hashing
     /// could hide behind an unchanged mtime.
-    fn remember(&mut self, key: String, size: u64, mtime: SystemTime, hash: Digest<Content>) {
+    fn remember(&mut self, key: &str, size: u64, mtime: SystemTime, hash: Digest<Content>) {
         let old_enough = SystemTime::now().duration_since(mtime).is_ok_and(|age| age > RACY_WINDOW);
         if !old_enough {
-            if self.entries.remove(&key).is_some() {
+            if self.entries.remove(key).is_some() {
                 self.dirty = true;
             }
             return;
@@ -305,8 +310,8 @@ impl StatCache {
             mtime_ns: mtime_ns(mtime),
             hash,
         };
-        if self.entries.get(&key) != Some(&entry) {
-            self.entries.insert(key, entry);
+        if self.entries.get(key) != Some(&entry) {
+            self.entries.insert(key.to_owned(), entry);
             self.dirty = true;
         }
     }
@@ -315,17 +320,22 @@ impl StatCache {
     pub fn hash_file(&mut self, path: &Path) -> std::io::Result<(Digest<Content>, u64)> {
         let meta = fs::metadata(path)?;
         let mtime = meta.modified()?;
-        let key = path.display().to_string();
-        if let Some(e) = self.entries.get(&key) {
+        let key = path_key(path);
+        if let Some(e) = self.entries.get(key.as_ref()) {
             if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
                 return Ok((e.hash, e.size));
             }
         }
         let bytes = fs::read(path)?;
         let hash = Digest::of_bytes(&bytes);
-        self.remember(key, bytes.len() as u64, mtime, hash);
+        self.remember(&key, bytes.len() as u64, mtime, hash);
         Ok((hash, bytes.len() as u64))
     }
+}
+
+/// A path as the stat cache names it: its text, borrowed where it is UTF-8.
+fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
+    path.to_string_lossy()
 }
 
 fn mtime_ns(mtime: SystemTime) -> u128 {

@@ -98,22 +98,26 @@ impl Trace {
     pub fn line(&self, l: &Line) {
         let Some(file) = &self.file else { return };
         let wall = l.end.duration_since(l.start).map(|d| d.as_secs_f64()).unwrap_or(0.0);
-        let text = format!(
-            "{}\t{}\t{}\t{}\t{}\t{}\t{}\t{wall:.3}\t{}\n",
+        let Ok(mut f) = file.lock() else { return };
+        // written into the buffer as it is formed: an up-to-date run of a thousand
+        // experiments writes two thousand lines
+        let start = utc(l.start);
+        let end = if l.end == l.start { start.clone() } else { utc(l.end) };
+        let _ = write!(
+            f,
+            "{}\t{}\t{}\t{}\t{}\t{start}\t{end}\t{wall:.3}\t",
             self.run_id,
             l.stage,
             l.key.map(|k| k.hex()).unwrap_or_default(),
             l.status.word(),
             l.place.unwrap_or(&self.host),
-            utc(l.start),
-            utc(l.end),
-            l.peak_rss_mb.map(|m| format!("{m:.1}")).unwrap_or_default(),
         );
-        if let Ok(mut f) = file.lock() {
-            let _ = f.write_all(text.as_bytes());
-            if matches!(l.status, Status::Ran | Status::Failed) {
-                let _ = f.flush();
-            }
+        let _ = match l.peak_rss_mb {
+            Some(m) => writeln!(f, "{m:.1}"),
+            None => writeln!(f),
+        };
+        if matches!(l.status, Status::Ran | Status::Failed) {
+            let _ = f.flush();
         }
     }
 
