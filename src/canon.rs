@@ -61,22 +61,31 @@ fn encode(out: &mut Vec<u8>, v: &Value) {
                 encode(out, x);
             }
         }
-        Value::Mapping(m) => {
-            let mut entries: Vec<(std::borrow::Cow<'_, str>, &Value)> = m.iter().map(|(k, v)| (key_text(k), v)).collect();
-            entries.sort_by(|a, b| a.0.cmp(&b.0));
-            out.push(b'm');
-            out.extend_from_slice(&(entries.len() as u64).to_le_bytes());
-            for (k, v) in entries {
-                encode_str(out, &k);
-                encode(out, v);
-            }
-        }
+        Value::Mapping(m) => encode_mapping(out, m),
         Value::Tagged(t) => {
             out.push(b'g');
             encode_str(out, &t.tag.to_string());
             encode(out, &t.value);
         }
     }
+}
+
+fn encode_mapping(out: &mut Vec<u8>, m: &serde_yaml_ng::Mapping) {
+    let mut entries: Vec<(std::borrow::Cow<'_, str>, &Value)> = m.iter().map(|(k, v)| (key_text(k), v)).collect();
+    entries.sort_by(|a, b| a.0.cmp(&b.0));
+    out.push(b'm');
+    out.extend_from_slice(&(entries.len() as u64).to_le_bytes());
+    for (k, v) in entries {
+        encode_str(out, &k);
+        encode(out, v);
+    }
+}
+
+/// A mapping's encoding, as `value` gives it for the mapping as a value.
+pub fn mapping(h: &mut blake3::Hasher, m: &serde_yaml_ng::Mapping) {
+    let mut encoded = Vec::with_capacity(512);
+    encode_mapping(&mut encoded, m);
+    h.update(&encoded);
 }
 
 /// A mapping key as YAML writes it (`name` then a newline), without running the emitter

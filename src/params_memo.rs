@@ -82,12 +82,40 @@ impl ParamsMemo {
         }
     }
 
+    /// The key of a stage that does not fan out: its kind, code and params as written.
     pub fn key(kind: &str, code: &Digest<Code>, written: &serde_yaml_ng::Value) -> String {
         let mut h = blake3::Hasher::new();
         canon::str(&mut h, kind);
         h.update(code.as_bytes());
         canon::value(&mut h, written);
         h.finalize().to_hex().to_string()
+    }
+
+    /// What the keys of a fanned-out stage's instances share: its kind, code and params
+    /// as written, hashed once for all of them (`instance_key` adds the entry).
+    pub fn fanned_stage(kind: &str, code: &Digest<Code>, stage_params: &serde_yaml_ng::Value) -> blake3::Hasher {
+        let mut h = blake3::Hasher::new();
+        h.update(b"fanned-out\0");
+        canon::str(&mut h, kind);
+        h.update(code.as_bytes());
+        canon::value(&mut h, stage_params);
+        h
+    }
+
+    /// The key of one instance of a fanned-out stage: the stage's part and its
+    /// experiment entry's digest (`entry_digest`), which with the stage's params are
+    /// its params as written. Each entry is encoded once, however many stages fan out
+    /// over it.
+    pub fn instance_key(stage: &blake3::Hasher, entry_digest: &blake3::Hash) -> String {
+        let mut h = stage.clone();
+        h.update(entry_digest.as_bytes());
+        h.finalize().to_hex().to_string()
+    }
+
+    pub fn entry_digest(entry: &serde_yaml_ng::Mapping) -> blake3::Hash {
+        let mut h = blake3::Hasher::new();
+        canon::mapping(&mut h, entry);
+        h.finalize()
     }
 
     pub fn get(&self, key: &str) -> Option<Digest<Params>> {
@@ -141,6 +169,23 @@ mod tests {
         assert_ne!(base, ParamsMemo::key("simulation", &code(2), &yaml("{a: 1, b: {c: 0.3}}")));
         assert_ne!(base, ParamsMemo::key("report", &code(1), &yaml("{a: 1, b: {c: 0.3}}")));
         assert_ne!(base, ParamsMemo::key("simulation", &code(1), &yaml("{a: 1, b: {c: 0.4}}")));
+        // an instance of a fanned-out stage: the stage's params and the entry apart
+        let entry = |t: &str| ParamsMemo::entry_digest(yaml(t).as_mapping().unwrap());
+        let stage = ParamsMemo::fanned_stage("simulation", &code(1), &yaml("{a: 1}"));
+        let instance = ParamsMemo::instance_key(&stage, &entry("{id: exp1, v: 2.5}"));
+        assert_eq!(instance, ParamsMemo::instance_key(&stage, &entry("{v: 2.50, id: exp1}")));
+        assert_ne!(instance, ParamsMemo::instance_key(&stage, &entry("{id: exp1, v: 2.6}")));
+        for other in [
+            ParamsMemo::fanned_stage("simulation", &code(1), &yaml("{a: 2}")),
+            ParamsMemo::fanned_stage("simulation", &code(2), &yaml("{a: 1}")),
+            ParamsMemo::fanned_stage("simulation_3d", &code(1), &yaml("{a: 1}")),
+        ] {
+            assert_ne!(instance, ParamsMemo::instance_key(&other, &entry("{id: exp1, v: 2.5}")));
+        }
+        assert_ne!(
+            instance,
+            ParamsMemo::key("simulation", &code(1), &yaml("{a: 1, experiment: {id: exp1, v: 2.5}}"))
+        );
     }
 
     #[test]

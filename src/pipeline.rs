@@ -173,6 +173,9 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
     let id_set: std::collections::HashSet<&str> = ids.iter().copied().collect();
     let entry_of: std::collections::HashMap<&str, &serde_yaml_ng::Mapping> = ids.iter().copied().zip(raw.experiments.iter()).collect();
     let mut memo = ParamsMemo::load(&project.artifacts());
+    // each experiment entry's digest for the memo's keys, made when a stage first fans
+    // out over it
+    let mut entry_digests: Vec<Option<blake3::Hash>> = vec![None; raw.experiments.len()];
     let mut instances: Vec<Instance> = Vec::new();
     for (name, stage) in &raw.stages.0 {
         if !spec::is_name(name) || name.contains('@') {
@@ -189,12 +192,28 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
         if let Err((key, message)) = stage.resources.check() {
             return Err(stage_err(name, "resources", format!("`{key}`: {message}")));
         }
-        // (instance name, experiment id, params as written plus the experiment entry)
-        let mut variants: Vec<(String, Option<&str>, serde_yaml_ng::Value)> = Vec::new();
+        let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
+            .parse()
+            .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
+        // (instance name, experiment id, params as written plus the experiment entry,
+        // their key in the memo)
+        let mut variants: Vec<(String, Option<&str>, serde_yaml_ng::Value, String)> = Vec::new();
         match &stage.foreach {
-            None => variants.push((name.clone(), None, stage.params.clone())),
+            None => variants.push((
+                name.clone(),
+                None,
+                stage.params.clone(),
+                ParamsMemo::key(kind.name, &code, &stage.params),
+            )),
             Some(f) if f == "experiments" => {
-                for (entry, id) in raw.experiments.iter().zip(&ids).filter(|(_, id)| fans_to(name, id)) {
+                let stage_part = ParamsMemo::fanned_stage(kind.name, &code, &stage.params);
+                let entries = raw
+                    .experiments
+                    .iter()
+                    .zip(&ids)
+                    .enumerate()
+                    .filter(|(_, (_, id))| fans_to(name, id));
+                for (i, (entry, id)) in entries {
                     let mut params = match &stage.params {
                         serde_yaml_ng::Value::Null => serde_yaml_ng::Mapping::new(),
                         serde_yaml_ng::Value::Mapping(m) => m.clone(),
@@ -208,7 +227,9 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                         ));
                     }
                     params.insert("experiment".into(), serde_yaml_ng::Value::Mapping(entry.clone()));
-                    variants.push((format!("{name}@{id}"), Some(*id), serde_yaml_ng::Value::Mapping(params)));
+                    let entry_digest = *entry_digests[i].get_or_insert_with(|| ParamsMemo::entry_digest(entry));
+                    let memo_key = ParamsMemo::instance_key(&stage_part, &entry_digest);
+                    variants.push((format!("{name}@{id}"), Some(*id), serde_yaml_ng::Value::Mapping(params), memo_key));
                 }
             }
             Some(f) => {
@@ -219,20 +240,16 @@ pub fn load(loc: &Locations) -> Result<Pipeline, SpecError> {
                 ))
             }
         }
-        let code: Digest<Code> = format!("blake3:{}", kind.code_fingerprint())
-            .parse()
-            .map_err(|_| stage_err(name, "uses", "stage kind has a malformed code fingerprint".into()))?;
         // the canonical form of the variants the memo does not know, on every core
-        let memo_keys: Vec<String> = variants.iter().map(|(_, _, w)| ParamsMemo::key(kind.name, &code, w)).collect();
-        let known: Vec<Option<Digest<Params>>> = memo_keys.iter().map(|k| memo.get(k)).collect();
+        let known: Vec<Option<Digest<Params>>> = variants.iter().map(|(_, _, _, k)| memo.get(k)).collect();
         let unknown: Vec<&serde_yaml_ng::Value> = variants
             .iter()
             .zip(&known)
             .filter(|(_, k)| k.is_none())
-            .map(|((_, _, w), _)| w)
+            .map(|((_, _, w, _), _)| w)
             .collect();
         let mut computed = canonicalize_all(kind.canonical_params, &unknown).into_iter();
-        for ((instance_name, experiment, written), (memo_key, known)) in variants.into_iter().zip(memo_keys.into_iter().zip(known)) {
+        for ((instance_name, experiment, written, memo_key), known) in variants.into_iter().zip(known) {
             let canonical = match known {
                 Some(digest) => Ok((None, digest)),
                 None => computed
