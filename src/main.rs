@@ -27,6 +27,7 @@ mod spec;
 mod state;
 mod store;
 mod tabular;
+mod threads;
 mod trace;
 
 use std::path::PathBuf;

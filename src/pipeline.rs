@@ -495,24 +495,7 @@ fn canonicalize_all(
         Ok((params, Digest::from_hasher(&h)))
     };
     // threads only pay off from a few dozen variants
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(raw.len() / 32)
-        .max(1);
-    if threads == 1 {
-        return raw.iter().map(|v| one(v)).collect();
-    }
-    let chunk = raw.len().div_ceil(threads);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = raw
-            .chunks(chunk)
-            .map(|part| scope.spawn(move || part.iter().map(|v| one(v)).collect::<Vec<_>>()))
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
-            .collect()
-    })
+    crate::threads::map(raw, crate::threads::cores(), 32, |v| one(v))
 }
 
 impl Instance {

@@ -104,6 +104,22 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     // sets, not lists: a thousand experiments make every lookup here quadratic
     let wanted = wanted(p, &opts.targets)?;
     let order: Vec<&Instance> = p.stages.iter().filter(|s| wanted.contains(&s.name)).collect();
+    // every locked output's object and view, asked of the file system ahead, on several
+    // threads: the stages are then walked one by one without waiting on it
+    let (objects, views): (Vec<std::path::PathBuf>, Vec<std::path::PathBuf>) = order
+        .iter()
+        .filter_map(|s| lock_file.stages.get(&s.name).map(|l| (s, l)))
+        .flat_map(|(s, l)| {
+            l.outputs.iter().map(|(name, o)| {
+                (
+                    store.object_path_with(&o.hash, o.extension()),
+                    store.view_path(&s.name, name, o.extension()),
+                )
+            })
+        })
+        .unzip();
+    stats.stat_ahead(objects);
+    store.read_views_ahead(views);
     // hash every data file first: a missing input fails the run before anything runs
     for s in &order {
         state::current(p, s, &Produced::new(), &lock_file, &mut stats)?;

@@ -64,7 +64,17 @@ fn sync_dir(dir: &Path) -> std::io::Result<()> {
 
 pub struct Store {
     root: PathBuf,
+    /// Views read ahead (`read_views_ahead`): each view's target, taken once by
+    /// `set_view` instead of reading the link again.
+    views_read: std::sync::Mutex<HashMap<PathBuf, PathBuf>>,
 }
+
+/// Threads for reading ahead what an up-to-date run asks of the file system. More than
+/// the cores: right after a large run has written its store, each stat and link read
+/// waits on the file system (a first up-to-date run after a 1000-experiment cold run
+/// blocked 3 553 times), and threads overlap the waits, as git's `core.preloadIndex`
+/// does for its index.
+const READ_AHEAD_THREADS: usize = 8;
 
 /// Held for the length of a run; released on drop (and by the OS if the process dies).
 pub struct StoreLock {
@@ -73,7 +83,10 @@ pub struct StoreLock {
 
 impl Store {
     pub fn new(root: PathBuf) -> Store {
-        Store { root }
+        Store {
+            root,
+            views_read: Default::default(),
+        }
     }
 
     pub fn root(&self) -> &Path {
@@ -177,11 +190,22 @@ impl Store {
         Ok(hash)
     }
 
+    /// Reads the targets of these views ahead, on several threads, for `set_view` to
+    /// take instead of reading each link when it comes to it (see
+    /// `READ_AHEAD_THREADS`). Only views that exist are kept; each answer is taken once.
+    pub fn read_views_ahead(&self, views: Vec<PathBuf>) {
+        let targets = crate::threads::map(&views, READ_AHEAD_THREADS, 256, |v| fs::read_link(v).ok());
+        if let Ok(mut read) = self.views_read.lock() {
+            read.extend(views.into_iter().zip(targets).filter_map(|(v, t)| Some((v, t?))));
+        }
+    }
+
     /// Points the view of (stage, output) at an object, atomically.
     pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>, extension: &str) -> Result<(), StoreError> {
         let view = self.view_path(stage, output, extension);
         let target = PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()));
-        if fs::read_link(&view).is_ok_and(|t| t == target) {
+        let read_ahead = self.views_read.lock().ok().and_then(|mut read| read.remove(&view));
+        if read_ahead.or_else(|| fs::read_link(&view).ok()).is_some_and(|t| t == target) {
             return Ok(());
         }
         let dir = view.parent().expect("view has a parent");
@@ -252,6 +276,8 @@ pub struct StatCache {
     /// Hashed, not ordered: an up-to-date run with a thousand experiments looks up some
     /// ten thousand paths that share their first fifty bytes. Written in path order.
     entries: HashMap<String, StatEntry>,
+    /// Files stat'ed ahead (`stat_ahead`), each answer taken once by `hash_file`.
+    stated: HashMap<String, fs::Metadata>,
     dirty: bool,
 }
 
@@ -269,6 +295,7 @@ impl StatCache {
         StatCache {
             path,
             entries,
+            stated: HashMap::new(),
             dirty: false,
         }
     }
@@ -289,9 +316,25 @@ impl StatCache {
     /// than the racy window (true of every object `put` writes; an object that was
     /// already there keeps whatever entry it had and is hashed when next asked).
     pub fn record_written(&mut self, path: &Path, hash: Digest<Content>) {
+        let key = path_key(path);
+        // a stat taken ahead of this write no longer holds
+        self.stated.remove(key.as_ref());
         let Ok(meta) = fs::metadata(path) else { return };
         let Ok(mtime) = meta.modified() else { return };
-        self.remember(&path_key(path), meta.len(), mtime, hash);
+        self.remember(&key, meta.len(), mtime, hash);
+    }
+
+    /// Stats these files ahead, on several threads, for `hash_file` to take instead of
+    /// asking when it comes to each (see `READ_AHEAD_THREADS`). Only files found are
+    /// kept (a missing one is asked again), each answer is taken once, and a file
+    /// recorded as written (`record_written`) is asked again.
+    pub fn stat_ahead(&mut self, paths: Vec<PathBuf>) {
+        let found = crate::threads::map(&paths, READ_AHEAD_THREADS, 256, |p| fs::metadata(p).ok());
+        for (path, meta) in paths.iter().zip(found) {
+            if let Some(meta) = meta {
+                self.stated.insert(path_key(path).into_owned(), meta);
+            }
+        }
     }
 
     /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
@@ -318,9 +361,12 @@ impl StatCache {
 
     /// Hash of a file, from the cache when size and mtime match.
     pub fn hash_file(&mut self, path: &Path) -> std::io::Result<(Digest<Content>, u64)> {
-        let meta = fs::metadata(path)?;
-        let mtime = meta.modified()?;
         let key = path_key(path);
+        let meta = match self.stated.remove(key.as_ref()) {
+            Some(meta) => meta,
+            None => fs::metadata(path)?,
+        };
+        let mtime = meta.modified()?;
         if let Some(e) = self.entries.get(key.as_ref()) {
             if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
                 return Ok((e.hash, e.size));
