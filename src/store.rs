@@ -387,3 +387,70 @@ fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
 fn mtime_ns(mtime: SystemTime) -> u128 {
     mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("wheelrail-store-test-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// Sets a file's mtime beyond the racy window, as objects are written.
+    fn age(path: &Path) {
+        let f = File::options().write(true).open(path).unwrap();
+        f.set_modified(SystemTime::now() - OBJECT_MTIME_AGE).unwrap();
+    }
+
+    #[test]
+    fn a_stat_read_ahead_is_taken_once_and_a_write_of_the_run_is_stated_again() {
+        let dir = scratch("stat-ahead");
+        let (a, b) = (dir.join("a"), dir.join("b"));
+        fs::write(&a, b"first").unwrap();
+        age(&a);
+        let mut stats = StatCache::load(dir.join(".stat-cache.json"));
+        // `b` does not exist when read ahead: asked again once it does
+        stats.stat_ahead(vec![a.clone(), b.clone()]);
+        fs::write(&b, b"bee").unwrap();
+        assert_eq!(stats.hash_file(&b).unwrap().0, Digest::of_bytes(b"bee"));
+        // the answer read ahead serves once; after it the file is asked again: rewritten
+        // with as many bytes and an older mtime, the stale answer would match the entry
+        // of `first` and give its hash
+        assert_eq!(stats.hash_file(&a).unwrap().0, Digest::of_bytes(b"first"));
+        fs::write(&a, b"other").unwrap();
+        let f = File::options().write(true).open(&a).unwrap();
+        f.set_modified(SystemTime::now() - 2 * OBJECT_MTIME_AGE).unwrap();
+        assert_eq!(stats.hash_file(&a).unwrap().0, Digest::of_bytes(b"other"));
+        // a file read ahead and then written by the run (`record_written`) is asked again
+        stats.stat_ahead(vec![a.clone()]);
+        fs::write(&a, b"third, and longer still").unwrap();
+        age(&a);
+        stats.record_written(&a, Digest::of_bytes(b"third, and longer still"));
+        assert_eq!(stats.hash_file(&a).unwrap(), (Digest::of_bytes(b"third, and longer still"), 23));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_view_read_ahead_is_replaced_when_it_points_elsewhere_and_read_again_after() {
+        let dir = scratch("views-ahead");
+        let store = Store::new(dir.clone());
+        let (one, two) = (Digest::<Content>::of_bytes(b"1"), Digest::<Content>::of_bytes(b"2"));
+        store.set_view("stage", "table", &one, "parquet").unwrap();
+        let view = store.view_path("stage", "table", "parquet");
+        store.read_views_ahead(vec![view.clone(), store.view_path("stage", "missing", "parquet")]);
+        // read ahead pointing at `one`: set to `two`, the link is replaced
+        store.set_view("stage", "table", &two, "parquet").unwrap();
+        let target = |v: &Path| fs::read_link(v).unwrap();
+        assert_eq!(target(&view), PathBuf::from(format!("../objects/{}.parquet", two.hex())));
+        // the answer is gone: set back to `one`, the link is read again and replaced
+        store.set_view("stage", "table", &one, "parquet").unwrap();
+        assert_eq!(target(&view), PathBuf::from(format!("../objects/{}.parquet", one.hex())));
+        // a view that did not exist when read ahead is made
+        store.set_view("stage", "missing", &two, "parquet").unwrap();
+        assert_eq!(store.view_target("stage", "missing", "parquet"), Some(two.hex()));
+        let _ = fs::remove_dir_all(&dir);
+    }
+}
