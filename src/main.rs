@@ -355,7 +355,7 @@ fn open_with_system(path: &str) {
 }
 
 fn jobs_or_default(jobs: Option<usize>) -> usize {
-    jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+    jobs.unwrap_or_else(threads::cores)
 }
 
 /// The cache named by --cache, if any.

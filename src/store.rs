@@ -66,7 +66,7 @@ pub struct Store {
     root: PathBuf,
     /// Views read ahead (`read_views_ahead`): each view's target, taken once by
     /// `set_view` instead of reading the link again.
-    views_read: std::sync::Mutex<HashMap<PathBuf, PathBuf>>,
+    views_read: std::sync::Mutex<HashMap<String, PathBuf>>,
 }
 
 /// Threads for reading ahead what an up-to-date run asks of the file system. More than
@@ -196,7 +196,7 @@ impl Store {
     pub fn read_views_ahead(&self, views: Vec<PathBuf>) {
         let targets = crate::threads::map(&views, READ_AHEAD_THREADS, 256, |v| fs::read_link(v).ok());
         if let Ok(mut read) = self.views_read.lock() {
-            read.extend(views.into_iter().zip(targets).filter_map(|(v, t)| Some((v, t?))));
+            read.extend(views.iter().zip(targets).filter_map(|(v, t)| Some((path_key(v).into_owned(), t?))));
         }
     }
 
@@ -204,7 +204,11 @@ impl Store {
     pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>, extension: &str) -> Result<(), StoreError> {
         let view = self.view_path(stage, output, extension);
         let target = PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()));
-        let read_ahead = self.views_read.lock().ok().and_then(|mut read| read.remove(&view));
+        let read_ahead = self
+            .views_read
+            .lock()
+            .ok()
+            .and_then(|mut read| read.remove(path_key(&view).as_ref()));
         if read_ahead.or_else(|| fs::read_link(&view).ok()).is_some_and(|t| t == target) {
             return Ok(());
         }
@@ -379,7 +383,8 @@ impl StatCache {
     }
 }
 
-/// A path as the stat cache names it: its text, borrowed where it is UTF-8.
+/// A path as the stat cache and the views read ahead name it: its text, borrowed where
+/// it is UTF-8.
 fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
     path.to_string_lossy()
 }
