@@ -553,7 +553,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                         missing.push(format!("{name}.{out}"));
                         continue;
                     }
-                    store.set_view(name, out, &o.hash, o.extension())?;
+                    store.set_view(name, out, &o.hash, o.extension(), &mut stats)?;
                 }
             }
             stats.save();

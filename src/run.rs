@@ -118,8 +118,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             })
         })
         .unzip();
-    stats.stat_ahead(objects);
-    store.read_views_ahead(views);
+    stats.stat_ahead(objects, views);
     // hash every data file first: a missing input fails the run before anything runs
     for s in &order {
         state::current(p, s, &Produced::new(), &lock_file, &mut stats)?;
@@ -202,7 +201,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 let forced = opts.force || opts.force_stages.contains(&s.name);
                 if reasons.is_empty() && !forced {
                     let l = &lock_file.stages[&s.name];
-                    publish(&store, &s.name, &l.outputs)?;
+                    publish(&store, &mut stats, &s.name, &l.outputs)?;
                     produced.insert(s.name.clone(), state::hashes_of(&l.outputs));
                     outcome.fresh.push(s.name.clone());
                     progress.fresh(&s.name);
@@ -211,7 +210,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 }
                 // an earlier result under this very key, in this store: taken as it is
                 if let Some(record) = (!forced).then(|| run_cache_hit(&store, &mut stats, s, &cur.key)).flatten() {
-                    publish(&store, &s.name, &record.outputs)?;
+                    publish(&store, &mut stats, &s.name, &record.outputs)?;
                     produced.insert(s.name.clone(), state::hashes_of(&record.outputs));
                     progress.reused(&s.name, &cur.key, &record.summary);
                     trace_now(&trace, &s.name, Some(&cur.key), trace::Status::RunCache);
@@ -223,7 +222,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 if let Some(c) = cache.filter(|_| !forced) {
                     match c.lookup(&cur.key, &store) {
                         Ok(Lookup::Hit(record)) if record_serves(s, &record) => {
-                            publish(&store, &s.name, &record.outputs)?;
+                            publish(&store, &mut stats, &s.name, &record.outputs)?;
                             produced.insert(s.name.clone(), state::hashes_of(&record.outputs));
                             progress.cached(&s.name, c.url(), &record.summary);
                             trace_now(&trace, &s.name, Some(&cur.key), trace::Status::Cache);
@@ -312,7 +311,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     for o in done.outputs.values() {
                         stats.record_written(&store.object_path_with(&o.hash, o.extension()), o.hash);
                     }
-                    publish(&store, &inst.name, &done.outputs)?;
+                    publish(&store, &mut stats, &inst.name, &done.outputs)?;
                     produced.insert(inst.name.clone(), state::hashes_of(&done.outputs));
                     progress.finish(&inst.name, done.wall_time_s, &done.outputs, &done.summary);
                     trace.line(&trace::Line {
@@ -732,9 +731,9 @@ fn covers_declared(s: &Instance, outputs: &BTreeMap<String, LockedOutput>) -> bo
 }
 
 /// Points a stage's views at its outputs, and drops views of outputs it no longer has.
-fn publish(store: &Store, stage: &str, outputs: &BTreeMap<String, LockedOutput>) -> Result<(), StoreError> {
+fn publish(store: &Store, stats: &mut StatCache, stage: &str, outputs: &BTreeMap<String, LockedOutput>) -> Result<(), StoreError> {
     for (name, o) in outputs {
-        store.set_view(stage, name, &o.hash, o.extension())?;
+        store.set_view(stage, name, &o.hash, o.extension(), stats)?;
     }
     // only file families come and go (a figure per experiment); tables are declared
     if outputs.values().any(|o| o.rows.is_none()) {

@@ -1,7 +1,8 @@
 //! The artifact store: content-addressed objects (`objects/<hex>.parquet`), readable
 //! views (`<stage>/<output>.parquet`, symlinks to the current object), a temp area,
 //! the store lock that admits one run at a time, and a stat cache that lets an
-//! up-to-date run trust a recorded hash while a file's size and mtime are unchanged.
+//! up-to-date run trust a recorded hash (or a view's target) while a file's (or the
+//! view's link's) size and mtime are unchanged.
 //!
 //! Every write goes through a temp file, fsync and rename, then an fsync of the
 //! directory: a crash at any point leaves the old state or the new, never a torn file.
@@ -64,16 +65,11 @@ fn sync_dir(dir: &Path) -> std::io::Result<()> {
 
 pub struct Store {
     root: PathBuf,
-    /// Views read ahead (`read_views_ahead`): each view's target, taken once by
-    /// `set_view` instead of reading the link again.
-    views_read: std::sync::Mutex<HashMap<String, PathBuf>>,
 }
 
-/// Threads for reading ahead what an up-to-date run asks of the file system. More than
-/// the cores: right after a large run has written its store, each stat and link read
-/// waits on the file system (a first up-to-date run after a 1000-experiment cold run
-/// blocked 3 553 times), and threads overlap the waits, as git's `core.preloadIndex`
-/// does for its index.
+/// Threads for stating ahead what an up-to-date run asks of the file system. More than
+/// the cores, since a stat waits rather than computes where the kernel must read an inode,
+/// as git's `core.preloadIndex` does for its index.
 const READ_AHEAD_THREADS: usize = 8;
 
 /// Held for the length of a run; released on drop (and by the OS if the process dies).
@@ -83,10 +79,7 @@ pub struct StoreLock {
 
 impl Store {
     pub fn new(root: PathBuf) -> Store {
-        Store {
-            root,
-            views_read: Default::default(),
-        }
+        Store { root }
     }
 
     pub fn root(&self) -> &Path {
@@ -190,26 +183,23 @@ impl Store {
         Ok(hash)
     }
 
-    /// Reads the targets of these views ahead, on several threads, for `set_view` to
-    /// take instead of reading each link when it comes to it (see
-    /// `READ_AHEAD_THREADS`). Only views that exist are kept; each answer is taken once.
-    pub fn read_views_ahead(&self, views: Vec<PathBuf>) {
-        let targets = crate::threads::map(&views, READ_AHEAD_THREADS, 256, |v| fs::read_link(v).ok());
-        if let Ok(mut read) = self.views_read.lock() {
-            read.extend(views.iter().zip(targets).filter_map(|(v, t)| Some((path_key(v).into_owned(), t?))));
-        }
-    }
-
-    /// Points the view of (stage, output) at an object, atomically.
-    pub fn set_view(&self, stage: &str, output: &str, hash: &Digest<Content>, extension: &str) -> Result<(), StoreError> {
+    /// Points the view of (stage, output) at an object, atomically; a view that already
+    /// does is left as it is (`StatCache::view_points_at` says which).
+    ///
+    /// A new link's mtime is set in the past (`OBJECT_MTIME_AGE`) before it is renamed
+    /// into place, as an object's is, and recorded at once: any link made later has the
+    /// current time, so the next run can trust the link's stat for its target.
+    pub fn set_view(
+        &self,
+        stage: &str,
+        output: &str,
+        hash: &Digest<Content>,
+        extension: &str,
+        stats: &mut StatCache,
+    ) -> Result<(), StoreError> {
         let view = self.view_path(stage, output, extension);
         let target = PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()));
-        let read_ahead = self
-            .views_read
-            .lock()
-            .ok()
-            .and_then(|mut read| read.remove(path_key(&view).as_ref()));
-        if read_ahead.or_else(|| fs::read_link(&view).ok()).is_some_and(|t| t == target) {
+        if stats.view_points_at(&view, &target) {
             return Ok(());
         }
         let dir = view.parent().expect("view has a parent");
@@ -217,8 +207,12 @@ impl Store {
         let tmp = dir.join(format!(".{output}.{extension}.{}.tmp", std::process::id()));
         let _ = fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&target, &tmp).map_err(io(&tmp))?;
+        let stamp = filetime::FileTime::from_system_time(SystemTime::now().checked_sub(OBJECT_MTIME_AGE).unwrap_or(UNIX_EPOCH));
+        filetime::set_symlink_file_times(&tmp, stamp, stamp).map_err(io(&tmp))?;
         fs::rename(&tmp, &view).map_err(io(&view))?;
-        sync_dir(dir).map_err(io(dir))
+        sync_dir(dir).map_err(io(dir))?;
+        stats.record_view(&view, &target);
+        Ok(())
     }
 
     /// The object a view points at, if it is a view.
@@ -271,8 +265,9 @@ struct StatEntry {
     hash: Digest<Content>,
 }
 
-/// Remembers the hash of a file with its size and mtime. An entry is only made for
-/// files whose mtime is a few seconds old, so that a write in the same clock tick as
+/// Remembers the hash of a file with its size and mtime, and a view's target (the
+/// digest of its link's text) with the link's. An entry is only made for files and
+/// links whose mtime is a few seconds old, so that a write in the same clock tick as
 /// the hashing cannot hide behind an unchanged mtime.
 #[derive(Debug, Default)]
 pub struct StatCache {
@@ -280,7 +275,8 @@ pub struct StatCache {
     /// Hashed, not ordered: an up-to-date run with a thousand experiments looks up some
     /// ten thousand paths that share their first fifty bytes. Written in path order.
     entries: HashMap<String, StatEntry>,
-    /// Files stat'ed ahead (`stat_ahead`), each answer taken once by `hash_file`.
+    /// Files and views stat'ed ahead (`stat_ahead`), each answer taken once by
+    /// `hash_file` or `view_points_at`.
     stated: HashMap<String, fs::Metadata>,
     dirty: bool,
 }
@@ -328,17 +324,66 @@ impl StatCache {
         self.remember(&key, meta.len(), mtime, hash);
     }
 
-    /// Stats these files ahead, on several threads, for `hash_file` to take instead of
-    /// asking when it comes to each (see `READ_AHEAD_THREADS`). Only files found are
-    /// kept (a missing one is asked again), each answer is taken once, and a file
-    /// recorded as written (`record_written`) is asked again.
-    pub fn stat_ahead(&mut self, paths: Vec<PathBuf>) {
-        let found = crate::threads::map(&paths, READ_AHEAD_THREADS, 256, |p| fs::metadata(p).ok());
-        for (path, meta) in paths.iter().zip(found) {
+    /// Stats these files and views (links, not followed) ahead, on several threads, for
+    /// `hash_file` and `view_points_at` to take instead of asking when they come to each
+    /// (see `READ_AHEAD_THREADS`). Only what is found is kept (a missing one is asked
+    /// again), each answer is taken once, and a file or view this run writes
+    /// (`record_written`, `record_view`) is asked again.
+    pub fn stat_ahead(&mut self, files: Vec<PathBuf>, views: Vec<PathBuf>) {
+        let stated = crate::threads::map(&files, READ_AHEAD_THREADS, 256, |p| fs::metadata(p).ok());
+        let linked = crate::threads::map(&views, READ_AHEAD_THREADS, 256, |p| fs::symlink_metadata(p).ok());
+        for (path, meta) in files.iter().zip(stated).chain(views.iter().zip(linked)) {
             if let Some(meta) = meta {
                 self.stated.insert(path_key(path).into_owned(), meta);
             }
         }
+    }
+
+    /// Whether the view (a symlink) at `view` points at `target`. Answered from the
+    /// link's stat when its size and mtime are those recorded with its target (a link is
+    /// replaced, never changed in place, and a new one has a new mtime), otherwise by
+    /// reading the link, and recorded under the racy window's rule when it matches.
+    ///
+    /// The stat is not for speed alone: under `relatime` the first read of a new link
+    /// writes its access time, and right after a 1000-experiment cold run the first
+    /// up-to-date run's 6 205 link reads blocked 2 917 times on the journal (128 ms,
+    /// against 16 ms for as many stats of the links, which write nothing).
+    pub fn view_points_at(&mut self, view: &Path, target: &Path) -> bool {
+        let key = path_key(view);
+        let meta = match self.stated.remove(key.as_ref()) {
+            Some(meta) => meta,
+            None => match fs::symlink_metadata(view) {
+                Ok(meta) => meta,
+                Err(_) => return false,
+            },
+        };
+        let Ok(mtime) = meta.modified() else { return false };
+        if !meta.file_type().is_symlink() {
+            return false;
+        }
+        let wanted = link_digest(target);
+        if let Some(e) = self.entries.get(key.as_ref()) {
+            if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
+                return e.hash == wanted;
+            }
+        }
+        match fs::read_link(view) {
+            Ok(t) if t == target => {
+                self.remember(&key, meta.len(), mtime, wanted);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Records the target of a view this run just linked (`Store::set_view`, whose
+    /// links are stamped beyond the racy window).
+    pub fn record_view(&mut self, view: &Path, target: &Path) {
+        let key = path_key(view);
+        self.stated.remove(key.as_ref());
+        let Ok(meta) = fs::symlink_metadata(view) else { return };
+        let Ok(mtime) = meta.modified() else { return };
+        self.remember(&key, meta.len(), mtime, link_digest(target));
     }
 
     /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
@@ -389,6 +434,11 @@ fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
     path.to_string_lossy()
 }
 
+/// What the stat cache keeps for a view: the digest of its link's text.
+fn link_digest(target: &Path) -> Digest<Content> {
+    Digest::of_bytes(target.as_os_str().as_encoded_bytes())
+}
+
 fn mtime_ns(mtime: SystemTime) -> u128 {
     mtime.duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0)
 }
@@ -418,7 +468,7 @@ mod tests {
         age(&a);
         let mut stats = StatCache::load(dir.join(".stat-cache.json"));
         // `b` does not exist when read ahead: asked again once it does
-        stats.stat_ahead(vec![a.clone(), b.clone()]);
+        stats.stat_ahead(vec![a.clone(), b.clone()], Vec::new());
         fs::write(&b, b"bee").unwrap();
         assert_eq!(stats.hash_file(&b).unwrap().0, Digest::of_bytes(b"bee"));
         // the answer read ahead serves once; after it the file is asked again: rewritten
@@ -430,7 +480,7 @@ mod tests {
         f.set_modified(SystemTime::now() - 2 * OBJECT_MTIME_AGE).unwrap();
         assert_eq!(stats.hash_file(&a).unwrap().0, Digest::of_bytes(b"other"));
         // a file read ahead and then written by the run (`record_written`) is asked again
-        stats.stat_ahead(vec![a.clone()]);
+        stats.stat_ahead(vec![a.clone()], Vec::new());
         fs::write(&a, b"third, and longer still").unwrap();
         age(&a);
         stats.record_written(&a, Digest::of_bytes(b"third, and longer still"));
@@ -438,24 +488,67 @@ mod tests {
         let _ = fs::remove_dir_all(&dir);
     }
 
+    /// Replaces the link at `view` by one to `target`, as another program would.
+    fn relink(view: &Path, target: &Path, mtime: Option<SystemTime>) {
+        let tmp = view.with_extension("relink");
+        std::os::unix::fs::symlink(target, &tmp).unwrap();
+        if let Some(t) = mtime {
+            let t = filetime::FileTime::from_system_time(t);
+            filetime::set_symlink_file_times(&tmp, t, t).unwrap();
+        }
+        fs::rename(&tmp, view).unwrap();
+    }
+
     #[test]
-    fn a_view_read_ahead_is_replaced_when_it_points_elsewhere_and_read_again_after() {
-        let dir = scratch("views-ahead");
+    fn a_view_is_checked_by_its_links_stat_and_a_link_made_since_is_read() {
+        let dir = scratch("views");
         let store = Store::new(dir.clone());
+        let mut stats = StatCache::load(dir.join(".stat-cache.json"));
         let (one, two) = (Digest::<Content>::of_bytes(b"1"), Digest::<Content>::of_bytes(b"2"));
-        store.set_view("stage", "table", &one, "parquet").unwrap();
+        let target = |h: &Digest<Content>| PathBuf::from(format!("../objects/{}.parquet", h.hex()));
+        let read = |v: &Path| fs::read_link(v).unwrap();
+        store.set_view("stage", "table", &one, "parquet", &mut stats).unwrap();
         let view = store.view_path("stage", "table", "parquet");
-        store.read_views_ahead(vec![view.clone(), store.view_path("stage", "missing", "parquet")]);
-        // read ahead pointing at `one`: set to `two`, the link is replaced
-        store.set_view("stage", "table", &two, "parquet").unwrap();
-        let target = |v: &Path| fs::read_link(v).unwrap();
-        assert_eq!(target(&view), PathBuf::from(format!("../objects/{}.parquet", two.hex())));
-        // the answer is gone: set back to `one`, the link is read again and replaced
-        store.set_view("stage", "table", &one, "parquet").unwrap();
-        assert_eq!(target(&view), PathBuf::from(format!("../objects/{}.parquet", one.hex())));
-        // a view that did not exist when read ahead is made
-        store.set_view("stage", "missing", &two, "parquet").unwrap();
+        assert_eq!(read(&view), target(&one));
+        // the new link is stamped beyond the racy window and recorded, so its stat
+        // answers: a link to `two` given the recorded mtime (which no run makes) is
+        // taken for the recorded one, which shows the link is not read
+        let stamp = fs::symlink_metadata(&view).unwrap().modified().unwrap();
+        assert!(SystemTime::now().duration_since(stamp).unwrap() > RACY_WINDOW);
+        relink(&view, &target(&two), Some(stamp));
+        assert!(stats.view_points_at(&view, &target(&one)));
+        assert!(!stats.view_points_at(&view, &target(&two)));
+        // a link made now has another mtime: it is read, and replaced where it points elsewhere
+        relink(&view, &target(&two), None);
+        assert!(!stats.view_points_at(&view, &target(&one)));
+        store.set_view("stage", "table", &one, "parquet", &mut stats).unwrap();
+        assert_eq!(read(&view), target(&one));
+        // stated ahead, then set elsewhere by the run: the answer taken ahead is not reused
+        let missing = store.view_path("stage", "missing", "parquet");
+        stats.stat_ahead(Vec::new(), vec![view.clone(), missing.clone()]);
+        store.set_view("stage", "table", &two, "parquet", &mut stats).unwrap();
+        assert_eq!(read(&view), target(&two));
+        store.set_view("stage", "table", &one, "parquet", &mut stats).unwrap();
+        assert_eq!(read(&view), target(&one));
+        // a view missing when stated ahead is made
+        store.set_view("stage", "missing", &two, "parquet", &mut stats).unwrap();
         assert_eq!(store.view_target("stage", "missing", "parquet"), Some(two.hex()));
+        // the record outlives the run
+        stats.save();
+        let mut again = StatCache::load(dir.join(".stat-cache.json"));
+        relink(&view, &target(&two), Some(fs::symlink_metadata(&view).unwrap().modified().unwrap()));
+        assert!(again.view_points_at(&view, &target(&one)));
+        // a deleted view is made again, and so is one a file took the place of
+        for damage in [None, Some(b"not a link".as_slice())] {
+            fs::remove_file(&view).unwrap();
+            if let Some(bytes) = damage {
+                fs::write(&view, bytes).unwrap();
+                age(&view);
+            }
+            assert!(!again.view_points_at(&view, &target(&one)));
+            store.set_view("stage", "table", &one, "parquet", &mut again).unwrap();
+            assert_eq!(read(&view), target(&one));
+        }
         let _ = fs::remove_dir_all(&dir);
     }
 }
