@@ -76,6 +76,10 @@ impl<K> Digest<K> {
             kind: PhantomData,
         }
     }
+    /// A digest kept as its 32 bytes (the stat cache's), not computed here.
+    pub fn from_raw(bytes: [u8; 32]) -> Self {
+        Digest { bytes, kind: PhantomData }
+    }
     pub fn of_bytes(bytes: &[u8]) -> Self {
         Digest {
             bytes: *blake3::hash(bytes).as_bytes(),
@@ -88,6 +92,10 @@ impl<K> Digest<K> {
     /// The hex digits, to format without allocating them first.
     pub fn hex_display(&self) -> impl fmt::Display {
         blake3::Hash::from_bytes(self.bytes).to_hex()
+    }
+    /// The hex digits, lent to `f` without allocating them.
+    pub fn with_hex<R>(&self, f: impl FnOnce(&str) -> R) -> R {
+        f(blake3::Hash::from_bytes(self.bytes).to_hex().as_str())
     }
     /// The first 8 hex digits, for log lines.
     pub fn short(&self) -> String {

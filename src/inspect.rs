@@ -14,7 +14,7 @@ use crate::store::{StatCache, Store};
 /// Returns the text and whether every stage is fresh.
 pub fn status(p: &Pipeline, lock: &LockFile) -> Result<(String, bool), state::InputError> {
     let store = Store::new(p.project.artifacts());
-    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut stats = StatCache::load(store.root());
     let reports = state::evaluate(p, lock, &store, &mut stats)?;
     stats.save();
     let mut out = String::new();
@@ -37,7 +37,7 @@ pub fn status(p: &Pipeline, lock: &LockFile) -> Result<(String, bool), state::In
 pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, String> {
     let s = p.get(stage).ok_or_else(|| format!("no stage `{stage}` in the pipeline"))?;
     let store = Store::new(p.project.artifacts());
-    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut stats = StatCache::load(store.root());
     // upstream hashes as the lock has them: explain compares this stage's own parts
     let mut produced = state::Produced::new();
     for up in &s.upstream {

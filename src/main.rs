@@ -541,7 +541,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             let store = store::Store::new(p.project.artifacts());
             let _guard = store.lock(false)?;
-            let mut stats = store::StatCache::load(store.root().join(".stat-cache.json"));
+            let mut stats = store::StatCache::load(store.root());
             let (mut fetched, mut present, mut missing) = (0, 0, Vec::new());
             for (name, l) in &lock.stages {
                 for (out, o) in &l.outputs {

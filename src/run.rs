@@ -97,7 +97,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     // a cold run into a new store: the memo could not be saved when the pipeline loaded.
     // After the marker, so that a kill in its write leaves a temp file the next run removes
     p.params_memo.save();
-    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut stats = StatCache::load(store.root());
     let mut lock_file = lock::read_with_stats(&p.project.lock_path(), &mut stats)?;
     let mut record = RunRecord::load(RunRecord::path_in(store.root()));
     let trace = Trace::open(store.root());
@@ -423,7 +423,7 @@ impl Plan {
 
 pub fn plan(p: &Pipeline, opts: &Options) -> Result<Plan, RunError> {
     let store = Store::new(p.project.artifacts());
-    let mut stats = StatCache::load(store.root().join(".stat-cache.json"));
+    let mut stats = StatCache::load(store.root());
     let lock_file = lock::read(&p.project.lock_path())?;
     let wanted = wanted(p, &opts.targets)?;
     let mut produced = Produced::new();

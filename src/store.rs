@@ -133,14 +133,32 @@ impl Store {
 
     /// An object with the extension of its media (`parquet`, `html`, `svg`).
     pub fn object_path_with(&self, hash: &Digest<Content>, extension: &str) -> PathBuf {
-        let mut path = self.root.join("objects");
-        path.push(format!("{}.{extension}", hash.hex_display()));
-        path
+        hash.with_hex(|hex| self.in_root("objects", &[hex, ".", extension]))
     }
 
     /// The key record of a stage key: the local run-cache, laid out as the S3 cache's.
     pub fn key_record_path(&self, key: &Digest<StageKey>) -> PathBuf {
-        self.root.join("keys").join(format!("{}.json", key.hex()))
+        key.with_hex(|hex| self.in_root("keys", &[hex, ".json"]))
+    }
+
+    /// `<root>/<dir>/<name>`, spelt as `Path::join` spells it (a `/` after the root unless
+    /// it ends with one), built in one buffer: an up-to-date run of a 1000-experiment
+    /// sweep builds some 25 000 object and view paths, and `join` with `format!` took
+    /// about 2 800 instructions a path. The stat cache knows files by this text.
+    fn in_root(&self, dir: &str, name: &[&str]) -> PathBuf {
+        let root = self.root.as_os_str();
+        let length = root.len() + 2 + dir.len() + name.iter().map(|part| part.len()).sum::<usize>();
+        let mut path = std::ffi::OsString::with_capacity(length);
+        path.push(root);
+        if !root.is_empty() && !root.as_encoded_bytes().ends_with(b"/") {
+            path.push("/");
+        }
+        path.push(dir);
+        path.push("/");
+        for part in name {
+            path.push(part);
+        }
+        PathBuf::from(path)
     }
 
     /// Records what a stage produced under `key` (written whole or not at all).
@@ -161,7 +179,7 @@ impl Store {
     }
 
     pub fn view_path(&self, stage: &str, output: &str, extension: &str) -> PathBuf {
-        self.root.join(stage).join(format!("{output}.{extension}"))
+        self.in_root(stage, &[output, ".", extension])
     }
 
     /// Stores bytes under their hash; an intact existing object is kept as it is.
@@ -198,10 +216,10 @@ impl Store {
         stats: &mut StatCache,
     ) -> Result<(), StoreError> {
         let view = self.view_path(stage, output, extension);
-        let target = PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()));
-        if stats.view_points_at(&view, &target) {
+        if stats.view_points_at(&view, hash, extension) {
             return Ok(());
         }
+        let target = link_target(hash, extension);
         let dir = view.parent().expect("view has a parent");
         fs::create_dir_all(dir).map_err(io(dir))?;
         let tmp = dir.join(format!(".{output}.{extension}.{}.tmp", std::process::id()));
@@ -211,7 +229,7 @@ impl Store {
         filetime::set_symlink_file_times(&tmp, stamp, stamp).map_err(io(&tmp))?;
         fs::rename(&tmp, &view).map_err(io(&view))?;
         sync_dir(dir).map_err(io(dir))?;
-        stats.record_view(&view, &target);
+        stats.record_view(&view, hash);
         Ok(())
     }
 
@@ -258,15 +276,15 @@ pub struct KeyRecord {
     pub build: Option<Digest<crate::digest::Build>>,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
 struct StatEntry {
     size: u64,
     mtime_ns: u128,
     hash: Digest<Content>,
 }
 
-/// Remembers the hash of a file with its size and mtime, and a view's target (the
-/// digest of its link's text) with the link's. An entry is only made for files and
+/// Remembers the hash of a file with its size and mtime, and the object a view's link
+/// names with the link's. An entry is only made for files and
 /// links whose mtime is a few seconds old, so that a write in the same clock tick as
 /// the hashing cannot hide behind an unchanged mtime.
 #[derive(Debug, Default)]
@@ -287,25 +305,34 @@ pub const RACY_WINDOW: Duration = Duration::from_secs(3);
 pub const OBJECT_MTIME_AGE: Duration = Duration::from_secs(10);
 
 impl StatCache {
-    pub fn load(path: PathBuf) -> StatCache {
-        let entries = fs::read(&path)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or_default();
-        StatCache {
+    /// The store's cache (`.stat-cache.bin`); a missing or damaged one is an empty cache.
+    /// A store whose cache is still the JSON of earlier builds has it read once, written
+    /// anew by the next save and the JSON removed.
+    pub fn load(store_root: &Path) -> StatCache {
+        let path = store_root.join(STAT_CACHE_FILE);
+        let legacy = store_root.join(LEGACY_STAT_CACHE_FILE);
+        let mut cache = StatCache {
+            entries: fs::read(&path).ok().and_then(|b| decode_entries(&b)).unwrap_or_default(),
             path,
-            entries,
             stated: HashMap::new(),
             dirty: false,
+        };
+        if cache.entries.is_empty() {
+            if let Some(entries) = fs::read(&legacy).ok().and_then(|b| serde_json::from_slice(&b).ok()) {
+                cache.entries = entries;
+                cache.dirty = true;
+            }
         }
+        cache
     }
 
     pub fn save(&mut self) {
         if self.dirty {
-            let ordered: BTreeMap<&str, &StatEntry> = self.entries.iter().map(|(k, e)| (k.as_str(), e)).collect();
-            if let Ok(bytes) = serde_json::to_vec(&ordered) {
-                // a lost cache only costs a rehash
-                let _ = atomic_write(&self.path, &bytes);
+            // a lost cache only costs a rehash
+            if atomic_write(&self.path, &encode_entries(&self.entries)).is_ok() {
+                if let Some(dir) = self.path.parent() {
+                    let _ = fs::remove_file(dir.join(LEGACY_STAT_CACHE_FILE));
+                }
             }
             self.dirty = false;
         }
@@ -339,16 +366,17 @@ impl StatCache {
         }
     }
 
-    /// Whether the view (a symlink) at `view` points at `target`. Answered from the
-    /// link's stat when its size and mtime are those recorded with its target (a link is
-    /// replaced, never changed in place, and a new one has a new mtime), otherwise by
-    /// reading the link, and recorded under the racy window's rule when it matches.
+    /// Whether the view (a symlink) at `view` points at the object `hash` (its link's text
+    /// `../objects/<hash>.<extension>`). Answered from the link's stat when its size and
+    /// mtime are those recorded with the object (a link is replaced, never changed in
+    /// place, and a new one has a new mtime), otherwise by reading the link, and recorded
+    /// under the racy window's rule when it matches.
     ///
     /// The stat is not for speed alone: under `relatime` the first read of a new link
     /// writes its access time, and right after a 1000-experiment cold run the first
     /// up-to-date run's 6 205 link reads blocked 2 917 times on the journal (128 ms,
     /// against 16 ms for as many stats of the links, which write nothing).
-    pub fn view_points_at(&mut self, view: &Path, target: &Path) -> bool {
+    pub fn view_points_at(&mut self, view: &Path, hash: &Digest<Content>, extension: &str) -> bool {
         let key = path_key(view);
         let meta = match self.stated.remove(key.as_ref()) {
             Some(meta) => meta,
@@ -361,29 +389,28 @@ impl StatCache {
         if !meta.file_type().is_symlink() {
             return false;
         }
-        let wanted = link_digest(target);
         if let Some(e) = self.entries.get(key.as_ref()) {
             if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
-                return e.hash == wanted;
+                return e.hash == *hash;
             }
         }
         match fs::read_link(view) {
-            Ok(t) if t == target => {
-                self.remember(&key, meta.len(), mtime, wanted);
+            Ok(t) if t == link_target(hash, extension) => {
+                self.remember(&key, meta.len(), mtime, *hash);
                 true
             }
             _ => false,
         }
     }
 
-    /// Records the target of a view this run just linked (`Store::set_view`, whose
-    /// links are stamped beyond the racy window).
-    pub fn record_view(&mut self, view: &Path, target: &Path) {
+    /// Records the object a view this run just linked points at (`Store::set_view`,
+    /// whose links are stamped beyond the racy window).
+    pub fn record_view(&mut self, view: &Path, hash: &Digest<Content>) {
         let key = path_key(view);
         self.stated.remove(key.as_ref());
         let Ok(meta) = fs::symlink_metadata(view) else { return };
         let Ok(mtime) = meta.modified() else { return };
-        self.remember(&key, meta.len(), mtime, link_digest(target));
+        self.remember(&key, meta.len(), mtime, *hash);
     }
 
     /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
@@ -434,9 +461,60 @@ fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
     path.to_string_lossy()
 }
 
-/// What the stat cache keeps for a view: the digest of its link's text.
-fn link_digest(target: &Path) -> Digest<Content> {
-    Digest::of_bytes(target.as_os_str().as_encoded_bytes())
+const STAT_CACHE_FILE: &str = ".stat-cache.bin";
+/// The same entries as JSON, as builds before `STAT_CACHE_FILE` kept them.
+const LEGACY_STAT_CACHE_FILE: &str = ".stat-cache.json";
+const STAT_CACHE_MAGIC: &[u8] = b"wheelrail stat cache 1\n";
+
+/// The stat cache's bytes, as git's index keeps its entries: the magic line, the blake3
+/// of the rest (a damaged cache must read as none, never as another file's hash), then
+/// per entry in path order the path's length (u32) and UTF-8 text, the size (u64), the
+/// mtime in ns (u128) and the hash (32 bytes), little-endian. Parsing it is about a
+/// tenth of the JSON's work (12 400 entries with 1000 experiments).
+fn encode_entries(entries: &HashMap<String, StatEntry>) -> Vec<u8> {
+    let mut ordered: Vec<(&String, &StatEntry)> = entries.iter().collect();
+    ordered.sort_unstable_by(|a, b| a.0.cmp(b.0));
+    let mut body = Vec::with_capacity(ordered.iter().map(|(k, _)| k.len() + 60).sum());
+    for (path, e) in ordered {
+        body.extend_from_slice(&(path.len() as u32).to_le_bytes());
+        body.extend_from_slice(path.as_bytes());
+        body.extend_from_slice(&e.size.to_le_bytes());
+        body.extend_from_slice(&e.mtime_ns.to_le_bytes());
+        body.extend_from_slice(e.hash.as_bytes());
+    }
+    let mut bytes = STAT_CACHE_MAGIC.to_vec();
+    bytes.extend_from_slice(blake3::hash(&body).as_bytes());
+    bytes.extend_from_slice(&body);
+    bytes
+}
+
+/// The entries of `encode_entries`' bytes; `None` for anything else.
+fn decode_entries(bytes: &[u8]) -> Option<HashMap<String, StatEntry>> {
+    let (sum, mut body) = bytes.strip_prefix(STAT_CACHE_MAGIC)?.split_first_chunk::<32>()?;
+    if blake3::hash(body).as_bytes() != sum {
+        return None;
+    }
+    let mut entries = HashMap::with_capacity(body.len() / 150);
+    while !body.is_empty() {
+        let (len, rest) = body.split_first_chunk::<4>()?;
+        let (path, rest) = rest.split_at_checked(u32::from_le_bytes(*len) as usize)?;
+        let (size, rest) = rest.split_first_chunk::<8>()?;
+        let (mtime_ns, rest) = rest.split_first_chunk::<16>()?;
+        let (hash, rest) = rest.split_first_chunk::<32>()?;
+        let entry = StatEntry {
+            size: u64::from_le_bytes(*size),
+            mtime_ns: u128::from_le_bytes(*mtime_ns),
+            hash: Digest::from_raw(*hash),
+        };
+        entries.insert(std::str::from_utf8(path).ok()?.to_owned(), entry);
+        body = rest;
+    }
+    Some(entries)
+}
+
+/// The text of a view's link to an object (relative, so a store can be moved whole).
+fn link_target(hash: &Digest<Content>, extension: &str) -> PathBuf {
+    PathBuf::from(format!("../objects/{}.{extension}", hash.hex_display()))
 }
 
 fn mtime_ns(mtime: SystemTime) -> u128 {
@@ -466,7 +544,7 @@ mod tests {
         let (a, b) = (dir.join("a"), dir.join("b"));
         fs::write(&a, b"first").unwrap();
         age(&a);
-        let mut stats = StatCache::load(dir.join(".stat-cache.json"));
+        let mut stats = StatCache::load(&dir);
         // `b` does not exist when read ahead: asked again once it does
         stats.stat_ahead(vec![a.clone(), b.clone()], Vec::new());
         fs::write(&b, b"bee").unwrap();
@@ -503,7 +581,7 @@ mod tests {
     fn a_view_is_checked_by_its_links_stat_and_a_link_made_since_is_read() {
         let dir = scratch("views");
         let store = Store::new(dir.clone());
-        let mut stats = StatCache::load(dir.join(".stat-cache.json"));
+        let mut stats = StatCache::load(&dir);
         let (one, two) = (Digest::<Content>::of_bytes(b"1"), Digest::<Content>::of_bytes(b"2"));
         let target = |h: &Digest<Content>| PathBuf::from(format!("../objects/{}.parquet", h.hex()));
         let read = |v: &Path| fs::read_link(v).unwrap();
@@ -516,11 +594,11 @@ mod tests {
         let stamp = fs::symlink_metadata(&view).unwrap().modified().unwrap();
         assert!(SystemTime::now().duration_since(stamp).unwrap() > RACY_WINDOW);
         relink(&view, &target(&two), Some(stamp));
-        assert!(stats.view_points_at(&view, &target(&one)));
-        assert!(!stats.view_points_at(&view, &target(&two)));
+        assert!(stats.view_points_at(&view, &one, "parquet"));
+        assert!(!stats.view_points_at(&view, &two, "parquet"));
         // a link made now has another mtime: it is read, and replaced where it points elsewhere
         relink(&view, &target(&two), None);
-        assert!(!stats.view_points_at(&view, &target(&one)));
+        assert!(!stats.view_points_at(&view, &one, "parquet"));
         store.set_view("stage", "table", &one, "parquet", &mut stats).unwrap();
         assert_eq!(read(&view), target(&one));
         // stated ahead, then set elsewhere by the run: the answer taken ahead is not reused
@@ -535,9 +613,9 @@ mod tests {
         assert_eq!(store.view_target("stage", "missing", "parquet"), Some(two.hex()));
         // the record outlives the run
         stats.save();
-        let mut again = StatCache::load(dir.join(".stat-cache.json"));
+        let mut again = StatCache::load(&dir);
         relink(&view, &target(&two), Some(fs::symlink_metadata(&view).unwrap().modified().unwrap()));
-        assert!(again.view_points_at(&view, &target(&one)));
+        assert!(again.view_points_at(&view, &one, "parquet"));
         // a deleted view is made again, and so is one a file took the place of
         for damage in [None, Some(b"not a link".as_slice())] {
             fs::remove_file(&view).unwrap();
@@ -545,10 +623,81 @@ mod tests {
                 fs::write(&view, bytes).unwrap();
                 age(&view);
             }
-            assert!(!again.view_points_at(&view, &target(&one)));
+            assert!(!again.view_points_at(&view, &one, "parquet"));
             store.set_view("stage", "table", &one, "parquet", &mut again).unwrap();
             assert_eq!(read(&view), target(&one));
         }
         let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_stat_cache_reads_back_its_entries_and_a_damaged_file_as_none() {
+        let entry = |n: u8| StatEntry {
+            size: 1000 + n as u64,
+            mtime_ns: 1_766_000_000_123_456_789 + n as u128,
+            hash: Digest::of_bytes(&[n]),
+        };
+        let entries: HashMap<String, StatEntry> = [("/store/objects/b.parquet", 2), ("/store/stage/é.parquet", 3), ("/a", 1)]
+            .map(|(p, n)| (p.to_owned(), entry(n)))
+            .into();
+        let bytes = encode_entries(&entries);
+        assert_eq!(decode_entries(&bytes), Some(entries.clone()));
+        assert_eq!(encode_entries(&decode_entries(&bytes).unwrap()), bytes, "written in path order");
+        assert_eq!(decode_entries(&encode_entries(&HashMap::new())), Some(HashMap::new()));
+        // any byte changed, and any cut, reads as no cache
+        for at in [0, STAT_CACHE_MAGIC.len() + 3, STAT_CACHE_MAGIC.len() + 40, bytes.len() - 1] {
+            let mut damaged = bytes.clone();
+            damaged[at] ^= 1;
+            assert_eq!(decode_entries(&damaged), None, "byte {at} changed");
+        }
+        for len in [0, 10, STAT_CACHE_MAGIC.len() + 32 + 5, bytes.len() - 1] {
+            assert_eq!(decode_entries(&bytes[..len]), None, "cut at {len}");
+        }
+    }
+
+    #[test]
+    fn a_stat_cache_kept_as_json_is_read_once_and_replaced() {
+        let dir = scratch("stat-legacy");
+        let file = dir.join("file");
+        fs::write(&file, b"bytes").unwrap();
+        age(&file);
+        let mtime = mtime_ns(fs::metadata(&file).unwrap().modified().unwrap());
+        let key = file.display().to_string();
+        // as earlier builds wrote it, with a hash no hashing would give: the entry answers
+        let hash = Digest::<Content>::of_bytes(b"recorded");
+        let json = serde_json::json!({ key.clone(): { "size": 5, "mtime_ns": mtime, "hash": hash } });
+        fs::write(dir.join(LEGACY_STAT_CACHE_FILE), serde_json::to_vec(&json).unwrap()).unwrap();
+        let mut stats = StatCache::load(&dir);
+        assert_eq!(stats.hash_file(&file).unwrap(), (hash, 5));
+        stats.save();
+        assert!(!dir.join(LEGACY_STAT_CACHE_FILE).exists() && dir.join(STAT_CACHE_FILE).exists());
+        assert_eq!(StatCache::load(&dir).hash_file(&file).unwrap(), (hash, 5));
+        // a damaged cache is no cache: the file is hashed
+        let mut bytes = fs::read(dir.join(STAT_CACHE_FILE)).unwrap();
+        *bytes.last_mut().unwrap() ^= 1;
+        fs::write(dir.join(STAT_CACHE_FILE), bytes).unwrap();
+        assert_eq!(StatCache::load(&dir).hash_file(&file).unwrap(), (Digest::of_bytes(b"bytes"), 5));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn store_paths_are_spelt_as_path_join_spells_them() {
+        // the stat cache knows files by this text: another spelling would miss every entry
+        let hash = Digest::<Content>::of_bytes(b"object");
+        let key = Digest::<StageKey>::of_bytes(b"key");
+        for root in ["/tmp/store", "/tmp/store/", "/tmp/store//", "artifacts", "./artifacts", "."] {
+            let store = Store::new(PathBuf::from(root));
+            let root = Path::new(root);
+            // compared as text: paths compare by components, `a//b` equal to `a/b`
+            let text = |p: PathBuf| p.into_os_string();
+            let object = root.join("objects").join(format!("{}.svg", hash.hex()));
+            assert_eq!(text(store.object_path_with(&hash, "svg")), text(object), "{root:?}");
+            let table = root.join("objects").join(format!("{}.parquet", hash.hex()));
+            assert_eq!(text(store.object_path(&hash)), text(table));
+            let record = root.join("keys").join(format!("{}.json", key.hex()));
+            assert_eq!(text(store.key_record_path(&key)), text(record));
+            let view = root.join("simulation@exp1").join("forces.parquet");
+            assert_eq!(text(store.view_path("simulation@exp1", "forces", "parquet")), text(view));
+        }
     }
 }

@@ -2732,6 +2732,24 @@ fn a_stage_s_slurm_resources_are_checked_like_params_naming_the_line() {
     assert!(err.contains("unknown field `memory`"), "{err}");
 }
 
+/// The paths the stat cache has entries for, read from its layout (store.rs): a magic
+/// line, the blake3 of the rest, then per entry a u32 path length, the path, and 8 + 16
+/// + 32 bytes of size, mtime and hash.
+fn stat_cache_paths(bytes: &[u8]) -> std::collections::BTreeSet<String> {
+    let rest = bytes
+        .strip_prefix(b"wheelrail stat cache 1\n".as_slice())
+        .expect("the stat cache's magic line");
+    let (sum, mut body) = rest.split_at(32);
+    assert_eq!(blake3::hash(body).as_bytes(), sum, "the stat cache's checksum");
+    let mut paths = std::collections::BTreeSet::new();
+    while !body.is_empty() {
+        let len = u32::from_le_bytes(body[..4].try_into().unwrap()) as usize;
+        paths.insert(String::from_utf8(body[4..4 + len].to_vec()).unwrap());
+        body = &body[4 + len + 8 + 16 + 32..];
+    }
+    paths
+}
+
 #[test]
 fn a_cold_run_leaves_the_stat_cache_and_the_params_memo_ready_and_a_write_after_it_is_still_seen() {
     let p = Scratch::new("stat-written");
@@ -2741,15 +2759,29 @@ fn a_cold_run_leaves_the_stat_cache_and_the_params_memo_ready_and_a_write_after_
     // to when the pipeline loaded: else the first up-to-date run canonicalizes again
     assert!(p.path("artifacts/.params-memo.json").exists(), "the cold run wrote no params memo");
     // every object the run wrote is in the stat cache already, with an mtime in the past
-    let stats: serde_json::Value = serde_json::from_str(&p.read("artifacts/.stat-cache.json")).unwrap();
-    let known = stats.as_object().unwrap();
+    let known = stat_cache_paths(&std::fs::read(p.path("artifacts/.stat-cache.bin")).unwrap());
     for name in objects(&p) {
         let path = p.path(&format!("artifacts/objects/{name}")).display().to_string();
-        assert!(known.contains_key(&path), "{name} not in the stat cache");
+        assert!(known.contains(&path), "{name} not in the stat cache");
         let age = SystemTime::now()
             .duration_since(std::fs::metadata(&path).unwrap().modified().unwrap())
             .unwrap();
         assert!(age > Duration::from_secs(5), "{name}: mtime {age:?} ago");
+    }
+    // and every view, its link stamped in the past too, so the next run stats the links
+    let views = std::fs::read_dir(p.path("artifacts/geometry_fit")).unwrap();
+    let views: Vec<_> = views.map(|e| e.unwrap().path()).filter(|v| v.is_symlink()).collect();
+    assert!(views.len() >= 2, "{views:?}");
+    for view in views {
+        assert!(
+            known.contains(&view.display().to_string()),
+            "{} not in the stat cache",
+            view.display()
+        );
+        let age = SystemTime::now()
+            .duration_since(std::fs::symlink_metadata(&view).unwrap().modified().unwrap())
+            .unwrap();
+        assert!(age > Duration::from_secs(5), "{}: mtime {age:?} ago", view.display());
     }
     // a byte flipped at once, the size kept: the next run sees it
     let lock = p.lock();
