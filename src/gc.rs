@@ -11,7 +11,7 @@ use std::path::Path;
 use crate::cache::Cache;
 use crate::lock::LockFile;
 use crate::pipeline::Pipeline;
-use crate::store::{Store, StoreError};
+use crate::store::{StatCache, Store, StoreError};
 
 pub struct Options {
     pub keep: Vec<String>,
@@ -157,6 +157,10 @@ pub fn gc(p: &Pipeline, opts: &Options, cache: Option<&Cache>, list: bool) -> an
             remove(&root.join("keys").join(name))?;
         }
         drop_dangling_views(root)?;
+        // the stat cache's entries of what is gone: else they are kept and loaded forever
+        let mut stats = StatCache::load(root);
+        stats.forget_missing();
+        stats.save();
     }
     describe(&mut out, &p.project.display(root), &local, opts.delete, list);
     if let Some(c) = cache {

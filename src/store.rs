@@ -413,6 +413,14 @@ impl StatCache {
         self.remember(&key, meta.len(), mtime, *hash);
     }
 
+    /// Drops the entries of files and views that are no longer there (after `gc`
+    /// deletes objects and views): an entry nothing will match again is only weight.
+    pub fn forget_missing(&mut self) {
+        let before = self.entries.len();
+        self.entries.retain(|path, _| fs::symlink_metadata(path).is_ok());
+        self.dirty |= self.entries.len() != before;
+    }
+
     /// Keeps (size, mtime) -> hash for a file whose mtime is older than the racy window,
     /// and forgets the file otherwise: a write in the same clock tick as the hashing
     /// could hide behind an unchanged mtime.
@@ -699,5 +707,33 @@ mod tests {
             let view = root.join("simulation@exp1").join("forces.parquet");
             assert_eq!(text(store.view_path("simulation@exp1", "forces", "parquet")), text(view));
         }
+    }
+
+    #[test]
+    fn the_stat_cache_forgets_files_and_views_that_are_gone() {
+        let dir = scratch("forget");
+        let store = Store::new(dir.clone());
+        let mut stats = StatCache::load(&dir);
+        let (kept, gone) = (dir.join("kept"), dir.join("gone"));
+        for f in [&kept, &gone] {
+            fs::write(f, b"bytes").unwrap();
+            age(f);
+            stats.hash_file(f).unwrap();
+        }
+        let object = Digest::<Content>::of_bytes(b"object");
+        store.set_view("stage", "table", &object, "parquet", &mut stats).unwrap();
+        store.set_view("stage", "gone", &object, "parquet", &mut stats).unwrap();
+        // a dangling view (its object was never written) is still a view
+        assert_eq!(stats.entries.len(), 4);
+        fs::remove_file(&gone).unwrap();
+        fs::remove_file(store.view_path("stage", "gone", "parquet")).unwrap();
+        stats.forget_missing();
+        stats.save();
+        let again = StatCache::load(&dir);
+        let mut known: Vec<&str> = again.entries.keys().map(String::as_str).collect();
+        known.sort();
+        let view = store.view_path("stage", "table", "parquet");
+        assert_eq!(known, [kept.to_str().unwrap(), view.to_str().unwrap()]);
+        let _ = fs::remove_dir_all(&dir);
     }
 }
