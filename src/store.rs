@@ -195,8 +195,7 @@ impl Store {
         let path = self.object_path_with(&hash, extension);
         let intact = fs::read(&path).is_ok_and(|b| Digest::<Content>::of_bytes(&b) == hash);
         if !intact {
-            let stamp = SystemTime::now().checked_sub(OBJECT_MTIME_AGE).unwrap_or(UNIX_EPOCH);
-            atomic_write_stamped(&path, bytes, Some(stamp)).map_err(io(&path))?;
+            atomic_write_stamped(&path, bytes, Some(past_stamp())).map_err(io(&path))?;
         }
         Ok(hash)
     }
@@ -225,7 +224,7 @@ impl Store {
         let tmp = dir.join(format!(".{output}.{extension}.{}.tmp", std::process::id()));
         let _ = fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&target, &tmp).map_err(io(&tmp))?;
-        let stamp = filetime::FileTime::from_system_time(SystemTime::now().checked_sub(OBJECT_MTIME_AGE).unwrap_or(UNIX_EPOCH));
+        let stamp = filetime::FileTime::from_system_time(past_stamp());
         filetime::set_symlink_file_times(&tmp, stamp, stamp).map_err(io(&tmp))?;
         fs::rename(&tmp, &view).map_err(io(&view))?;
         sync_dir(dir).map_err(io(dir))?;
@@ -301,8 +300,13 @@ pub struct StatCache {
 
 pub const RACY_WINDOW: Duration = Duration::from_secs(3);
 
-/// How far in the past a new object's mtime is set: beyond the racy window.
+/// How far in the past a new object's (and view's) mtime is set: beyond the racy window.
 pub const OBJECT_MTIME_AGE: Duration = Duration::from_secs(10);
+
+/// The mtime a new object or view gets (`OBJECT_MTIME_AGE` before now).
+fn past_stamp() -> SystemTime {
+    SystemTime::now().checked_sub(OBJECT_MTIME_AGE).unwrap_or(UNIX_EPOCH)
+}
 
 impl StatCache {
     /// The store's cache (`.stat-cache.bin`); a missing or damaged one is an empty cache.
@@ -343,12 +347,25 @@ impl StatCache {
     /// than the racy window (true of every object `put` writes; an object that was
     /// already there keeps whatever entry it had and is hashed when next asked).
     pub fn record_written(&mut self, path: &Path, hash: Digest<Content>) {
+        self.record(path, |p| fs::metadata(p), hash);
+    }
+
+    /// Records what `path` (stated by `stat`: following links or not) holds, as this run
+    /// just wrote it; a stat taken ahead of the write no longer holds.
+    fn record(&mut self, path: &Path, stat: fn(&Path) -> std::io::Result<fs::Metadata>, hash: Digest<Content>) {
         let key = path_key(path);
-        // a stat taken ahead of this write no longer holds
         self.stated.remove(key.as_ref());
-        let Ok(meta) = fs::metadata(path) else { return };
+        let Ok(meta) = stat(path) else { return };
         let Ok(mtime) = meta.modified() else { return };
         self.remember(&key, meta.len(), mtime, hash);
+    }
+
+    /// The stat of `path` taken ahead (`stat_ahead`), once, or else asked now with `stat`.
+    fn take_stat(&mut self, key: &str, path: &Path, stat: fn(&Path) -> std::io::Result<fs::Metadata>) -> std::io::Result<fs::Metadata> {
+        match self.stated.remove(key) {
+            Some(meta) => Ok(meta),
+            None => stat(path),
+        }
     }
 
     /// Stats these files and views (links, not followed) ahead, on several threads, for
@@ -378,12 +395,8 @@ impl StatCache {
     /// against 16 ms for as many stats of the links, which write nothing).
     pub fn view_points_at(&mut self, view: &Path, hash: &Digest<Content>, extension: &str) -> bool {
         let key = path_key(view);
-        let meta = match self.stated.remove(key.as_ref()) {
-            Some(meta) => meta,
-            None => match fs::symlink_metadata(view) {
-                Ok(meta) => meta,
-                Err(_) => return false,
-            },
+        let Ok(meta) = self.take_stat(&key, view, |p| fs::symlink_metadata(p)) else {
+            return false;
         };
         let Ok(mtime) = meta.modified() else { return false };
         if !meta.file_type().is_symlink() {
@@ -406,11 +419,7 @@ impl StatCache {
     /// Records the object a view this run just linked points at (`Store::set_view`,
     /// whose links are stamped beyond the racy window).
     pub fn record_view(&mut self, view: &Path, hash: &Digest<Content>) {
-        let key = path_key(view);
-        self.stated.remove(key.as_ref());
-        let Ok(meta) = fs::symlink_metadata(view) else { return };
-        let Ok(mtime) = meta.modified() else { return };
-        self.remember(&key, meta.len(), mtime, *hash);
+        self.record(view, |p| fs::symlink_metadata(p), *hash);
     }
 
     /// Drops the entries of files and views that are no longer there (after `gc`
@@ -446,10 +455,7 @@ impl StatCache {
     /// Hash of a file, from the cache when size and mtime match.
     pub fn hash_file(&mut self, path: &Path) -> std::io::Result<(Digest<Content>, u64)> {
         let key = path_key(path);
-        let meta = match self.stated.remove(key.as_ref()) {
-            Some(meta) => meta,
-            None => fs::metadata(path)?,
-        };
+        let meta = self.take_stat(&key, path, |p| fs::metadata(p))?;
         let mtime = meta.modified()?;
         if let Some(e) = self.entries.get(key.as_ref()) {
             if e.size == meta.len() && e.mtime_ns == mtime_ns(mtime) {
@@ -463,8 +469,7 @@ impl StatCache {
     }
 }
 
-/// A path as the stat cache and the views read ahead name it: its text, borrowed where
-/// it is UTF-8.
+/// A path as the stat cache names it: its text, borrowed where it is UTF-8.
 fn path_key(path: &Path) -> std::borrow::Cow<'_, str> {
     path.to_string_lossy()
 }
