@@ -155,6 +155,19 @@ impl Progress {
         self.line(format!("skipped  {stage} (an upstream stage failed)"));
     }
 
+    /// A stage run on what its failed upstream left: in the store and its views, not
+    /// in the lock.
+    pub fn partial(&self, stage: &str, wall_s: f64, without: &[String], summary: &[String]) {
+        self.clear(stage);
+        self.line(format!(
+            "partial  {stage} in {wall_s:.2} s, without {} (not recorded in the lock)",
+            without.join(", ")
+        ));
+        for l in summary {
+            self.line(format!("         {l}"));
+        }
+    }
+
     pub fn end(&self, o: &Outcome) {
         if let Some(b) = &self.bars {
             b.overall.finish_and_clear();
@@ -169,8 +182,13 @@ impl Progress {
         } else {
             format!(", {} from the run-cache", o.reused.len())
         };
+        let partial = if o.partial.is_empty() {
+            String::new()
+        } else {
+            format!(", {} partial", o.partial.len())
+        };
         self.line(format!(
-            "{} run, {} fresh{cached}{reused}, {} failed",
+            "{} run, {} fresh{cached}{reused}{partial}, {} failed",
             o.executed.len(),
             o.fresh.len(),
             o.failures.len()

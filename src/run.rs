@@ -19,7 +19,7 @@ use crate::state::{self, Current, InputError, Produced};
 use crate::store::{StatCache, Store, StoreError};
 use crate::tabular::{self, TabularError};
 use crate::trace::{self, Trace};
-use stages::api::{InputProvenance, Inputs, Producer, Provenance, StageError, Table};
+use stages::api::{InputProvenance, Inputs, Producer, Provenance, StageError, Table, Unavailable};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -71,6 +71,9 @@ pub struct Outcome {
     pub cached: Vec<String>,
     /// Taken from this store's key records (the local run-cache).
     pub reused: Vec<String>,
+    /// Run on what their failed upstream left (`Stage::PARTIAL`): their outputs are in
+    /// the store and its views, and they are not in the lock.
+    pub partial: Vec<String>,
     /// The lock as the run left it.
     pub lock: LockFile,
     pub failures: Vec<RunError>,
@@ -130,13 +133,20 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
         fresh: Vec::new(),
         cached: Vec::new(),
         reused: Vec::new(),
+        partial: Vec::new(),
         lock: LockFile::default(),
         failures: Vec::new(),
     };
     // a queue: the stage dispatched is nearly always the first, and a thousand
     // experiments make a list's removal from its front quadratic
     let mut pending: std::collections::VecDeque<&Instance> = order.iter().copied().collect();
+    // stages with no outputs this run (failed, or skipped for an upstream failure), and
+    // why; and those that ran partial, whose outputs exist but are not in the lock
     let mut failed: HashSet<String> = HashSet::new();
+    let mut failure_of: BTreeMap<String, String> = BTreeMap::new();
+    let mut partial: HashSet<String> = HashSet::new();
+    // what each partial stage dispatched goes without
+    let mut partial_without: BTreeMap<String, Vec<Unavailable>> = BTreeMap::new();
     let mut running = 0usize;
     progress.begin(order.len());
     let jobs = opts.jobs.max(1);
@@ -148,10 +158,12 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
     };
 
     let mut writer = LockWriter::new(p.project.lock_path());
+    // partial stages run in this thread under the SLURM executor: their results
+    let mut local_done: Vec<(Instance, Current, Result<Executed, RunError>)> = Vec::new();
     // when each dispatched stage started, for its trace line
     let mut started: BTreeMap<String, SystemTime> = BTreeMap::new();
     let ran = std::thread::scope(|scope| -> Result<(), RunError> {
-        let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>)>();
+        let (job_tx, job_rx) = mpsc::channel::<(Instance, Current, Option<Provenance>, Vec<Unavailable>)>();
         let job_rx = std::sync::Arc::new(std::sync::Mutex::new(job_rx));
         let (done_tx, done_rx) = mpsc::channel::<(Instance, Current, Result<Executed, RunError>)>();
         for _ in 0..jobs {
@@ -160,8 +172,8 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             let store = &store;
             scope.spawn(move || loop {
                 let job = rx.lock().map(|r| r.recv());
-                let Ok(Ok((inst, cur, provenance))) = job else { break };
-                let result = execute(p, &inst, &cur, provenance, store);
+                let Ok(Ok((inst, cur, provenance, unavailable))) = job else { break };
+                let result = execute(p, &inst, &cur, provenance, unavailable, store);
                 if tx.send((inst, cur, result)).is_err() {
                     break;
                 }
@@ -176,15 +188,56 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     break;
                 }
                 let s = pending[k];
-                if s.upstream.iter().any(|u| failed.contains(u)) {
+                let lacking: Vec<&String> = s.upstream.iter().filter(|u| failed.contains(*u) || partial.contains(*u)).collect();
+                if !lacking.is_empty() && !s.kind.partial {
                     failed.insert(s.name.clone());
+                    failure_of.insert(s.name.clone(), format!("not run: its upstream `{}` failed", lacking[0]));
                     progress.skipped(&s.name);
                     trace_now(&trace, &s.name, None, trace::Status::Skipped);
                     pending.remove(k);
                     continue;
                 }
-                if !s.upstream.iter().all(|u| produced.contains_key(u) || !wanted.contains(u)) {
+                // a partial-capable stage waits until every upstream has succeeded or failed
+                if !s
+                    .upstream
+                    .iter()
+                    .all(|u| produced.contains_key(u) || failed.contains(u) || !wanted.contains(u))
+                {
                     k += 1;
+                    continue;
+                }
+                if !lacking.is_empty() {
+                    pending.remove(k);
+                    let (view, unavailable) = without_failed(s, &failed, &failure_of);
+                    let Some(cur) = state::current_partial(p, &view, &produced, &lock_file, &mut stats)? else {
+                        return Err(RunError::Usage(format!("stage `{}` needs an upstream that has never run", s.name)));
+                    };
+                    let names: Vec<String> = unavailable
+                        .iter()
+                        .map(|u| u.stage.clone())
+                        .collect::<std::collections::BTreeSet<_>>()
+                        .into_iter()
+                        .collect();
+                    trace.log(
+                        &s.name,
+                        &[format!(
+                            "{} (partial, without {})",
+                            trace.header(&s.name, &cur.key),
+                            names.join(", ")
+                        )],
+                    );
+                    partial_without.insert(s.name.clone(), unavailable.clone());
+                    started.insert(s.name.clone(), SystemTime::now());
+                    running += 1;
+                    let provenance = s.kind.provenance.then(|| provenance_of(&view, &cur, &lock_file));
+                    if slurm.is_some() {
+                        // an aggregator: run here, at once, rather than as a job whose
+                        // node would read its inputs from a lock that lacks them
+                        let result = execute(p, &view, &cur, provenance, unavailable, &store);
+                        local_done.push((view, cur, result));
+                    } else {
+                        job_tx.send((view, cur, provenance, unavailable)).expect("workers alive");
+                    }
                     continue;
                 }
                 // an unwanted upstream takes its outputs from the lock
@@ -263,7 +316,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     }
                     None => {
                         let provenance = s.kind.provenance.then(|| provenance_of(s, &cur, &lock_file));
-                        job_tx.send(((*s).clone(), cur, provenance)).expect("workers alive");
+                        job_tx.send(((*s).clone(), cur, provenance, Vec::new())).expect("workers alive");
                     }
                 }
             }
@@ -276,6 +329,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             }
             // wait for a stage to end, or until the lock is due to be written
             let ended = match slurm.as_mut() {
+                _ if !local_done.is_empty() => Some(local_done.remove(0)),
                 None => match done_rx.recv_timeout(writer.due_in()) {
                     Ok(ended) => Some(ended),
                     Err(mpsc::RecvTimeoutError::Timeout) => None,
@@ -307,6 +361,36 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
             running -= 1;
             let start = started.remove(&inst.name).unwrap_or_else(SystemTime::now);
             match result {
+                Ok(done) if partial_without.contains_key(&inst.name) => {
+                    for o in done.outputs.values() {
+                        stats.record_written(&store.object_path_with(&o.hash, o.extension()), o.hash);
+                    }
+                    publish(&store, &mut stats, &inst.name, &done.outputs)?;
+                    produced.insert(inst.name.clone(), state::hashes_of(&done.outputs));
+                    let without: Vec<String> = partial_without[&inst.name]
+                        .iter()
+                        .map(|u| u.stage.clone())
+                        .collect::<std::collections::BTreeSet<_>>()
+                        .into_iter()
+                        .collect();
+                    progress.partial(&inst.name, done.wall_time_s, &without, &done.summary);
+                    trace.line(&trace::Line {
+                        stage: &inst.name,
+                        key: Some(&cur.key),
+                        status: trace::Status::Partial,
+                        place: done.place.as_deref(),
+                        start,
+                        end: SystemTime::now(),
+                        peak_rss_mb: done.peak_rss_mb,
+                    });
+                    // the lock keeps only what the pipeline declares: an entry of an
+                    // earlier complete run would no longer describe the view
+                    if lock_file.stages.remove(&inst.name).is_some() {
+                        writer.changed(&lock_file)?;
+                    }
+                    partial.insert(inst.name.clone());
+                    outcome.partial.push(inst.name.clone());
+                }
                 Ok(done) => {
                     for o in done.outputs.values() {
                         stats.record_written(&store.object_path_with(&o.hash, o.extension()), o.hash);
@@ -361,6 +445,7 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                     });
                     trace.log(&inst.name, &[trace.header(&inst.name, &cur.key), format!("FAILED: {e}")]);
                     failed.insert(inst.name.clone());
+                    failure_of.insert(inst.name.clone(), e.to_string());
                     outcome.failures.push(e);
                 }
             }
@@ -542,7 +627,7 @@ impl LockWriter {
 pub fn execute_job(p: &Pipeline, s: &Instance, cur: &Current, lock: &LockFile) -> Result<crate::slurm::JobResult, RunError> {
     let store = Store::new(p.project.artifacts());
     let provenance = s.kind.provenance.then(|| provenance_of(s, cur, lock));
-    let done = execute(p, s, cur, provenance, &store)?;
+    let done = execute(p, s, cur, provenance, Vec::new(), &store)?;
     Ok(crate::slurm::JobResult {
         key: cur.key,
         outputs: done.outputs,
@@ -586,10 +671,41 @@ fn provenance_of(s: &Instance, cur: &Current, lock: &LockFile) -> Provenance {
     }
 }
 
+/// A partial-capable stage as it runs without its failed upstream: the instance with
+/// only the bindings that were made, and what it goes without.
+fn without_failed(s: &Instance, failed: &HashSet<String>, failure_of: &BTreeMap<String, String>) -> (Instance, Vec<Unavailable>) {
+    let mut view = s.clone();
+    let mut unavailable = Vec::new();
+    view.inputs.retain(|b| match &b.reference {
+        Reference::Output { stage, .. } if failed.contains(stage) => {
+            unavailable.push(Unavailable {
+                slot: b.slot.clone(),
+                source: b.reference.to_string(),
+                stage: stage.clone(),
+                reason: failure_of.get(stage).cloned().unwrap_or_else(|| "failed".into()),
+            });
+            false
+        }
+        _ => true,
+    });
+    view.upstream.retain(|u| !failed.contains(u));
+    (view, unavailable)
+}
+
 /// Runs one stage; a panic in it (a bug) is its failure, not the end of the run: an
 /// executor thread that died would leave the run waiting for it.
-fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provenance>, store: &Store) -> Result<Executed, RunError> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| execute_caught(p, s, cur, provenance, store))).unwrap_or_else(|payload| {
+fn execute(
+    p: &Pipeline,
+    s: &Instance,
+    cur: &Current,
+    provenance: Option<Provenance>,
+    unavailable: Vec<Unavailable>,
+    store: &Store,
+) -> Result<Executed, RunError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        execute_caught(p, s, cur, provenance, unavailable, store)
+    }))
+    .unwrap_or_else(|payload| {
         let message = payload
             .downcast_ref::<&str>()
             .map(|m| m.to_string())
@@ -602,10 +718,18 @@ fn execute(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provena
     })
 }
 
-fn execute_caught(p: &Pipeline, s: &Instance, cur: &Current, provenance: Option<Provenance>, store: &Store) -> Result<Executed, RunError> {
+fn execute_caught(
+    p: &Pipeline,
+    s: &Instance,
+    cur: &Current,
+    provenance: Option<Provenance>,
+    unavailable: Vec<Unavailable>,
+    store: &Store,
+) -> Result<Executed, RunError> {
     let started = Instant::now();
     let mut inputs = Inputs {
         provenance,
+        unavailable,
         ..Inputs::default()
     };
     for (b, locked) in s.inputs.iter().zip(&cur.inputs) {

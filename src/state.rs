@@ -101,6 +101,29 @@ pub fn current(
     lock: &LockFile,
     stats: &mut StatCache,
 ) -> Result<Option<Current>, InputError> {
+    current_with(p, s, produced, lock, stats, true)
+}
+
+/// `current` for a partial run (`run`): a producer that is not in the lock (itself a
+/// partial run) has no key to show, and the stage runs without it.
+pub fn current_partial(
+    p: &Pipeline,
+    s: &Instance,
+    produced: &Produced,
+    lock: &LockFile,
+    stats: &mut StatCache,
+) -> Result<Option<Current>, InputError> {
+    current_with(p, s, produced, lock, stats, false)
+}
+
+fn current_with(
+    p: &Pipeline,
+    s: &Instance,
+    produced: &Produced,
+    lock: &LockFile,
+    stats: &mut StatCache,
+    producers_locked: bool,
+) -> Result<Option<Current>, InputError> {
     let mut inputs = Vec::with_capacity(s.inputs.len());
     for b in &s.inputs {
         let hash = match &b.reference {
@@ -136,7 +159,8 @@ pub fn current(
         let producer_key = match &b.reference {
             Reference::Output { stage, .. } if s.kind.provenance => match lock.stages.get(stage) {
                 Some(l) => Some(l.key),
-                None => return Ok(None),
+                None if producers_locked => return Ok(None),
+                None => None,
             },
             _ => None,
         };

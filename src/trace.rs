@@ -28,6 +28,8 @@ pub enum Status {
     Failed,
     /// Not run: an upstream stage failed.
     Skipped,
+    /// Run on what its failed upstream left (`Stage::PARTIAL`): in the store, not the lock.
+    Partial,
 }
 
 impl Status {
@@ -39,6 +41,7 @@ impl Status {
             Status::RunCache => "run-cache",
             Status::Failed => "failed",
             Status::Skipped => "skipped",
+            Status::Partial => "partial",
         }
     }
 }

@@ -186,6 +186,28 @@ pub fn of_experiment<'a>(tables: &'a [Table], id: &str) -> Option<&'a Table> {
 pub struct Inputs {
     pub slots: BTreeMap<String, Vec<Table>>,
     pub provenance: Option<Provenance>,
+    /// For a stage that runs on what succeeded (`Stage::PARTIAL`): the inputs left out
+    /// because the stage that makes them failed in this run, or was skipped for an
+    /// upstream failure. Empty in a complete run.
+    pub unavailable: Vec<Unavailable>,
+}
+
+/// An input a partial run goes without: its slot and reference, the stage that should
+/// have made it, and why it did not (that stage's error, or the upstream failure that
+/// kept it from running).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Unavailable {
+    pub slot: String,
+    pub source: String,
+    pub stage: String,
+    pub reason: String,
+}
+
+impl Inputs {
+    /// Whether this is a partial run (some inputs unavailable).
+    pub fn is_partial(&self) -> bool {
+        !self.unavailable.is_empty()
+    }
 }
 
 /// What made a stage's inputs: the engine's record, for a stage that shows it (the
@@ -347,6 +369,11 @@ pub trait Stage {
     /// Outputs small enough to compare cell by cell (`wheelrail diff`): the summary
     /// tables a reader of results looks at.
     const SUMMARY_OUTPUTS: &'static [&'static str] = &[];
+    /// Whether the stage still runs when some of its upstream stages failed, on the
+    /// inputs that succeeded (`Inputs::unavailable` lists the others), so that one
+    /// failure does not cost the summaries and the report. Its outputs then reach the
+    /// store and its views, never the lock: it is not the result the pipeline declares.
+    const PARTIAL: bool = false;
     type Params: DeserializeOwned + Serialize + Default;
 
     /// Checks params beyond their types and puts them in canonical form, the one that
@@ -370,6 +397,7 @@ pub struct StageKind {
     pub files: &'static [FileDecl],
     pub provenance: bool,
     pub summary_outputs: &'static [&'static str],
+    pub partial: bool,
     /// Parses params against the typed struct (unknown keys are errors) and returns
     /// them with every default filled in: the canonical form that goes into the key.
     pub canonical_params: fn(&serde_yaml_ng::Value) -> Result<serde_yaml_ng::Value, String>,
@@ -387,6 +415,7 @@ impl StageKind {
             files: S::FILES,
             provenance: S::PROVENANCE,
             summary_outputs: S::SUMMARY_OUTPUTS,
+            partial: S::PARTIAL,
             canonical_params: canonical_params::<S>,
             run: run_erased::<S>,
         }

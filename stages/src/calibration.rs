@@ -87,6 +87,7 @@ pub struct Params {
     pub forward_run_s_m: [f64; 2],
     pub backward_run_s_m: [f64; 2],
     pub track_step_m: f64,
+    pub irregularity_run_in_m: f64,
     pub max_step_s: f64,
     pub relative_tolerance: f64,
     pub second_curve_s_m: Option<[f64; 2]>,
@@ -132,6 +133,7 @@ impl Default for Params {
             forward_run_s_m: sim.forward_run_s_m,
             backward_run_s_m: sim.backward_run_s_m,
             track_step_m: sim.track_step_m,
+            irregularity_run_in_m: sim.irregularity_run_in_m,
             max_step_s: sim.max_step_s,
             relative_tolerance: sim.relative_tolerance,
             second_curve_s_m: sim.second_curve_s_m,
@@ -587,7 +589,7 @@ fn stretch(
     let to = sign * (exit_s_m - front_start_s_m);
     let (part, before) = speed.window(from, to)?;
     let rear_start = front_start_s_m - sign * wheelbase + sign * before;
-    let track = RunTrack::new(
+    let mut track = RunTrack::new(
         &setting.track,
         setting.params.with_irregularities.then_some(&setting.rails),
         direction,
@@ -597,7 +599,12 @@ fn stretch(
         setting.params.track_step_m,
     );
     let duration = part.duration_s();
-    Some((track, Motion::Measured(std::sync::Arc::new(part)), duration))
+    let motion = Motion::Measured(std::sync::Arc::new(part));
+    track.fade_in_rails(
+        simulation_run::start_footprint_m(&motion, &setting.params.vehicle),
+        setting.params.irregularity_run_in_m,
+    );
+    Some((track, motion, duration))
 }
 
 /// The stretch's entry and exit along the direction of travel: `lead_out_m` after

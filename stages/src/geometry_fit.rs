@@ -43,6 +43,16 @@ pub struct Params {
     pub max_gap_m: f64,
     /// A fit whose RMS residual stays above this has not found the track: an error.
     pub max_rms_mm: f64,
+    /// The shortest vertical transition the fit may make. 50 mm survey steps do not
+    /// resolve shorter waves (thesis 2.4.1.1), so the data cannot tell a shorter
+    /// transition from a slope break, and the simulations low-pass the rails at this
+    /// wavelength: a shorter one would be a kink the vehicle meets whole (seed 33's
+    /// 3 mm transition at s 77.16 m stalled the 3D model's step control).
+    pub min_vertical_transition_m: f64,
+    /// A transition radius counts as identified when its 95 % interval is within this
+    /// fraction of its value; otherwise Table 2.7 and the report mark it not
+    /// identifiable (docs/conventions.md, section 2).
+    pub identifiable_radius_fraction: f64,
 }
 
 /// Table 2.4 as the thesis prints it (`HorizontalRow::thesis_print`): the second curve
@@ -93,6 +103,8 @@ impl Default for Params {
             min_points: 50,
             max_gap_m: 0.5,
             max_rms_mm: 5.0,
+            min_vertical_transition_m: 0.2,
+            identifiable_radius_fraction: 0.15,
         }
     }
 }
@@ -155,6 +167,38 @@ const VERTICAL_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
         name: "fitted",
         doc: "false where the row was held as given",
+    },
+    ColumnDecl {
+        name: "middle_m",
+        doc: "where the two grade lines meet, the transition's middle (what the survey places best)",
+    },
+    ColumnDecl {
+        name: "transition_m",
+        doc: "length of the row's transition, |R (slope change)|",
+    },
+    ColumnDecl {
+        name: "middle_se_m",
+        doc: "standard error of the middle, the irregularities' correlation along s included (docs/conventions.md 2)",
+    },
+    ColumnDecl {
+        name: "transition_se_m",
+        doc: "standard error of the transition's length, likewise",
+    },
+    ColumnDecl {
+        name: "radius_se_m",
+        doc: "standard error of the radius, likewise",
+    },
+    ColumnDecl {
+        name: "slope_se_rad",
+        doc: "standard error of the slope, likewise",
+    },
+    ColumnDecl {
+        name: "radius_identifiable",
+        doc: "the radius's 95 % interval is within `identifiable_radius_fraction` of it; false: the survey cannot tell it from the rail's own waviness",
+    },
+    ColumnDecl {
+        name: "at_min_transition",
+        doc: "the transition is at the shortest the fit may make (`min_vertical_transition_m`): it is at most that long",
     },
     ColumnDecl {
         name: "initial_s_m",
@@ -425,6 +469,14 @@ impl Stage for GeometryFit {
                 f64s("radius_m", v.table.iter().map(|r| r.radius_m).collect()),
                 f64s("slope_rad", v.table.iter().map(|r| r.slope_rad).collect()),
                 bools("fitted", v.fitted.clone()),
+                f64s("middle_m", v.uncertainty.iter().map(|u| u.middle_m).collect()),
+                f64s("transition_m", v.uncertainty.iter().map(|u| u.transition_m).collect()),
+                f64s("middle_se_m", v.uncertainty.iter().map(|u| u.middle_se_m).collect()),
+                f64s("transition_se_m", v.uncertainty.iter().map(|u| u.transition_se_m).collect()),
+                f64s("radius_se_m", v.uncertainty.iter().map(|u| u.radius_se_m).collect()),
+                f64s("slope_se_rad", v.uncertainty.iter().map(|u| u.slope_se_rad).collect()),
+                bools("radius_identifiable", v.uncertainty.iter().map(|u| u.radius_identifiable).collect()),
+                bools("at_min_transition", v.uncertainty.iter().map(|u| u.at_min_transition).collect()),
                 f64s("initial_s_m", params.initial_vertical.iter().map(|r| r.s_m).collect()),
                 f64s("initial_radius_m", params.initial_vertical.iter().map(|r| r.radius_m).collect()),
                 f64s("initial_slope_rad", params.initial_vertical.iter().map(|r| r.slope_rad).collect()),
@@ -713,11 +765,34 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
 pub struct VerticalFit {
     pub table: Vec<VerticalRow>,
     pub fitted: Vec<bool>,
+    /// Per row: how well the survey pins it down.
+    pub uncertainty: Vec<RowUncertainty>,
     pub free: usize,
     pub report: Report,
     /// The ideal track's frame in F1: p_F1 = placement(p_track).
     pub placement: RigidTransform,
 }
+
+/// How well the survey pins a vertical row down: standard errors from the fit's
+/// Jacobian with the residuals' correlation along s (`Report::covariance_correlated`),
+/// NaN where the row was not fitted or the covariance cannot be formed.
+#[derive(Debug, Clone, Copy)]
+pub struct RowUncertainty {
+    pub middle_m: f64,
+    pub transition_m: f64,
+    pub middle_se_m: f64,
+    pub transition_se_m: f64,
+    pub radius_se_m: f64,
+    pub slope_se_rad: f64,
+    pub radius_identifiable: bool,
+    pub at_min_transition: bool,
+}
+
+/// The residuals' autocovariance is pooled in bins of this lag, up to this distance:
+/// the irregularities' waves reach 8 m, but a row's parameters are read from a few
+/// metres around it.
+const CORRELATION_BIN_M: f64 = 0.025;
+const CORRELATION_BANDWIDTH_M: f64 = 4.0;
 
 /// Free parameters of the vertical phase. The table's (vertex, radius, slope) is
 /// fitted through the middle of each transition c, where the two grade lines meet, and
@@ -837,7 +912,21 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
     )
     .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
     let start = sub(&pre.params);
-    let mut report = lsq::minimise_parallel(residuals, &start, &typical, &lsq_options(params))
+    // no transition shorter than the survey resolves; the others free
+    let root_floor = params.min_vertical_transition_m.max(0.0).sqrt();
+    let bounds: Vec<[f64; 2]> = (0..start.len())
+        .map(|k| match k.checked_sub(3).map(|k| layout[k]) {
+            Some(VParam::RootLength(_)) => [root_floor, f64::INFINITY],
+            _ => [f64::NEG_INFINITY, f64::INFINITY],
+        })
+        .collect();
+    let start: Vec<f64> = start.iter().zip(&bounds).map(|(v, [lo, hi])| v.clamp(*lo, *hi)).collect();
+    let opts = lsq::Options {
+        bounds: Some(bounds),
+        jacobian_at_solution: true,
+        ..lsq_options(params)
+    };
+    let mut report = lsq::minimise_parallel(residuals, &start, &typical, &opts)
         .map_err(|e| StageError::Numerical(format!("geometry_fit, vertical phase: {e}")))?;
     report.initial_cost = pre.initial_cost;
     report.iterations += pre.iterations;
@@ -855,13 +944,88 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
             fitted[*i] = true;
         }
     }
+    let uncertainty = vertical_uncertainty(&report, &layout, &table, &h.s, root_floor, params);
     Ok(VerticalFit {
         table,
         fitted,
+        uncertainty,
         free: start.len(),
         placement: placement_of(&report.params),
         report,
     })
+}
+
+/// Each row's standard errors from the vertical fit, through the parameters it was fitted
+/// in (middle, root of the length, slopes) by the delta method: L = l^2, R = L / (slope_i
+/// - slope_i-1), s = middle - L / 2.
+fn vertical_uncertainty(
+    report: &Report,
+    layout: &[VParam],
+    table: &[VerticalRow],
+    s_of_points: &[f64],
+    root_floor: f64,
+    params: &Params,
+) -> Vec<RowUncertainty> {
+    let n = table.len();
+    let free: Vec<usize> = (0..report.params.len()).collect();
+    let cov = report.covariance_correlated(s_of_points, CORRELATION_BIN_M, CORRELATION_BANDWIDTH_M, &free);
+    let index = |want: &dyn Fn(&VParam) -> bool| layout.iter().position(want).map(|k| k + 3);
+    (0..n)
+        .map(|i| {
+            let length = if i == 0 {
+                0.0
+            } else {
+                (table[i].radius_m * (table[i].slope_rad - table[i - 1].slope_rad)).abs()
+            };
+            let middle_k = index(&|v| matches!(v, VParam::Middle(r) if *r == i));
+            let root_k = index(&|v| matches!(v, VParam::RootLength(r) if *r == i));
+            let slope_k = index(&|v| matches!(v, VParam::Slope(r) if *r == i));
+            let before_k = if i > 0 {
+                index(&|v| matches!(v, VParam::Slope(r) if *r == i - 1))
+            } else {
+                None
+            };
+            let mut u = RowUncertainty {
+                middle_m: table[i].s_m + 0.5 * length,
+                transition_m: length,
+                middle_se_m: f64::NAN,
+                transition_se_m: f64::NAN,
+                radius_se_m: f64::NAN,
+                slope_se_rad: f64::NAN,
+                radius_identifiable: false,
+                at_min_transition: root_k.is_some_and(|k| report.params[k] <= root_floor * (1.0 + 1e-9)),
+            };
+            let Some(c) = &cov else { return u };
+            // the variance of a linear combination of the parameters (k, weight)
+            let var = |terms: &[(Option<usize>, f64)]| {
+                let mut v = 0.0;
+                for (a, wa) in terms {
+                    for (b, wb) in terms {
+                        if let (Some(a), Some(b)) = (a, b) {
+                            v += wa * wb * c[(*a, *b)];
+                        }
+                    }
+                }
+                v.max(0.0).sqrt()
+            };
+            u.middle_se_m = middle_k.map_or(f64::NAN, |k| var(&[(Some(k), 1.0)]));
+            u.slope_se_rad = slope_k.map_or(f64::NAN, |k| var(&[(Some(k), 1.0)]));
+            if let Some(k) = root_k {
+                let root = report.params[k];
+                let change = table[i].slope_rad - table[i - 1].slope_rad;
+                u.transition_se_m = var(&[(Some(k), 2.0 * root)]);
+                // R = l^2 / (slope_i - slope_i-1): its partials in l and both slopes
+                let radius = table[i].radius_m;
+                u.radius_se_m = var(&[
+                    (Some(k), 2.0 * root / change),
+                    (slope_k, -radius / change),
+                    (before_k, radius / change),
+                ]);
+                u.radius_identifiable = !u.at_min_transition && 1.96 * u.radius_se_m <= params.identifiable_radius_fraction * radius.abs();
+            }
+            u
+        })
+        .collect()
 }
 
 /// The cant rows (`fit_cant`), and the s of every row that ends a cant run-out on a
@@ -869,7 +1033,7 @@ pub fn fit_vertical(points: &CentrePoints, h: &HorizontalFit, params: &Params, g
 /// row of zero curvature that carries cant. The inclinometer places it: the s that
 /// leaves the least squared superelevation residual once the cants are fitted for it
 /// (Levenberg-Marquardt over those rows' s, the linear cant fit inside). A placed row
-/// is marked fitted in `s_fitted`.
+/// is marked fitted in `s_fitted`. Returns, per row, whether its cant was fitted.
 pub fn fit_cant_and_run_outs(
     horizontal: &mut [HorizontalRow],
     s_fitted: &mut [bool],

@@ -328,21 +328,46 @@ impl Stage for Report {
         },
     ];
     const PROVENANCE: bool = true;
+    /// It summarises what succeeded: a failed run leaves its rows out.
+    const PARTIAL: bool = true;
     type Params = Params;
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
         let provenance = inputs.provenance.clone().unwrap_or_default();
         let mut page = Page::new(&provenance);
-        let track = track_section(&mut page, inputs)?;
-        wheelset_section(&mut page, inputs)?;
-        runs_section(&mut page, inputs, &track)?;
-        table_6_2_section(&mut page, inputs)?;
-        calibration_section(&mut page, inputs, &track)?;
-        validation_section(&mut page, inputs)?;
+        // a partial run (a stage upstream failed) says first what it could not show,
+        // and draws each section it still can
+        unavailable_section(&mut page, inputs);
+        let track = page.guarded(inputs, "track", "The track (chapter 2)", |page| track_section(page, inputs))?;
+        page.guarded(inputs, "wheelset", "The dynamometric wheelset (chapters 3 and 4)", |page| {
+            wheelset_section(page, inputs)
+        })?;
+        if let Some(track) = &track {
+            page.guarded(inputs, "runs", "Runs on the track (chapter 6)", |page| {
+                runs_section(page, inputs, track)
+            })?;
+        }
+        page.guarded(inputs, "table-6-2", "Table 6.2", |page| table_6_2_section(page, inputs))?;
+        if let Some(track) = &track {
+            page.guarded(inputs, "calibration", "The calibration", |page| {
+                calibration_section(page, inputs, track)
+            })?;
+        }
+        page.guarded(inputs, "validation", "Validation against the twin's truth", |page| {
+            validation_section(page, inputs)
+        })?;
+        let left_out = page.left_out.clone();
         let (html, mut files) = page.finish(&params.title);
         let mut out = StageOutput::default();
         out.summary
             .push(format!("{} figures, page {:.2} MB", files.len(), html.len() as f64 / 1e6));
+        if !inputs.unavailable.is_empty() {
+            out.summary.push(format!(
+                "partial: without the outputs of {}; sections not shown: {}",
+                unavailable_stages(inputs).join(", "),
+                if left_out.is_empty() { "none".into() } else { left_out.join(", ") }
+            ));
+        }
         files.insert("page".into(), html.into_bytes());
         out.files = files;
         Ok(out)
@@ -355,6 +380,52 @@ struct Page<'a> {
     body: String,
     toc: Vec<(String, String, u8)>,
     figures: BTreeMap<String, Vec<u8>>,
+    /// Sections a partial run could not draw, by title.
+    left_out: Vec<String>,
+}
+
+/// The stages whose outputs a partial run goes without, each once, in order.
+fn unavailable_stages(inputs: &Inputs) -> Vec<String> {
+    let mut stages: Vec<String> = Vec::new();
+    for u in &inputs.unavailable {
+        if !stages.contains(&u.stage) {
+            stages.push(u.stage.clone());
+        }
+    }
+    stages
+}
+
+/// What a partial run could not show, and why: each stage whose outputs it lacks, with
+/// that stage's error (or the upstream failure that kept it from running).
+fn unavailable_section(page: &mut Page, inputs: &Inputs) {
+    if inputs.unavailable.is_empty() {
+        return;
+    }
+    page.section(
+        "unavailable",
+        "What this run could not show",
+        "Some stages failed in the run that drew this page. It shows what succeeded; the figures, tables and columns that need the outputs below are left out or empty. The run exited with an error, and this page is not in <code>pipeline.lock</code>: fix the cause and run again.",
+    );
+    let mut t = HtmlTable::new(
+        "table-unavailable",
+        "The stages whose outputs this page goes without.",
+        &["stage", "why", "inputs of the report it leaves out"],
+    );
+    for stage in unavailable_stages(inputs) {
+        let of: Vec<&crate::api::Unavailable> = inputs.unavailable.iter().filter(|u| u.stage == stage).collect();
+        t.row(vec![
+            format!("<code>{}</code>", escape(&stage)),
+            escape(&of[0].reason),
+            of.iter()
+                .map(|u| format!("<code>{}</code>", escape(&u.source)))
+                .collect::<Vec<_>>()
+                .join(", "),
+        ]);
+        let last = t.row_class.len() - 1;
+        t.row_class[last] = "fail".into();
+    }
+    page.table(&t);
+    page.end_section();
 }
 
 impl<'a> Page<'a> {
@@ -364,6 +435,40 @@ impl<'a> Page<'a> {
             body: String::new(),
             toc: Vec::new(),
             figures: BTreeMap::new(),
+            left_out: Vec::new(),
+        }
+    }
+
+    /// Draws a section; in a partial run, a section that cannot be drawn (an input it
+    /// needs is unavailable) is taken back whole and replaced by a note saying why. In
+    /// a complete run its error is the stage's.
+    fn guarded<T>(
+        &mut self,
+        inputs: &Inputs,
+        id: &str,
+        title: &str,
+        draw: impl FnOnce(&mut Self) -> Result<T, StageError>,
+    ) -> Result<Option<T>, StageError> {
+        let (body, toc, figures) = (self.body.len(), self.toc.len(), self.figures.clone());
+        match draw(self) {
+            Ok(v) => Ok(Some(v)),
+            Err(e) if inputs.is_partial() => {
+                self.body.truncate(body);
+                self.toc.truncate(toc);
+                self.figures = figures;
+                self.section(
+                    id,
+                    title,
+                    &format!(
+                        "Not shown: {}. It needs the outputs of a stage that failed in this run (see <a href=\"#unavailable\">what this run could not show</a>).",
+                        escape(&e.to_string())
+                    ),
+                );
+                self.end_section();
+                self.left_out.push(title.to_owned());
+                Ok(None)
+            }
+            Err(e) => Err(e),
         }
     }
 
@@ -825,6 +930,23 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
         f64_column(v, "initial_radius_m")?,
         f64_column(v, "initial_slope_rad")?,
     );
+    let radius_se = f64_column(v, "radius_se_m")?;
+    let identifiable = bool_column(v, "radius_identifiable")?;
+    let at_min = bool_column(v, "at_min_transition")?;
+    let fitted_rows = bool_column(v, "fitted")?;
+    // a fitted transition's radius with its 95 % interval, and whether the survey pins
+    // it down (docs/conventions.md, section 2)
+    let radius_cell = |i: usize| {
+        if vr[i] == 0.0 || !fitted_rows[i] {
+            return num(Some(vr[i]), 1);
+        }
+        let value = format!("{} &plusmn; {}", num(Some(vr[i]), 1), num(Some(1.96 * radius_se[i]), 1));
+        match (identifiable[i], at_min[i]) {
+            (true, _) => value,
+            (false, true) => format!("{value} <small>(shortest transition; not identifiable)</small>"),
+            (false, false) => format!("{value} <small>(not identifiable)</small>"),
+        }
+    };
     for i in 0..vs.len() {
         let thesis = track::THESIS_TABLE_2_7.get(i).copied();
         t27.row(vec![
@@ -833,7 +955,7 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
             num(Some(vs[i]), 2),
             num(thesis.map(|t| t.0), 2),
             num(Some(vr0[i]), 1),
-            num(Some(vr[i]), 1),
+            radius_cell(i),
             num(thesis.map(|t| t.1), 1),
             num(Some(vp0[i]), 5),
             num(Some(vp[i]), 5),
@@ -841,7 +963,12 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
         ]);
     }
     t27.sources = vec![v.source.clone()];
-    t27.note = "A transition radius over a slope change of a fraction of a milliradian is a nearly free parameter: the survey sees a few millimetres of transition either way.".into();
+    let unidentified = (0..vs.len())
+        .filter(|&i| vr[i] != 0.0 && fitted_rows[i] && !identifiable[i])
+        .count();
+    t27.note = format!(
+        "Fitted radii with their 95 % interval, the rail's irregularities along s counted as correlated errors. {unidentified} fitted transition radii are not identifiable (an interval wider than 15 % of the value): a transition of 0.3 to 0.6 m raises the rail by 1 to 3 mm along it, the vertical irregularities reach that size at those wavelengths, and the survey cannot tell the one from the other (docs/conventions.md, section 2). It does place where the grades meet (column middle of the vertical table) and the slopes. No transition is fitted shorter than the 0.2 m that 50 mm survey steps resolve."
+    );
     page.table(&t27);
 
     let fs = inputs.one("fit_stats")?;

@@ -72,6 +72,8 @@ impl Stage for Sensitivity {
         doc: "simulation@*.summary and simulation_3d@*.summary",
     }];
     const SUMMARY_OUTPUTS: &'static [&'static str] = &["by_param", "runs"];
+    /// It summarises what succeeded: a failed run leaves its rows out.
+    const PARTIAL: bool = true;
     const OUTPUTS: &'static [OutputDecl] = &[
         OutputDecl {
             name: "by_param",
@@ -92,7 +94,7 @@ impl Stage for Sensitivity {
         let mut directions = Vec::new();
         let mut values: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
         let mut lateral = Vec::new();
-        for t in inputs.many("runs")? {
+        for t in inputs.many_or_none("runs") {
             table::require_rows(t, 1)?;
             ids.push(str_column(t, "experiment")?[0].clone());
             models.push(str_column(t, "model")?[0].clone());

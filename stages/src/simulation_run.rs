@@ -107,6 +107,10 @@ pub struct Params {
     pub backward_run_s_m: [f64; 2],
     /// Sampling of the track the vehicle sees.
     pub track_step_m: f64,
+    /// The rail irregularities rise from none under the bogie at the start to their
+    /// full size over this length ahead of it (`RunTrack::fade_in_rails`): every run
+    /// starts balanced on the ideal track (docs/conventions.md, section 6: the start).
+    pub irregularity_run_in_m: f64,
     pub max_step_s: f64,
     pub relative_tolerance: f64,
     /// The second curve, where Table 6.2 averages; by default where the left-hand
@@ -131,6 +135,7 @@ impl Default for Params {
             forward_run_s_m: [0.0, 87.0],
             backward_run_s_m: [87.0, 0.2],
             track_step_m: 0.005,
+            irregularity_run_in_m: 1.0,
             max_step_s: 5e-3,
             relative_tolerance: 1e-3,
             second_curve_s_m: None,
@@ -441,7 +446,7 @@ pub fn run_experiment(
         Motion::Measured(_) => "measured",
         Motion::Ramped(_) => "ramped profile of the entry",
     };
-    let run = RunTrack::new(
+    let mut run = RunTrack::new(
         &track,
         params.with_irregularities.then_some(&rails),
         e.direction,
@@ -450,6 +455,7 @@ pub fn run_experiment(
         distance + p.wheelbase_m + 0.05,
         params.track_step_m,
     );
+    run.fade_in_rails(start_footprint_m(&speed, p), params.irregularity_run_in_m);
     let duration = speed.duration_s();
     let setup = RunSetup {
         params,
@@ -581,6 +587,13 @@ pub fn run_experiment(
         ])?,
     );
     Ok(out)
+}
+
+/// Where a run's bogie reaches at its start, as the distance the rear wheelset has run
+/// (the front wheelset a wheelbase ahead, and a margin): the rail irregularities begin
+/// beyond it (`RunTrack::fade_in_rails`).
+pub fn start_footprint_m(speed: &Motion, vehicle: &VehicleParams) -> f64 {
+    speed.at(0.0).0 + vehicle.wheelbase_m + 0.05
 }
 
 /// The optimised track (slots `horizontal`, `vertical`), its rails as the vehicle meets

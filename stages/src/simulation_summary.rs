@@ -75,6 +75,8 @@ impl Stage for SimulationSummary {
         },
     ];
     const SUMMARY_OUTPUTS: &'static [&'static str] = &["table_6_2"];
+    /// It summarises what succeeded: a failed run leaves its rows out.
+    const PARTIAL: bool = true;
     const OUTPUTS: &'static [OutputDecl] = &[OutputDecl {
         name: "table_6_2",
         doc: "one row per experiment",
@@ -101,7 +103,7 @@ impl Stage for SimulationSummary {
         ];
         let of = |means: &[(String, f64)], id: &str| means.iter().find(|(e, _)| e == id).map(|(_, v)| *v);
         let mut rows: Vec<Row> = Vec::new();
-        for t in inputs.many("runs")? {
+        for t in inputs.many_or_none("runs") {
             let mut row = Row::read(t, &measured)?;
             row.simulation_3d_n = of(&full_3d, &row.experiment);
             row.simulation_calibrated_n = of(&calibrated, &row.experiment);

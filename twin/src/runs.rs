@@ -462,7 +462,7 @@ pub fn write_runs(
         let d = drive(track, cfg, run, rear_start, distance, &mut rng);
         let motion = MeasuredSpeed::new(dt, d.speed_m_s.clone()).map_err(|m| TwinError::Config(format!("run {}", run.id), m))?;
         let travelled = motion.distance_m();
-        let run_track = RunTrack::new(
+        let mut run_track = RunTrack::new(
             track,
             Some(&rails),
             run.direction,
@@ -472,6 +472,11 @@ pub fn write_runs(
             0.005,
         );
         let motion = Motion::Measured(Arc::new(motion));
+        // as the pipeline's simulations start (docs/conventions.md, section 6)
+        run_track.fade_in_rails(
+            stages::simulation_run::start_footprint_m(&motion, &params),
+            stages::simulation_run::Params::default().irregularity_run_in_m,
+        );
         let duration = motion.duration_s();
         let (samples, stats) = run_model(cfg.model, &params, &run_track, motion, gauge_m, duration, dt)
             .map_err(|m| TwinError::Config(format!("run {}", run.id), m))?;

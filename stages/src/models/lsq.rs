@@ -172,6 +172,85 @@ impl Report {
         let inv = scaled.try_inverse()?;
         Some(DMatrix::from_fn(n, n, |i, j| variance * inv[(i, j)] / (scale[i] * scale[j])))
     }
+
+    /// The covariance of the parameters `free` where the residuals are correlated along
+    /// a coordinate (a track's irregularities along s): the sandwich
+    /// (J^T J)^-1 J^T Sigma J (J^T J)^-1 of Newey and West (1987), Sigma_ij the
+    /// residuals' own autocovariance at the distance |x_i - x_j| (estimated from them,
+    /// pooled in bins of `lag_bin` up to `bandwidth`) tapered by Bartlett's window
+    /// 1 - |x_i - x_j| / bandwidth, zero beyond. With independent residuals it is the
+    /// usual s^2 (J^T J)^-1 (without the m - n correction). `positions` gives each
+    /// residual's coordinate; None as for `covariance_of`.
+    pub fn covariance_correlated(&self, positions: &[f64], lag_bin: f64, bandwidth: f64, free: &[usize]) -> Option<DMatrix<f64>> {
+        let m = self.jacobian.nrows();
+        let n = free.len();
+        if !self.jacobian_at_params
+            || n == 0
+            || m <= n
+            || positions.len() != m
+            || !(lag_bin > 0.0 && bandwidth >= lag_bin)
+            || free.iter().any(|&j| j >= self.jacobian.ncols())
+        {
+            return None;
+        }
+        let jacobian = self.jacobian.select_columns(free);
+        let mut order: Vec<usize> = (0..m).collect();
+        order.sort_by(|&a, &b| positions[a].total_cmp(&positions[b]));
+        let r = &self.residuals;
+        // the autocovariance per lag bin, pooled over the whole record
+        let bins = (bandwidth / lag_bin).ceil() as usize + 1;
+        let (mut sum, mut count) = (vec![0.0; bins], vec![0usize; bins]);
+        let bin_of = |d: f64| ((d / lag_bin).round() as usize).min(bins - 1);
+        for (a, &i) in order.iter().enumerate() {
+            for &j in &order[a..] {
+                let d = positions[j] - positions[i];
+                if d > bandwidth {
+                    break;
+                }
+                let k = bin_of(d);
+                sum[k] += r[i] * r[j];
+                count[k] += 1;
+            }
+        }
+        let autocovariance: Vec<f64> = sum
+            .iter()
+            .zip(&count)
+            .map(|(s, &c)| if c > 0 { s / c as f64 } else { 0.0 })
+            .collect();
+        // the middle of the sandwich, J^T Sigma J, over the pairs within the bandwidth
+        let mut meat = DMatrix::<f64>::zeros(n, n);
+        for (a, &i) in order.iter().enumerate() {
+            for &j in &order[a..] {
+                let d = positions[j] - positions[i];
+                if d > bandwidth {
+                    break;
+                }
+                let sigma = autocovariance[bin_of(d)] * (1.0 - d / bandwidth);
+                // each unordered pair once, both orders in the sum
+                let weight = if i == j { sigma } else { 2.0 * sigma };
+                for p in 0..n {
+                    let (jip, jjp) = (jacobian[(i, p)], jacobian[(j, p)]);
+                    for q in 0..n {
+                        meat[(p, q)] += 0.5 * weight * (jip * jacobian[(j, q)] + jjp * jacobian[(i, q)]);
+                    }
+                }
+            }
+        }
+        let jtj = jacobian.transpose() * &jacobian;
+        if (0..n).any(|j| !(jtj[(j, j)].is_finite() && jtj[(j, j)] > 0.0)) {
+            return None;
+        }
+        let scale = DVector::from_fn(n, |j, _| jtj[(j, j)].sqrt());
+        let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (scale[i] * scale[j]));
+        let sv = scaled.clone().svd(false, false).singular_values;
+        if sv.min() <= 1e-12 * sv.max() {
+            return None;
+        }
+        let inv_scaled = scaled.try_inverse()?;
+        let bread = DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j]));
+        let cov = &bread * meat * &bread;
+        (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)
+    }
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -18,8 +18,14 @@
 pub enum OdeError {
     #[error("the right-hand side is not finite at t = {t_s:.6} s ({detail})")]
     NotFinite { t_s: f64, detail: String },
-    #[error("the step size fell below {h_min_s:e} s at t = {t_s:.6} s: the solution diverges or is too stiff")]
-    StepTooSmall { t_s: f64, h_min_s: f64 },
+    #[error("the step size fell below {h_min_s:e} s at t = {t_s:.6} s: the solution diverges or is too stiff{}", last_trial.as_ref().map_or(String::new(), |m| format!("; the last trial step failed: {m}")))]
+    StepTooSmall {
+        t_s: f64,
+        h_min_s: f64,
+        /// Why the last rejected trial could not be evaluated (a stage state the model
+        /// refused), where that is what shrank the steps.
+        last_trial: Option<String>,
+    },
     #[error("more than {0} steps")]
     TooManySteps(usize),
     #[error("the model failed at t = {t_s:.6} s: {message}")]
@@ -505,6 +511,7 @@ pub fn integrate<S: System>(
     let mut age = 0usize;
     let mut fresh = true;
     let mut rejected_in_a_row = 0usize;
+    let mut last_trial_failure: Option<String> = None;
     while t < t_end {
         if stats.steps + stats.rejected > opts.max_steps {
             return Err(OdeError::TooManySteps(opts.max_steps));
@@ -514,6 +521,7 @@ pub fn integrate<S: System>(
             return Err(OdeError::StepTooSmall {
                 t_s: t,
                 h_min_s: opts.h_min_s,
+                last_trial: last_trial_failure,
             });
         }
         // df/dt at this step's start: a stale one would force the stiff components
@@ -540,10 +548,15 @@ pub fn integrate<S: System>(
             Method::Ode23s => ode23s_step(&mut c, &at, &mut solve, opts),
             Method::Ros34pw2 => ros34pw2_step(&mut c, &at, &mut solve, opts, &ros, &mut stages),
         };
+        // a trial step's stage states are extrapolations: a non-finite derivative or a
+        // state the model refuses there (a body the trial put off its track frame) is a
+        // step too large, retried smaller; only the accepted states must be sound
         let outcome = match attempt {
             Ok(v) => v,
-            // a non-finite derivative inside a trial step: retry smaller before failing
-            Err(OdeError::NotFinite { .. }) if h > 4.0 * opts.h_min_s => None,
+            Err(e @ (OdeError::NotFinite { .. } | OdeError::Model { .. })) if h > 4.0 * opts.h_min_s => {
+                last_trial_failure = Some(e.to_string());
+                None
+            }
             Err(e) => return Err(e),
         };
         match outcome {
@@ -571,6 +584,7 @@ pub fn integrate<S: System>(
                 age += 1;
                 fresh = false;
                 rejected_in_a_row = 0;
+                last_trial_failure = None;
                 let factor = if err > 0.0 {
                     (0.8 * err.powf(-1.0 / 3.0)).clamp(0.2, 5.0)
                 } else {
@@ -587,10 +601,7 @@ pub fn integrate<S: System>(
             }
             other => {
                 stats.rejected += 1;
-                // ode23s never counted its rejections, so its "second in a row" below
-                // never fired; counting them would change every 3D run and the twin's
-                // campaign, so it keeps that until the campaign is next regenerated
-                rejected_in_a_row += usize::from(opts.method == Method::Ros34pw2);
+                rejected_in_a_row += 1;
                 let err = other.map_or(f64::INFINITY, |o| o.2);
                 h *= if err.is_finite() {
                     (0.8 * err.powf(-1.0 / 3.0)).clamp(0.1, 0.5)

@@ -237,6 +237,28 @@ impl RunTrack {
         }
     }
 
+    /// Lets the rail irregularities begin ahead of where the run starts: none up to
+    /// `from_sigma_m` (the bogie's footprint at the start), then rising by a raised
+    /// cosine to their full size over `length_m`. The start is then the bogie on the
+    /// ideal track, whose balance always exists (centred, no creep on a tangent, at rest
+    /// or rolling), where the irregularities under it may leave more yaw moment than
+    /// the creep and the friction hold (docs/conventions.md, section 6: the start).
+    pub fn fade_in_rails(&mut self, from_sigma_m: f64, length_m: f64) {
+        for (i, record) in self.points.iter_mut().enumerate() {
+            let sigma = self.sigma0_m + i as f64 * self.step_m;
+            let weight = if sigma <= from_sigma_m {
+                0.0
+            } else if length_m > 0.0 && sigma < from_sigma_m + length_m {
+                0.5 * (1.0 - (std::f64::consts::PI * (sigma - from_sigma_m) / length_m).cos())
+            } else {
+                1.0
+            };
+            for v in &mut record[RAILS..RAILS + 4] {
+                *v *= weight;
+            }
+        }
+    }
+
     pub fn direction(&self) -> Direction {
         self.direction
     }
