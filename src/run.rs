@@ -191,7 +191,13 @@ pub fn run(p: &Pipeline, opts: &Options, progress: &Progress) -> Result<Outcome,
                 let lacking: Vec<&String> = s.upstream.iter().filter(|u| failed.contains(*u) || partial.contains(*u)).collect();
                 if !lacking.is_empty() && !s.kind.partial {
                     failed.insert(s.name.clone());
-                    failure_of.insert(s.name.clone(), format!("not run: its upstream `{}` failed", lacking[0]));
+                    // name the failure at the root, not the skipped stage between
+                    let why = match failure_of.get(lacking[0].as_str()) {
+                        Some(upstream) if upstream.starts_with("not run: ") => upstream.clone(),
+                        Some(_) => format!("not run: it needs `{}`, which failed", lacking[0]),
+                        None => format!("not run: it needs `{}`, which ran without some of its inputs", lacking[0]),
+                    };
+                    failure_of.insert(s.name.clone(), why);
                     progress.skipped(&s.name);
                     trace_now(&trace, &s.name, None, trace::Status::Skipped);
                     pending.remove(k);

@@ -894,6 +894,65 @@ fn bad_run_logs_are_refused_naming_the_file_the_channel_and_the_row() {
 }
 
 #[test]
+fn a_damaged_log_fails_its_run_and_the_report_is_drawn_with_what_succeeded() {
+    let p = Scratch::new("keep-going");
+    // the logger's file cut in half, as a copy interrupted midway leaves it
+    let bridges = p.path("data/runs/exp2/bridges.parquet");
+    let bytes = std::fs::read(&bridges).unwrap();
+    std::fs::write(&bridges, &bytes[..bytes.len() / 2]).unwrap();
+    let out = p.run(&["run", "-q"]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "a failed stage fails the run: {err}");
+    assert!(
+        err.contains("track_run@exp2") && err.contains("data/runs/exp2/bridges.parquet"),
+        "{err}"
+    );
+    // every stage that does not need exp2's run still ran and is in the lock
+    let lock = p.lock();
+    for stage in [
+        "geometry_fit",
+        "track_run@exp1",
+        "track_run@exp6",
+        "simulation@exp1",
+        "simulation_3d@exp5",
+    ] {
+        assert!(lock["stages"][stage].is_mapping(), "{stage} ran: {err}");
+    }
+    // nothing failed, or drawn from a failure, is in the lock: exp2's simulations wait
+    // for its measured speed rather than run at the nominal one
+    for stage in [
+        "track_run@exp2",
+        "simulation@exp2",
+        "calibration",
+        "report",
+        "simulation_summary",
+        "validation",
+    ] {
+        assert!(lock["stages"][stage].is_null(), "{stage} is not in the lock");
+    }
+    // the report is drawn, and says what failed, why, and what it left out
+    let page = std::fs::read_to_string(p.path("artifacts/report/page.html")).unwrap();
+    assert!(page.contains("What this run could not show"), "the report opens with what failed");
+    assert!(page.contains("<td>track_run@exp2</td>") && page.contains("bridges.parquet: not a readable Parquet file"));
+    assert!(
+        page.contains("<td>calibration</td><td>not run: it needs `track_run@exp2`, which failed</td>"),
+        "the stages skipped for it are named too, with the failure at their root"
+    );
+    assert!(page.contains("id=\"table-6-2\""), "Table 6.2 is drawn from the runs that succeeded");
+    // status sees the report stale, and the lock audits clean: a partial page is a view
+    // the lock does not hold
+    let status = text(&p.run(&["status"]).stdout);
+    assert!(status.lines().any(|l| l.starts_with("stale    report: never run")), "{status}");
+    let audit = text(&p.run(&["audit"]).stdout);
+    let problems: Vec<&str> = audit.lines().filter(|l| l.starts_with("FAIL  ")).collect();
+    assert!(problems.iter().any(|l| l.starts_with("FAIL  report: not in the lock")), "{audit}");
+    assert!(
+        problems.iter().all(|l| l.ends_with("not in the lock (never run)")),
+        "what is in the lock holds: {audit}"
+    );
+}
+
+#[test]
 fn a_saturated_channel_is_left_out_and_a_missed_beacon_is_bridged_by_the_encoder() {
     let p = Scratch::new("log-tolerated");
     p.ok(&["run", "-q", "track_run@exp1"]);
@@ -1580,7 +1639,7 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
 }
 
 #[test]
-fn a_campaign_without_runs_gets_no_report_and_the_error_names_the_stage() {
+fn a_campaign_without_runs_gets_a_report_that_says_it_has_no_measured_run() {
     let p = Scratch::new("report-no-runs");
     let spec = p.read("pipeline.yaml");
     let mut without = spec.clone();
@@ -1590,17 +1649,17 @@ fn a_campaign_without_runs_gets_no_report_and_the_error_names_the_stage() {
     assert!(!without.contains("log: runs/"));
     p.write("pipeline.yaml", &without);
     let out = p.run(&["run", "-q"]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = text(&out.stderr);
-    assert!(
-        err.contains("stage `report` failed") && err.contains("track_run@*") && err.contains("no experiment has a `log`"),
-        "{err}"
-    );
-    // everything else ran; the report left nothing behind, not a blank chart
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    // nothing failed: the report is drawn, in the lock, and says why chapter 6 is empty
     let lock = p.lock();
     assert!(lock["stages"]["simulation_summary"].is_mapping());
-    assert!(lock["stages"]["report"].is_null());
-    assert!(!p.path("artifacts/report").exists());
+    assert!(lock["stages"]["report"].is_mapping());
+    let page = std::fs::read_to_string(p.path("artifacts/report/page.html")).unwrap();
+    assert!(
+        page.contains("This campaign has no measured run"),
+        "the runs section says why it is empty"
+    );
+    assert!(page.contains("id=\"table-6-2\""), "Table 6.2 gives the simulated experiments");
 }
 
 #[test]

@@ -25,7 +25,7 @@ use crate::models::lsq::{self, Report};
 use crate::models::meter;
 use crate::models::rigid::{EulerZxy, RigidTransform};
 use crate::models::track::{HorizontalRow, Track, VerticalProfile, VerticalRow};
-use crate::table::{self, bools, f64s, i64s, strs};
+use crate::table::{self, bools, f64s, i64s, optional_f64s, strs};
 
 pub struct GeometryFit;
 
@@ -471,10 +471,10 @@ impl Stage for GeometryFit {
                 bools("fitted", v.fitted.clone()),
                 f64s("middle_m", v.uncertainty.iter().map(|u| u.middle_m).collect()),
                 f64s("transition_m", v.uncertainty.iter().map(|u| u.transition_m).collect()),
-                f64s("middle_se_m", v.uncertainty.iter().map(|u| u.middle_se_m).collect()),
-                f64s("transition_se_m", v.uncertainty.iter().map(|u| u.transition_se_m).collect()),
-                f64s("radius_se_m", v.uncertainty.iter().map(|u| u.radius_se_m).collect()),
-                f64s("slope_se_rad", v.uncertainty.iter().map(|u| u.slope_se_rad).collect()),
+                optional_f64s("middle_se_m", v.uncertainty.iter().map(|u| u.middle_se_m).collect()),
+                optional_f64s("transition_se_m", v.uncertainty.iter().map(|u| u.transition_se_m).collect()),
+                optional_f64s("radius_se_m", v.uncertainty.iter().map(|u| u.radius_se_m).collect()),
+                optional_f64s("slope_se_rad", v.uncertainty.iter().map(|u| u.slope_se_rad).collect()),
                 bools("radius_identifiable", v.uncertainty.iter().map(|u| u.radius_identifiable).collect()),
                 bools("at_min_transition", v.uncertainty.iter().map(|u| u.at_min_transition).collect()),
                 f64s("initial_s_m", params.initial_vertical.iter().map(|r| r.s_m).collect()),
@@ -780,10 +780,10 @@ pub struct VerticalFit {
 pub struct RowUncertainty {
     pub middle_m: f64,
     pub transition_m: f64,
-    pub middle_se_m: f64,
-    pub transition_se_m: f64,
-    pub radius_se_m: f64,
-    pub slope_se_rad: f64,
+    pub middle_se_m: Option<f64>,
+    pub transition_se_m: Option<f64>,
+    pub radius_se_m: Option<f64>,
+    pub slope_se_rad: Option<f64>,
     pub radius_identifiable: bool,
     pub at_min_transition: bool,
 }
@@ -988,10 +988,10 @@ fn vertical_uncertainty(
             let mut u = RowUncertainty {
                 middle_m: table[i].s_m + 0.5 * length,
                 transition_m: length,
-                middle_se_m: f64::NAN,
-                transition_se_m: f64::NAN,
-                radius_se_m: f64::NAN,
-                slope_se_rad: f64::NAN,
+                middle_se_m: None,
+                transition_se_m: None,
+                radius_se_m: None,
+                slope_se_rad: None,
                 radius_identifiable: false,
                 at_min_transition: root_k.is_some_and(|k| report.params[k] <= root_floor * (1.0 + 1e-9)),
             };
@@ -1008,20 +1008,21 @@ fn vertical_uncertainty(
                 }
                 v.max(0.0).sqrt()
             };
-            u.middle_se_m = middle_k.map_or(f64::NAN, |k| var(&[(Some(k), 1.0)]));
-            u.slope_se_rad = slope_k.map_or(f64::NAN, |k| var(&[(Some(k), 1.0)]));
+            u.middle_se_m = middle_k.map(|k| var(&[(Some(k), 1.0)]));
+            u.slope_se_rad = slope_k.map(|k| var(&[(Some(k), 1.0)]));
             if let Some(k) = root_k {
                 let root = report.params[k];
                 let change = table[i].slope_rad - table[i - 1].slope_rad;
-                u.transition_se_m = var(&[(Some(k), 2.0 * root)]);
+                u.transition_se_m = Some(var(&[(Some(k), 2.0 * root)]));
                 // R = l^2 / (slope_i - slope_i-1): its partials in l and both slopes
                 let radius = table[i].radius_m;
-                u.radius_se_m = var(&[
+                let radius_se = var(&[
                     (Some(k), 2.0 * root / change),
                     (slope_k, -radius / change),
                     (before_k, radius / change),
                 ]);
-                u.radius_identifiable = !u.at_min_transition && 1.96 * u.radius_se_m <= params.identifiable_radius_fraction * radius.abs();
+                u.radius_se_m = Some(radius_se);
+                u.radius_identifiable = !u.at_min_transition && 1.96 * radius_se <= params.identifiable_radius_fraction * radius.abs();
             }
             u
         })

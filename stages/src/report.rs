@@ -411,15 +411,21 @@ fn unavailable_section(page: &mut Page, inputs: &Inputs) {
         "The stages whose outputs this page goes without.",
         &["stage", "why", "inputs of the report it leaves out"],
     );
-    for stage in unavailable_stages(inputs) {
+    // the stages that failed first, then those not run for them
+    let mut stages = unavailable_stages(inputs);
+    stages.sort_by_key(|stage| {
+        inputs
+            .unavailable
+            .iter()
+            .any(|u| &u.stage == stage && u.reason.starts_with("not run: "))
+    });
+    for stage in stages {
         let of: Vec<&crate::api::Unavailable> = inputs.unavailable.iter().filter(|u| u.stage == stage).collect();
+        // the table escapes its cells
         t.row(vec![
-            format!("<code>{}</code>", escape(&stage)),
-            escape(&of[0].reason),
-            of.iter()
-                .map(|u| format!("<code>{}</code>", escape(&u.source)))
-                .collect::<Vec<_>>()
-                .join(", "),
+            stage.clone(),
+            of[0].reason.clone(),
+            of.iter().map(|u| u.source.as_str()).collect::<Vec<_>>().join(", "),
         ]);
         let last = t.row_class.len() - 1;
         t.row_class[last] = "fail".into();
@@ -930,7 +936,7 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
         f64_column(v, "initial_radius_m")?,
         f64_column(v, "initial_slope_rad")?,
     );
-    let radius_se = f64_column(v, "radius_se_m")?;
+    let radius_se = optional_f64_column(v, "radius_se_m")?;
     let identifiable = bool_column(v, "radius_identifiable")?;
     let at_min = bool_column(v, "at_min_transition")?;
     let fitted_rows = bool_column(v, "fitted")?;
@@ -940,7 +946,13 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
         if vr[i] == 0.0 || !fitted_rows[i] {
             return num(Some(vr[i]), 1);
         }
-        let value = format!("{} &plusmn; {}", num(Some(vr[i]), 1), num(Some(1.96 * radius_se[i]), 1));
+        let value = match radius_se[i] {
+            Some(se) => format!("{} &plusmn; {}", num(Some(vr[i]), 1), num(Some(1.96 * se), 1)),
+            None => format!(
+                "{} <small>(no standard error: the fit's covariance is singular)</small>",
+                num(Some(vr[i]), 1)
+            ),
+        };
         match (identifiable[i], at_min[i]) {
             (true, _) => value,
             (false, true) => format!("{value} <small>(shortest transition; not identifiable)</small>"),
@@ -1417,10 +1429,15 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
     );
     let (summaries, sections) = (inputs.many_or_none("run_summary"), inputs.many_or_none("run_sections"));
     if forces.is_empty() || odometry.is_empty() || imu.is_empty() {
-        return Err(StageError::Invalid {
-            artifact: "inputs run_odometry, run_imu, run_forces (track_run@*)".into(),
-            message: "the figures of chapter 6 (6.6-6.50) draw the measured runs, and this campaign has none: no experiment has a `log`. Give the measured experiments their logger directory (`log: runs/<id>`), or leave the report out of the pipeline".into(),
-        });
+        // a campaign of simulations only (no logger): the chapter says so and the page
+        // goes on with what the campaign has
+        page.section(
+            "runs",
+            "Runs on the track (chapter 6)",
+            "This campaign has no measured run: no experiment has a <code>log</code>, so the figures of chapter 6 (6.6-6.50), which draw each measured run against the models, are not drawn. Table 6.2 below gives the simulated experiments. Give a measured experiment its logger directory (<code>log: runs/&lt;id&gt;</code>) to draw it.",
+        );
+        page.end_section();
+        return Ok(());
     }
     page.section(
         "runs",

@@ -15,7 +15,7 @@ use polars_core::prelude::DataFrame;
 use serde::{Deserialize, Serialize};
 
 use crate::api::{InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
-use crate::table::{bool_column, f64_column, i64_column, str_column};
+use crate::table::{bool_column, f64_column, i64_column, optional_f64_column, str_column};
 
 pub mod runs;
 pub mod wheel;
@@ -325,8 +325,14 @@ const TRANSITION_SIGMAS: f64 = 4.0;
 /// the shortest the fit makes is at most that long.
 fn vertical_transitions(v: &Table, tv: &Table, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
     let radius = f64_column(v, "radius_m")?;
-    let (middle, middle_se) = (f64_column(v, "middle_m")?, f64_column(v, "middle_se_m")?);
-    let (length, length_se) = (f64_column(v, "transition_m")?, f64_column(v, "transition_se_m")?);
+    // a row the fit gave no standard error (its covariance singular) fails its checks:
+    // an error over a missing error bar is not a pass
+    let missing_as_zero = |c: Vec<Option<f64>>| c.into_iter().map(|x| x.unwrap_or(0.0)).collect::<Vec<f64>>();
+    let (middle, middle_se) = (f64_column(v, "middle_m")?, missing_as_zero(optional_f64_column(v, "middle_se_m")?));
+    let (length, length_se) = (
+        f64_column(v, "transition_m")?,
+        missing_as_zero(optional_f64_column(v, "transition_se_m")?),
+    );
     let (identifiable, at_min) = (bool_column(v, "radius_identifiable")?, bool_column(v, "at_min_transition")?);
     let fitted = bool_column(v, "fitted")?;
     let (ts, tr, tslope) = (f64_column(tv, "s_m")?, f64_column(tv, "radius_m")?, f64_column(tv, "slope_rad")?);
