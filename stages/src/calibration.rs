@@ -359,6 +359,8 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "rms_after_n" => "RMS residual at the optimum",
     "iterations" => "Levenberg-Marquardt iterations",
     "simulations" => "simulations run (evaluations times runs)",
+    "failed_evaluations" => "parameter points whose simulations failed (a trial step there was rejected and the fit went on; a difference there was taken one-sided)",
+    "last_failure" => "why the last of them failed; null where none did",
     "residual_autocorrelation" => "lag-one autocorrelation of the residuals at the optimum, within runs",
     "effective_residuals" => "residuals counted for the intervals after the autocorrelation",
     "stop" => "why the fit stopped",
@@ -369,8 +371,9 @@ const SURFACE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "target" => "runs or thesis_table_6_2",
     "friction_coefficient" => "the grid point's friction coefficient",
     "flange_clearance_m" => "its flange clearance",
-    "cost_n2" => "1/2 sum of squared residuals there",
-    "rms_n" => "RMS residual there",
+    "cost_n2" => "1/2 sum of squared residuals there; null where its simulations failed",
+    "rms_n" => "RMS residual there; null likewise",
+    "failure" => "why the point's simulations failed; null where they ran (one failed point does not cost the table)",
     "worst_forward_vs_thesis_simulation" => "largest |simulated / thesis simulation - 1| over the forward runs with a thesis row; null without one",
     "worst_backward_vs_thesis_simulation" => "the same over the backward runs",
 ];
@@ -1023,13 +1026,24 @@ fn cost_surface(setting: &Setting, fit: &Fit, cases: &[Case], rows: &mut Surface
     }
     let results = evaluate(setting, fit.model, fit.target, cases, &points);
     for (point, result) in points.iter().zip(results) {
-        let (r, means) = result.map_err(|e| {
-            StageError::Numerical(format!(
-                "cost surface of the {} model on {} at {point:?}: {e}",
-                fit.model.name(),
-                fit.target.name()
-            ))
-        })?;
+        let v = vehicle_at(p, point);
+        rows.model.push(fit.model.name().into());
+        rows.target.push(fit.target.name().into());
+        rows.friction.push(v.friction_coefficient);
+        rows.clearance.push(v.flange_clearance_m);
+        let (r, means) = match result {
+            Ok(ok) => ok,
+            // a grid point the model cannot run (a wheel lifting at a corner of the grid)
+            // is a row that says so; the rest of the surface stands
+            Err(e) => {
+                rows.cost.push(None);
+                rows.rms.push(None);
+                rows.worst[0].push(None);
+                rows.worst[1].push(None);
+                rows.failure.push(Some(e));
+                continue;
+            }
+        };
         let cost = 0.5 * r.iter().map(|x| x * x).sum::<f64>();
         let worst = |direction: Direction| {
             cases
@@ -1039,15 +1053,11 @@ fn cost_surface(setting: &Setting, fit: &Fit, cases: &[Case], rows: &mut Surface
                 .filter_map(|(c, m)| Some((m.as_ref()?[0] / c.thesis?.simulation_n - 1.0).abs()))
                 .reduce(f64::max)
         };
-        let v = vehicle_at(p, point);
-        rows.model.push(fit.model.name().into());
-        rows.target.push(fit.target.name().into());
-        rows.friction.push(v.friction_coefficient);
-        rows.clearance.push(v.flange_clearance_m);
-        rows.cost.push(cost);
-        rows.rms.push((2.0 * cost / r.len().max(1) as f64).sqrt());
+        rows.cost.push(Some(cost));
+        rows.rms.push(Some((2.0 * cost / r.len().max(1) as f64).sqrt()));
         rows.worst[0].push(worst(Direction::Forward));
         rows.worst[1].push(worst(Direction::Backward));
+        rows.failure.push(None);
     }
     Ok(())
 }
@@ -1058,9 +1068,10 @@ struct SurfaceRows {
     target: Vec<String>,
     friction: Vec<f64>,
     clearance: Vec<f64>,
-    cost: Vec<f64>,
-    rms: Vec<f64>,
+    cost: Vec<Option<f64>>,
+    rms: Vec<Option<f64>>,
     worst: [Vec<Option<f64>>; 2],
+    failure: Vec<Option<String>>,
 }
 
 impl SurfaceRows {
@@ -1071,10 +1082,11 @@ impl SurfaceRows {
             strs("target", self.target),
             f64s("friction_coefficient", self.friction),
             f64s("flange_clearance_m", self.clearance),
-            f64s("cost_n2", self.cost),
-            f64s("rms_n", self.rms),
+            optional_f64s("cost_n2", self.cost),
+            optional_f64s("rms_n", self.rms),
             optional_f64s("worst_forward_vs_thesis_simulation", forward),
             optional_f64s("worst_backward_vs_thesis_simulation", backward),
+            optional_strs("failure", self.failure),
         ])
     }
 }
@@ -1181,6 +1193,8 @@ struct FitRows {
     rms: [Vec<f64>; 2],
     iterations: Vec<i64>,
     simulations: Vec<i64>,
+    failed: Vec<i64>,
+    last_failure: Vec<Option<String>>,
     autocorrelation: Vec<f64>,
     effective: Vec<f64>,
     stop: Vec<String>,
@@ -1199,6 +1213,8 @@ impl FitRows {
         self.rms[1].push(fit.rms(fit.report.cost));
         self.iterations.push(fit.report.iterations as i64);
         self.simulations.push(fit.simulations as i64);
+        self.failed.push(fit.report.failed_evaluations as i64);
+        self.last_failure.push(fit.report.last_failure.clone());
         self.autocorrelation.push(fit.autocorrelation);
         self.effective.push(fit.effective_residuals);
         self.stop.push(fit.report.stop.name().into());
@@ -1219,6 +1235,8 @@ impl FitRows {
             f64s("rms_after_n", rms_after),
             i64s("iterations", self.iterations),
             i64s("simulations", self.simulations),
+            i64s("failed_evaluations", self.failed),
+            optional_strs("last_failure", self.last_failure),
             f64s("residual_autocorrelation", self.autocorrelation),
             f64s("effective_residuals", self.effective),
             strs("stop", self.stop),

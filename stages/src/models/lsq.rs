@@ -127,6 +127,12 @@ pub struct Report {
     pub residual_count: usize,
     pub iterations: usize,
     pub evaluations: usize,
+    /// Of `evaluations`, the points whose residuals could not be evaluated (an
+    /// infeasible table, a simulation that failed): a trial step there was rejected and
+    /// the fit went on; a difference there was taken one-sided.
+    pub failed_evaluations: usize,
+    /// The reason the last of them failed.
+    pub last_failure: Option<String>,
     pub gradient_norm: f64,
     pub stop: Stop,
     /// The residuals at `params`.
@@ -340,10 +346,18 @@ where
 {
     let n = start.len();
     let mut evaluations = 0usize;
+    // points that could not be evaluated (a trial step rejected, a difference made
+    // one-sided), counted and the last reason kept for the report
+    let mut failed_evaluations = 0usize;
+    let mut last_failure: Option<String> = None;
     let mut eval_batch = |points: &[Vec<f64>]| {
         evaluations += points.len();
         let mut out = residuals(points);
         out.resize_with(points.len(), || Err("no residuals returned for this point".into()));
+        for e in out.iter().filter_map(|o| o.as_ref().err()) {
+            failed_evaluations += 1;
+            last_failure = Some(e.clone());
+        }
         out
     };
     let jacobian_at = |eval_batch: &mut _, p: &[f64], r: &[f64]| match analytic.map(|j| j(p)) {
@@ -498,6 +512,8 @@ where
         residual_count: m,
         iterations,
         evaluations,
+        failed_evaluations,
+        last_failure,
         gradient_norm,
         stop,
         residuals: r,
@@ -659,6 +675,9 @@ mod tests {
             "{:?}",
             rep.params
         );
+        // the trials past the wall were rejected and counted, with the reason
+        assert!(rep.failed_evaluations > 0);
+        assert_eq!(rep.last_failure.as_deref(), Some("p2 beyond its wall"));
     }
 
     #[test]

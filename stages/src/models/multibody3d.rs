@@ -291,8 +291,19 @@ struct Evaluation {
     accelerations: [f64; COORDINATES],
     /// The constraint values (4 wheels, then the drive).
     constraints: [f64; CONSTRAINTS],
+    /// The largest pull a knife edge exerts to hold its wheel on the rail (a negative
+    /// multiplier), and which wheel: (N, wheelset, side).
+    pull: (f64, usize, usize),
     snapshot: Option<Snapshot>,
 }
+
+/// A knife edge that must pull its wheel down by more than this to keep it on the rail
+/// means the wheel lifts off: the contact cannot hold a wheel down, and the run is then
+/// not one the model describes. A tenth of a static wheel load (about 60 N), above the
+/// rounding of the multipliers.
+const LIFT_OFF_PULL_N: f64 = 5.0;
+
+const WHEEL_SIDES: [&str; 2] = ["left", "right"];
 
 pub struct Vehicle3d<'a> {
     pub params: VehicleParams,
@@ -314,6 +325,8 @@ pub struct Vehicle3d<'a> {
     pub last: Snapshot,
     /// The last evaluation's constraint values, and where it was (time and state).
     pub last_constraints: [f64; CONSTRAINTS],
+    /// The knife edges' largest pull at the last evaluation (`Evaluation::pull`).
+    last_pull: (f64, usize, usize),
     last_at: (f64, Vec<f64>),
     pub record: bool,
 }
@@ -355,6 +368,7 @@ impl<'a> Vehicle3d<'a> {
             stabilisation: Stabilisation::DEFAULT,
             last: Snapshot::default(),
             last_constraints: [0.0; CONSTRAINTS],
+            last_pull: (0.0, 0, 0),
             last_at: (f64::NAN, Vec::new()),
             record: false,
             params,
@@ -600,12 +614,22 @@ impl<'a> Vehicle3d<'a> {
         for b in 0..BODIES {
             accelerations[PER_BODY * b..PER_BODY * (b + 1)].copy_from_slice(acc[b].as_slice());
         }
+        let mut pull = (0.0, 0, 0);
+        for w in 0..2 {
+            for side in 0..2 {
+                let n = -lambda[2 * w + side] * wheels[w][side].grad_norm;
+                if n > pull.0 {
+                    pull = (n, w, side);
+                }
+            }
+        }
         let snapshot = self
             .record
             .then(|| self.outputs(t, (sigma, v), q, &bodies, &acc, &wheels, &lambda, &creep, &creep_force, &flange));
         Ok(Evaluation {
             accelerations,
             constraints: values,
+            pull,
             snapshot,
         })
     }
@@ -868,13 +892,25 @@ impl System for Vehicle3d<'_> {
     /// `PROJECTION_THRESHOLD_M` off its profile, Gauss-Newton on C(q) = 0 with the
     /// mass-weighted least change of the coordinates, then the rates put on C' = 0.
     fn project(&mut self, t: f64, y: &mut [f64]) -> Result<bool, String> {
-        if self.stabilisation == Stabilisation::Off {
-            return Ok(false);
-        }
         let off = |c: &[f64]| c[..4].iter().fold(0.0f64, |m, v| m.max(v.abs()));
         // the integrator's last evaluation was at the step's end, as a rule: its
         // constraint values say whether there is anything to do
         let known = self.last_at.0 == t && self.last_at.1 == y;
+        // an accepted state whose knife edge holds a wheel down is a wheel lifting off
+        // (a trial state's is a rejected step, as any other model error there)
+        if known && self.last_pull.0 > LIFT_OFF_PULL_N {
+            let (pull, w, side) = self.last_pull;
+            let (_, v, _) = self.speed.at(t);
+            return Err(format!(
+                "the {}'s {} wheel lifts off its rail at {v:.2} m/s: holding it on would take a pull of {pull:.1} N, which a wheel resting on its rail cannot exert: a vertical curve too sharp for the speed (over a crest of radius below v^2/g = {:.2} m a wheel leaves the rail even without the suspension's bounce)",
+                BODY_NAMES[w],
+                WHEEL_SIDES[side],
+                v * v / GRAVITY_M_S2
+            ));
+        }
+        if self.stabilisation == Stabilisation::Off {
+            return Ok(false);
+        }
         let violation = if known {
             off(&self.last_constraints)
         } else {
@@ -910,6 +946,7 @@ impl System for Vehicle3d<'_> {
         dx[..COORDINATES].copy_from_slice(&x[COORDINATES..]);
         dx[COORDINATES..].copy_from_slice(&e.accelerations);
         self.last_constraints = e.constraints;
+        self.last_pull = e.pull;
         self.last_at.0 = t;
         self.last_at.1.clear();
         self.last_at.1.extend_from_slice(x);
@@ -1136,5 +1173,28 @@ mod tests {
         eprintln!("largest constraint violation over 3 s: {held:.2e} m stabilised ({projected} projections), {drift:.2e} m without");
         assert_eq!(none, 0);
         assert!(held < 1e-6 && drift > 100.0 * held, "{held} {drift}");
+    }
+
+    /// A hump of radius 0.25 m, sharper than v^2/g, lifts a wheel off at 2 m/s; the run fails
+    /// naming the wheel, where and at what speed, not a body off its track frame. The
+    /// same rise over curves of 5 m runs through (at 1 and 2 m the bounce off the sag
+    /// lifts a wheel too).
+    #[test]
+    fn a_crest_too_sharp_for_the_speed_is_a_wheel_lifting_off() {
+        let horizontal = HorizontalRow::table(&[(0.0, 0.0, 0.0), (20.0, 0.0, 0.0)]);
+        let over = |radius: f64| {
+            let vertical = VerticalRow::table(&[(0.0, 0.0, 0.0), (4.0, radius, 0.06), (6.0, -radius, 0.0), (20.0, 0.0, 0.0)]);
+            let t = Track::new(&horizontal, &vertical, GAUGE).unwrap();
+            let rt = RunTrack::new(&t, None, Direction::Forward, 1.0, -0.5, 19.0, 0.005);
+            let mut v = Vehicle3d::new(VehicleParams::default(), &rt, profile(2.0, 1.0, 15.0), GAUGE);
+            let x = v.equilibrium().unwrap();
+            simulate(&mut v, &x, 0.0, 4.0, 5e-3, &default_options(5e-3)).map(|_| ())
+        };
+        let err = over(0.25).unwrap_err().to_string();
+        assert!(
+            err.contains("wheelset's") && err.contains("wheel lifts off its rail at 2.00 m/s"),
+            "{err}"
+        );
+        over(5.0).unwrap();
     }
 }
