@@ -302,6 +302,9 @@ struct Evaluation {
 /// not one the model describes. A tenth of a static wheel load (about 60 N), above the
 /// rounding of the multipliers.
 const LIFT_OFF_PULL_N: f64 = 5.0;
+/// How far the pull must last to count as a lift-off: a wheel in the air over five
+/// cells of the 5 mm track grid, beyond a hop off a rail joint.
+const LIFT_OFF_DISTANCE_M: f64 = 0.025;
 
 const WHEEL_SIDES: [&str; 2] = ["left", "right"];
 
@@ -327,6 +330,9 @@ pub struct Vehicle3d<'a> {
     pub last_constraints: [f64; CONSTRAINTS],
     /// The knife edges' largest pull at the last evaluation (`Evaluation::pull`).
     last_pull: (f64, usize, usize),
+    /// Where the accepted states began to need a pull above `LIFT_OFF_PULL_N` without
+    /// a break: (sigma, the largest pull since, its wheelset, its side).
+    pulling_since: Option<(f64, f64, usize, usize)>,
     last_at: (f64, Vec<f64>),
     pub record: bool,
 }
@@ -369,6 +375,7 @@ impl<'a> Vehicle3d<'a> {
             last: Snapshot::default(),
             last_constraints: [0.0; CONSTRAINTS],
             last_pull: (0.0, 0, 0),
+            pulling_since: None,
             last_at: (f64::NAN, Vec::new()),
             record: false,
             params,
@@ -896,17 +903,32 @@ impl System for Vehicle3d<'_> {
         // the integrator's last evaluation was at the step's end, as a rule: its
         // constraint values say whether there is anything to do
         let known = self.last_at.0 == t && self.last_at.1 == y;
-        // an accepted state whose knife edge holds a wheel down is a wheel lifting off
-        // (a trial state's is a rejected step, as any other model error there)
-        if known && self.last_pull.0 > LIFT_OFF_PULL_N {
+        // accepted states whose knife edge holds a wheel down along LIFT_OFF_DISTANCE_M
+        // are a wheel lifting off (a trial state's is a rejected step, as any other
+        // model error there; a pull over a shorter way is a wheel's hop off a rail
+        // joint, which the knife edge smooths and the means do not feel)
+        if known {
             let (pull, w, side) = self.last_pull;
-            let (_, v, _) = self.speed.at(t);
-            return Err(format!(
-                "the {}'s {} wheel lifts off its rail at {v:.2} m/s: holding it on would take a pull of {pull:.1} N, which a wheel resting on its rail cannot exert: a vertical curve too sharp for the speed (over a crest of radius below v^2/g = {:.2} m a wheel leaves the rail even without the suspension's bounce)",
-                BODY_NAMES[w],
-                WHEEL_SIDES[side],
-                v * v / GRAVITY_M_S2
-            ));
+            let (sigma, v, _) = self.speed.at(t);
+            if pull <= LIFT_OFF_PULL_N {
+                self.pulling_since = None;
+            } else {
+                let (from, largest, w, side) = match self.pulling_since {
+                    Some((from, largest, lw, ls)) if largest >= pull => (from, largest, lw, ls),
+                    Some((from, ..)) => (from, pull, w, side),
+                    None => (sigma, pull, w, side),
+                };
+                self.pulling_since = Some((from, largest, w, side));
+                if (sigma - from).abs() > LIFT_OFF_DISTANCE_M {
+                    return Err(format!(
+                        "the {}'s {} wheel lifts off its rail at {v:.2} m/s: holding it on took a pull of up to {largest:.1} N over {:.0} mm, which a wheel resting on its rail cannot exert: a vertical curve too sharp for the speed (over a crest of radius below v^2/g = {:.2} m a wheel leaves the rail even without the suspension's bounce)",
+                        BODY_NAMES[w],
+                        WHEEL_SIDES[side],
+                        1e3 * (sigma - from).abs(),
+                        v * v / GRAVITY_M_S2
+                    ));
+                }
+            }
         }
         if self.stabilisation == Stabilisation::Off {
             return Ok(false);
