@@ -1296,6 +1296,51 @@ fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart(
     assert!(v.status.success(), "{}", text(&v.stdout));
 }
 
+/// The stretches of the twin campaigns that failed before issue 37, each where it
+/// failed: seeds 24 and 53's calibration found no static start on the irregular rails
+/// (the starting point's residuals, which one iteration evaluates); seed 25's 3D exp5
+/// at its calibrated friction and clearance pitched the frame over at a trial stage;
+/// seed 33's 3D exp3 and exp4 stalled on a crest the fit had made 3 mm long.
+#[test]
+fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
+    let p = Scratch::new("failed-seeds");
+    let spec = p.read("pipeline.yaml");
+    let calibration = "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs, thesis_table_6_2]\n";
+    assert!(spec.contains(calibration));
+    let start_only = spec.replace(
+        calibration,
+        "      models: [reduced]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs]\n      max_iterations: 1\n",
+    );
+    let sim_3d = "  simulation_3d:\n    uses: simulation_3d\n    foreach: experiments\n";
+    let at = spec.find(sim_3d).unwrap();
+    let params = at + spec[at..].find("      output_rate_hz: 200\n").unwrap();
+    let calibrated_25 = format!(
+        "{}      vehicle: {{friction_coefficient: 0.333, flange_clearance_m: 0.00216}}\n{}",
+        &spec[..params],
+        &spec[params..]
+    );
+    let cases: [(&str, &str, &[&str]); 4] = [
+        ("24", &start_only, &["calibration"]),
+        ("53", &start_only, &["calibration"]),
+        ("25", &calibrated_25, &["simulation_3d@exp5"]),
+        ("33", &spec, &["simulation_3d@exp3", "simulation_3d@exp4"]),
+    ];
+    for (seed, pipeline, stages) in cases {
+        let campaign = p.path(&format!("seed{seed}"));
+        p.ok(&["twin", "--out", campaign.to_str().unwrap(), "--seed", seed]);
+        p.write("pipeline.yaml", pipeline);
+        let mut args = vec!["--data", campaign.to_str().unwrap(), "run", "-q"];
+        args.extend_from_slice(stages);
+        let out = p.run(&args);
+        assert!(out.status.success(), "seed {seed}, {stages:?}: {}", text(&out.stderr));
+    }
+    // seed 33's crest at 77 m: no transition shorter than the fit's 0.2 m
+    let vertical =
+        stages::table::read_parquet(std::fs::read(p.path("seed33/.wheelrail/artifacts/geometry_fit/vertical.parquet")).unwrap()).unwrap();
+    let lengths = vertical.column("transition_m").unwrap().f64().unwrap().clone();
+    assert!(lengths.into_no_null_iter().skip(1).all(|l| l == 0.0 || l >= 0.2 - 1e-9));
+}
+
 #[test]
 fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong() {
     let p = Scratch::new("validate");
