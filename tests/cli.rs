@@ -31,8 +31,28 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// The calibration's params in the bundled pipeline.yaml.
+const DEFAULT_CALIBRATION: &str = "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs, thesis_table_6_2]\n";
+/// The tests' small calibration: both models on the runs, one iteration (the start's
+/// residuals, one Jacobian, a step). Every stage and table is there; a cold run takes
+/// a fifth of the default one's time.
+const SMALL_CALIBRATION: &str = "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs]\n      max_iterations: 1\n";
+
 impl Scratch {
+    /// A scratch project on the bundled campaign with the tests' small pipeline: the
+    /// bundled one with a small calibration (`SMALL_CALIBRATION`), so that the engine's
+    /// tests do not each pay for the full calibration.
     fn new(name: &str) -> Scratch {
+        let p = Scratch::with_default_pipeline(name);
+        let spec = p.read("pipeline.yaml");
+        assert!(spec.contains(DEFAULT_CALIBRATION), "the bundled pipeline's calibration params moved");
+        p.write("pipeline.yaml", &spec.replace(DEFAULT_CALIBRATION, SMALL_CALIBRATION));
+        p
+    }
+
+    /// A scratch project with the bundled pipeline.yaml as it is: for the few tests of
+    /// the default analysis's results.
+    fn with_default_pipeline(name: &str) -> Scratch {
         let dir = std::env::temp_dir().join(format!("wheelrail-test-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -184,9 +204,15 @@ fn sorted(mut v: Vec<String>) -> Vec<String> {
 
 #[test]
 fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
-    let p = Scratch::new("cold");
+    let p = Scratch::with_default_pipeline("cold");
     let out = p.ok(&["run"]);
     assert_eq!(sorted(ran(&out)), ALL_STAGES);
+    // the committed pipeline.lock is what a cold run of the bundled pipeline writes
+    let committed = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    assert!(
+        p.read("pipeline.lock") == committed,
+        "the committed pipeline.lock is not what a cold run writes"
+    );
     for view in [
         "survey_ingest/points",
         "survey_ingest/samples",
@@ -262,6 +288,7 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
 fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_it() {
     let p = Scratch::new("param");
     p.ok(&["run"]);
+    let cold_lock = std::fs::read(p.path("pipeline.lock")).unwrap();
     let ingest_key = p.key_of("survey_ingest");
     p.write(
         "pipeline.yaml",
@@ -285,8 +312,7 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     assert!(out.contains("fresh    geometry_fit"), "{out}");
     assert_eq!(p.key_of("survey_ingest"), ingest_key);
     // back to the param as committed: the lock, read through its parsed copy (params
-    // kept as JSON text) and written whole again, is the committed one byte for byte
-    let committed = std::fs::read(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    // kept as JSON text) and written whole again, is the cold run's byte for byte
     p.write(
         "pipeline.yaml",
         &p.read("pipeline.yaml")
@@ -294,8 +320,8 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
     );
     p.ok(&["run", "-q"]);
     assert!(
-        std::fs::read(p.path("pipeline.lock")).unwrap() == committed,
-        "the lock differs from the committed one"
+        std::fs::read(p.path("pipeline.lock")).unwrap() == cold_lock,
+        "the lock differs from the cold run's"
     );
 }
 
@@ -508,30 +534,13 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     // the report's page too: no date, no random id, nothing of the run in it
     let page = |s: &Scratch| std::fs::read(s.path("artifacts/report/page.html")).unwrap();
     assert!(page(&a) == page(&b), "the report differs between two cold runs");
-    // the locks are byte for byte the same, and the same as the committed one: no
-    // timing or other run-dependent line in them (timings live in the run record)
-    let committed_text = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    // the locks are byte for byte the same: no timing or other run-dependent line in
+    // them (timings live in the run record)
     assert_eq!(a.read("pipeline.lock"), b.read("pipeline.lock"));
-    assert!(
-        a.read("pipeline.lock") == committed_text,
-        "the committed pipeline.lock is not what a cold run writes"
-    );
-    assert!(!committed_text.contains("wall_time"));
+    assert!(!a.read("pipeline.lock").contains("wall_time"));
     let record: serde_json::Value = serde_json::from_str(&a.read("artifacts/.run-record.json")).unwrap();
     assert_eq!(record.as_object().unwrap().len(), ALL_STAGES.len(), "{record}");
     assert!(record["geometry_fit"]["wall_time_s"].as_f64().unwrap() > 0.0);
-    let committed: Value = serde_yaml_ng::from_str(&committed_text).unwrap();
-    for (stage, entry) in committed["stages"].as_mapping().unwrap() {
-        for (name, o) in entry["outputs"].as_mapping().unwrap() {
-            let line = format!(
-                "{}.{} {}",
-                stage.as_str().unwrap(),
-                name.as_str().unwrap(),
-                o["hash"].as_str().unwrap()
-            );
-            assert!(a.output_hashes().contains(&line), "committed lock differs: {line}");
-        }
-    }
 }
 
 #[test]
@@ -1282,7 +1291,7 @@ fn survey_ingest_finds_the_stops_at_25_50_and_100_mm_steps_with_the_default_para
 
 #[test]
 fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart() {
-    let p = Scratch::new("campaign");
+    let p = Scratch::with_default_pipeline("campaign");
     // seed 1: at the far end of its track the rails lie 2.5 mm aside of the fitted
     // line, where the backward runs' static balance needs its fallback
     let campaign = p.path("seed1");
@@ -1305,12 +1314,8 @@ fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart(
 fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
     let p = Scratch::new("failed-seeds");
     let spec = p.read("pipeline.yaml");
-    let calibration = "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs, thesis_table_6_2]\n";
-    assert!(spec.contains(calibration));
-    let start_only = spec.replace(
-        calibration,
-        "      models: [reduced]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs]\n      max_iterations: 1\n",
-    );
+    let start_only = spec.replace(SMALL_CALIBRATION, &SMALL_CALIBRATION.replace("[reduced, full_3d]", "[reduced]"));
+    assert_ne!(start_only, spec);
     let sim_3d = "  simulation_3d:\n    uses: simulation_3d\n    foreach: experiments\n";
     let at = spec.find(sim_3d).unwrap();
     let params = at + spec[at..].find("      output_rate_hz: 200\n").unwrap();
@@ -1343,7 +1348,7 @@ fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
 
 #[test]
 fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong() {
-    let p = Scratch::new("validate");
+    let p = Scratch::with_default_pipeline("validate");
     p.ok(&["run", "-q"]);
     let out = p.ok(&["validate"]);
     assert!(out.contains("0 failed"), "{out}");
@@ -1435,7 +1440,7 @@ fn artifact_ends(p: &Scratch, view: &str, x: &str, y: &str) -> ((f64, f64), (f64
 
 #[test]
 fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_2_as_the_summary() {
-    let p = Scratch::new("report");
+    let p = Scratch::with_default_pipeline("report");
     let out = p.ok(&["run", "-q"]);
     assert!(out.contains("report: artifacts/report/page.html"), "{out}");
     let bytes = std::fs::read(p.path("artifacts/report/page.html")).unwrap();
@@ -2171,9 +2176,10 @@ fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_f
     let out = p.run(&["run", "--executor", "slurm", "--max-jobs", "4"]);
     assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
     assert_eq!(sorted(ran(&text(&out.stdout))), ALL_STAGES);
-    let committed = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
+    let local = Scratch::new("slurm-local");
+    local.ok(&["run", "-q"]);
     assert!(
-        p.read("pipeline.lock") == committed,
+        p.read("pipeline.lock") == local.read("pipeline.lock"),
         "the SLURM run's lock differs from the local one"
     );
     assert!(p.ok(&["audit"]).contains("audit passed"));
@@ -2240,7 +2246,7 @@ fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_f
 
 #[test]
 fn a_twin_campaign_made_at_friction_0_4_is_calibrated_back_to_0_4_by_the_3d_model() {
-    let p = Scratch::new("friction-0p4");
+    let p = Scratch::with_default_pipeline("friction-0p4");
     let campaign = p.path("mu0p4");
     let config = p.path("mu0p4.yaml");
     std::fs::write(&config, "runs:\n  friction_coefficient: 0.4\n").unwrap();
