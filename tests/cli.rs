@@ -45,7 +45,10 @@ impl Scratch {
     fn new(name: &str) -> Scratch {
         let p = Scratch::with_default_pipeline(name);
         let spec = p.read("pipeline.yaml");
-        assert!(spec.contains(DEFAULT_CALIBRATION), "the bundled pipeline's calibration params moved");
+        assert!(
+            spec.contains(DEFAULT_CALIBRATION),
+            "the bundled pipeline's calibration params moved"
+        );
         p.write("pipeline.yaml", &spec.replace(DEFAULT_CALIBRATION, SMALL_CALIBRATION));
         p
     }
@@ -1209,7 +1212,7 @@ fn a_saturated_load_cell_flags_its_plateau_and_leaves_it_out() {
 fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
     let p = Scratch::new("meter-cover");
     p.ok(&["run", "-q"]);
-    let lock = p.read("pipeline.lock");
+    let lock = p.lock();
     edit_csv(&p, "data/survey/gauge_cant_meter.csv", |l| l.truncate(900));
     let out = p.run(&["run"]);
     assert_eq!(out.status.code(), Some(2));
@@ -1218,7 +1221,23 @@ fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
         err.contains("data/survey/gauge_cant_meter.csv") && err.contains("the meter record covers s 0.00..44."),
         "{err}"
     );
-    assert_eq!(p.read("pipeline.lock"), lock);
+    // the lock keeps every entry as it was, but for the stages that drew what they
+    // could without the failed fit (the report and the summaries): their earlier
+    // results no longer stand beside the partial ones their views now show
+    let after = p.lock();
+    let partial = ["report", "simulation_summary", "sensitivity", "validation"];
+    for (stage, entry) in lock["stages"].as_mapping().unwrap() {
+        let name = stage.as_str().unwrap();
+        if partial.contains(&name) {
+            assert!(after["stages"][name].is_null(), "{name} ran partially and left the lock");
+        } else {
+            assert_eq!(&after["stages"][name], entry, "{name}'s entry changed");
+        }
+    }
+    assert_eq!(
+        after["stages"].as_mapping().unwrap().len() + partial.len(),
+        lock["stages"].as_mapping().unwrap().len()
+    );
 }
 
 #[test]
@@ -1639,7 +1658,7 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
         assert_eq!(row, &expected, "Table 6.2 row {r}");
     }
     // the validation: every check of `validate`, all passing here
-    assert!(html.contains("All 112 checks pass."), "validation section");
+    assert!(html.contains("All 122 checks pass."), "validation section");
     tables_fit_the_page_in_a_browser(&p, &html);
     // the calibration: both models on both targets, and a run before and after
     for needle in [
