@@ -1367,7 +1367,7 @@ fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
 
 #[test]
 fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong() {
-    let p = Scratch::with_default_pipeline("validate");
+    let p = Scratch::new("validate");
     p.ok(&["run", "-q"]);
     let out = p.ok(&["validate"]);
     assert!(out.contains("0 failed"), "{out}");
