@@ -302,9 +302,11 @@ struct Evaluation {
 /// not one the model describes. A tenth of a static wheel load (about 60 N), above the
 /// rounding of the multipliers.
 const LIFT_OFF_PULL_N: f64 = 5.0;
-/// How far the pull must last to count as a lift-off: a wheel in the air over five
-/// cells of the 5 mm track grid, beyond a hop off a rail joint.
-const LIFT_OFF_DISTANCE_M: f64 = 0.025;
+/// How far the pull must last to count as a lift-off: 0.1 m, half the shortest
+/// vertical transition the fit makes. The twin's rails (joint dips and kinks) at 2.5 to
+/// 3 m/s unload a wheel by pulls of 10 to 20 N over 25 to 31 mm (seeds 6, 7, 13, 15,
+/// 23): a hop off a joint, which the knife edge smooths and the curve means do not feel.
+const LIFT_OFF_DISTANCE_M: f64 = 0.1;
 
 const WHEEL_SIDES: [&str; 2] = ["left", "right"];
 
@@ -1197,26 +1199,25 @@ mod tests {
         assert!(held < 1e-6 && drift > 100.0 * held, "{held} {drift}");
     }
 
-    /// A hump of radius 0.25 m, sharper than v^2/g, lifts a wheel off at 2 m/s; the run fails
-    /// naming the wheel, where and at what speed, not a body off its track frame. The
-    /// same rise over curves of 5 m runs through (at 1 and 2 m the bounce off the sag
-    /// lifts a wheel too).
+    /// A crest of radius 0.6 m, sharper than v^2/g = 0.92 m, 0.15 m long, lifts a wheel
+    /// off at 3 m/s; the run fails naming the wheel and the speed, not a body off its
+    /// track frame. The same grades joined by a curve of 10 m run through.
     #[test]
     fn a_crest_too_sharp_for_the_speed_is_a_wheel_lifting_off() {
         let horizontal = HorizontalRow::table(&[(0.0, 0.0, 0.0), (20.0, 0.0, 0.0)]);
         let over = |radius: f64| {
-            let vertical = VerticalRow::table(&[(0.0, 0.0, 0.0), (4.0, radius, 0.06), (6.0, -radius, 0.0), (20.0, 0.0, 0.0)]);
+            let vertical = VerticalRow::table(&[(0.0, 0.0, 0.25), (6.0, -radius, 0.0), (20.0, 0.0, 0.0)]);
             let t = Track::new(&horizontal, &vertical, GAUGE).unwrap();
             let rt = RunTrack::new(&t, None, Direction::Forward, 1.0, -0.5, 19.0, 0.005);
-            let mut v = Vehicle3d::new(VehicleParams::default(), &rt, profile(2.0, 1.0, 15.0), GAUGE);
+            let mut v = Vehicle3d::new(VehicleParams::default(), &rt, profile(3.0, 1.0, 15.0), GAUGE);
             let x = v.equilibrium().unwrap();
-            simulate(&mut v, &x, 0.0, 4.0, 5e-3, &default_options(5e-3)).map(|_| ())
+            simulate(&mut v, &x, 0.0, 3.5, 5e-3, &default_options(5e-3)).map(|_| ())
         };
-        let err = over(0.25).unwrap_err().to_string();
+        let err = over(0.6).unwrap_err().to_string();
         assert!(
-            err.contains("wheelset's") && err.contains("wheel lifts off its rail at 2.00 m/s"),
+            err.contains("wheelset's") && err.contains("wheel lifts off its rail at 3.00 m/s"),
             "{err}"
         );
-        over(5.0).unwrap();
+        over(10.0).unwrap();
     }
 }
