@@ -1310,7 +1310,7 @@ fn survey_ingest_finds_the_stops_at_25_50_and_100_mm_steps_with_the_default_para
 
 #[test]
 fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart() {
-    let p = Scratch::with_default_pipeline("campaign");
+    let p = Scratch::new("campaign");
     // seed 1: at the far end of its track the rails lie 2.5 mm aside of the fitted
     // line, where the backward runs' static balance needs its fallback
     let campaign = p.path("seed1");
