@@ -951,6 +951,10 @@ fn a_damaged_log_fails_its_run_and_the_report_is_drawn_with_what_succeeded() {
         "the stages skipped for it are named too, with the failure at their root"
     );
     assert!(page.contains("id=\"table-6-2\""), "Table 6.2 is drawn from the runs that succeeded");
+    assert!(
+        page.contains("<section id=\"calibration\">\n<h2>The calibration</h2>\n<p class=\"lead\">Not shown: "),
+        "the calibration's section says why it is empty"
+    );
     // status sees the report stale, and the lock audits clean: a partial page is a view
     // the lock does not hold
     let status = text(&p.run(&["status"]).stdout);

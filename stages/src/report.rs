@@ -1950,6 +1950,14 @@ fn param_text(parameter: &str, v: f64) -> String {
 
 fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Result<(), StageError> {
     let (Some(identified), Some(fit)) = (inputs.optional("calibration_identified")?, inputs.optional("calibration_fit")?) else {
+        // a pipeline without a calibration draws none; a calibration that did not run
+        // in this run says so (Page::guarded)
+        if let Some(u) = inputs.unavailable.iter().find(|u| u.stage == "calibration") {
+            return Err(StageError::Invalid {
+                artifact: "calibration.identified".into(),
+                message: format!("the calibration has no result in this run ({})", u.reason),
+            });
+        }
         return Ok(());
     };
     page.section(
