@@ -455,13 +455,21 @@ impl<'a> Page<'a> {
         title: &str,
         draw: impl FnOnce(&mut Self) -> Result<T, StageError>,
     ) -> Result<Option<T>, StageError> {
-        let (body, toc, figures) = (self.body.len(), self.toc.len(), self.figures.clone());
-        match draw(self) {
-            Ok(v) => Ok(Some(v)),
-            Err(e) if inputs.is_partial() => {
+        // only a partial run takes a section back: what it had drawn before, by length,
+        // and the figures' names (a section only adds figures)
+        let before = inputs.is_partial().then(|| {
+            (
+                self.body.len(),
+                self.toc.len(),
+                self.figures.keys().cloned().collect::<Vec<String>>(),
+            )
+        });
+        match (draw(self), before) {
+            (Ok(v), _) => Ok(Some(v)),
+            (Err(e), Some((body, toc, figures))) => {
                 self.body.truncate(body);
                 self.toc.truncate(toc);
-                self.figures = figures;
+                self.figures.retain(|name, _| figures.contains(name));
                 self.section(
                     id,
                     title,
@@ -474,7 +482,7 @@ impl<'a> Page<'a> {
                 self.left_out.push(title.to_owned());
                 Ok(None)
             }
-            Err(e) => Err(e),
+            (Err(e), None) => Err(e),
         }
     }
 

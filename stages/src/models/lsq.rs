@@ -32,6 +32,25 @@ use faer::linalg::solvers::SolveLstsq;
 use faer::Mat;
 use nalgebra::{DMatrix, DVector};
 
+/// The inverse of J^T J scaled to a unit diagonal, with the scale (the diagonal's
+/// square roots): (J^T J)^-1_ij = inverse_ij / (scale_i scale_j). None where a column is
+/// zero or not finite, or the scaled matrix fails a rank test (singular values below
+/// 1e-12 of the largest).
+fn scaled_normal_inverse(jacobian: &DMatrix<f64>) -> Option<(DMatrix<f64>, DVector<f64>)> {
+    let n = jacobian.ncols();
+    let jtj = jacobian.transpose() * jacobian;
+    if (0..n).any(|j| !(jtj[(j, j)].is_finite() && jtj[(j, j)] > 0.0)) {
+        return None;
+    }
+    let scale = DVector::from_fn(n, |j, _| jtj[(j, j)].sqrt());
+    let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (scale[i] * scale[j]));
+    let sv = scaled.clone().svd(false, false).singular_values;
+    if sv.min() <= 1e-12 * sv.max() {
+        return None;
+    }
+    Some((scaled.try_inverse()?, scale))
+}
+
 /// The damped Gauss-Newton step: least squares on [J; sqrt(lambda D)] d = [-r; 0].
 /// The arithmetic fingerprint (arithmetic.rs) probes this very call.
 pub(crate) fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
@@ -164,18 +183,7 @@ impl Report {
         }
         let jacobian = self.jacobian.select_columns(free);
         let variance = self.residuals.iter().map(|r| r * r).sum::<f64>() / (m - n) as f64 * variance_inflation;
-        let jtj = jacobian.transpose() * &jacobian;
-        if (0..n).any(|j| !(jtj[(j, j)].is_finite() && jtj[(j, j)] > 0.0)) {
-            return None;
-        }
-        // a rank test on the scaled matrix before inverting it
-        let scale = DVector::from_fn(n, |j, _| jtj[(j, j)].sqrt());
-        let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (scale[i] * scale[j]));
-        let sv = scaled.clone().svd(false, false).singular_values;
-        if sv.min() <= 1e-12 * sv.max() {
-            return None;
-        }
-        let inv = scaled.try_inverse()?;
+        let (inv, scale) = scaled_normal_inverse(&jacobian)?;
         Some(DMatrix::from_fn(n, n, |i, j| variance * inv[(i, j)] / (scale[i] * scale[j])))
     }
 
@@ -242,17 +250,7 @@ impl Report {
                 }
             }
         }
-        let jtj = jacobian.transpose() * &jacobian;
-        if (0..n).any(|j| !(jtj[(j, j)].is_finite() && jtj[(j, j)] > 0.0)) {
-            return None;
-        }
-        let scale = DVector::from_fn(n, |j, _| jtj[(j, j)].sqrt());
-        let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (scale[i] * scale[j]));
-        let sv = scaled.clone().svd(false, false).singular_values;
-        if sv.min() <= 1e-12 * sv.max() {
-            return None;
-        }
-        let inv_scaled = scaled.try_inverse()?;
+        let (inv_scaled, scale) = scaled_normal_inverse(&jacobian)?;
         let bread = DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j]));
         let cov = &bread * meat * &bread;
         (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)

@@ -911,10 +911,10 @@ impl System for Vehicle3d<'_> {
         // joint, which the knife edge smooths and the means do not feel)
         if known {
             let (pull, w, side) = self.last_pull;
-            let (sigma, v, _) = self.speed.at(t);
             if pull <= LIFT_OFF_PULL_N {
                 self.pulling_since = None;
             } else {
+                let (sigma, v, _) = self.speed.at(t);
                 let (from, largest, w, side) = match self.pulling_since {
                     Some((from, largest, lw, ls)) if largest >= pull => (from, largest, lw, ls),
                     Some((from, ..)) => (from, pull, w, side),
