@@ -294,6 +294,9 @@ stages:
         - track_run@*.sections
         - track_run@*.summary
         - calibration.identified
+        # the 3D ensembles' scatter, against the runs' single-run errors
+        - simulation_3d@*.summary
+        - simulation_3d_calibrated@*.summary
       truth:
         - data/truth/station_transforms.parquet?
         - data/truth/survey_stops.parquet?
@@ -355,6 +358,8 @@ stages:
         - simulation_3d@{id}.forces
       sim_3d_motion:
         - simulation_3d@{id}.motion
+      sim_band: simulation@*.ensemble_band
+      sim_3d_band: simulation_3d@*.ensemble_band
       table_6_2: simulation_summary.table_6_2
       checks: validation.checks
       calibration_identified: calibration.identified

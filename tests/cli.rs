@@ -193,9 +193,9 @@ const ALL_STAGES: [&str; 42] = [
     "track_run@exp6",
     "validation",
 ];
-/// Tables (the calibration's four, three per calibrated run), plus the report's page
-/// and one SVG per figure.
-const ALL_OUTPUTS: usize = 108 + 4 + 12 * 3 + 1 + REPORT_FIGURES;
+/// Tables (the calibration's four, three per calibrated run, the ensemble's two per
+/// simulation), plus the report's page and one SVG per figure.
+const ALL_OUTPUTS: usize = 108 + 4 + 12 * 3 + 24 * 2 + 1 + REPORT_FIGURES;
 /// The report's figures on the bundled campaign: track, wheelset, six per run, one
 /// forward and one backward run before and after calibration.
 const REPORT_FIGURES: usize = 10 + 8 + 6 * 6 + 2;
@@ -529,8 +529,17 @@ fn a_second_concurrent_run_exits_at_once_with_a_clear_message_or_waits_if_asked(
 fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes() {
     let a = Scratch::new("det-a");
     let b = Scratch::new("det-b");
-    let out = a.cmd(&["run", "--jobs", "1"]).env("POLARS_MAX_THREADS", "1").output().unwrap();
-    assert!(out.status.success());
+    // one core for the first (the stages' own parallel work, the ensembles' members
+    // among it, sizes itself by the cores the process may use)
+    let mut one_core = Command::new("taskset");
+    one_core.arg("-c").arg("0").arg(BIN).arg("-C").arg(&a.dir).args(["run", "--jobs", "1"]);
+    let out = one_core
+        .env_remove("WHEELRAIL_DATA")
+        .env_remove("WHEELRAIL_STORE")
+        .env("POLARS_MAX_THREADS", "1")
+        .output()
+        .expect("taskset (util-linux) runs the first run on one core");
+    assert!(out.status.success(), "{}", text(&out.stderr));
     let out = b.cmd(&["run", "--jobs", "2"]).env("POLARS_MAX_THREADS", "2").output().unwrap();
     assert!(out.status.success());
     assert_eq!(a.output_hashes(), b.output_hashes());
@@ -544,6 +553,43 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     let record: serde_json::Value = serde_json::from_str(&a.read("artifacts/.run-record.json")).unwrap();
     assert_eq!(record.as_object().unwrap().len(), ALL_STAGES.len(), "{record}");
     assert!(record["geometry_fit"]["wall_time_s"].as_f64().unwrap() > 0.0);
+}
+
+/// The full 3D model's ensemble spread is the chaos's, not the perturbation's: set
+/// apart by 1e-12, 1e-9 or 1e-6 m (six decades), its members' sd of the second-curve
+/// mean is the same within the sampling error of eight members (a perturbation too
+/// small to grow would leave the members together).
+#[test]
+fn the_3d_ensemble_s_spread_does_not_depend_on_the_perturbation_s_size() {
+    let p = Scratch::new("ensemble-size");
+    let spec = p.read("pipeline.yaml");
+    let stage = "  simulation_3d:\n    uses: simulation_3d\n    foreach: experiments\n    inputs:\n      horizontal: geometry_fit.horizontal\n      vertical: geometry_fit.vertical\n      rails: irregularities.rails\n      odometry: track_run@{id}.odometry?\n    params:\n      output_rate_hz: 200\n";
+    assert!(spec.contains(stage), "the bundled pipeline's simulation_3d moved");
+    let mut spreads = Vec::new();
+    for size in ["1e-12", "1e-9", "1e-6"] {
+        p.write(
+            "pipeline.yaml",
+            &spec.replace(stage, &format!("{stage}      ensemble_perturbation_m: {size}\n")),
+        );
+        p.ok(&["run", "-q", "simulation_3d@exp4"]);
+        let summary = stages::table::read_parquet(std::fs::read(p.path("artifacts/simulation_3d@exp4/summary.parquet")).unwrap()).unwrap();
+        let sd = summary.column("mean_lateral_sd_n").unwrap().f64().unwrap().get(0).unwrap();
+        let members = stages::table::read_parquet(std::fs::read(p.path("artifacts/simulation_3d@exp4/members.parquet")).unwrap()).unwrap();
+        let largest = members
+            .column("perturbation_m")
+            .unwrap()
+            .f64()
+            .unwrap()
+            .into_no_null_iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        let size: f64 = size.parse().unwrap();
+        assert!(largest > 0.1 * size && largest < 5.0 * size, "{largest} for {size}");
+        spreads.push(sd);
+    }
+    eprintln!("3D ensemble sd of exp4's second-curve mean at 1e-12, 1e-9, 1e-6 m: {spreads:?} N");
+    let (low, high) = (spreads.iter().copied().fold(f64::INFINITY, f64::min), spreads.iter().copied().fold(0.0f64, f64::max));
+    assert!(low > 0.05, "{spreads:?}");
+    assert!(high / low < 3.0, "{spreads:?}");
 }
 
 #[test]

@@ -1310,18 +1310,8 @@ mod tests {
         let mut run = run_params(Direction::Forward);
         run.vehicle.friction_coefficient = friction;
         run.output_rate_hz = 200.0;
-        let out = simulation_run::run_experiment(&run, &inputs, Model::Reduced, |setup| {
-            vehicle_models::run(
-                Model::Reduced,
-                &setup.vehicle,
-                &setup.run,
-                setup.speed.clone(),
-                setup.gauge_m,
-                setup.duration_s,
-                &setup.integration(),
-            )
-        })
-        .unwrap();
+        run.ensemble_members = 1;
+        let out = <crate::simulation::Simulation as Stage>::run(&run, &inputs).unwrap();
         let f = &out.tables["forces"];
         let t = Table {
             source: "simulation@t.forces".into(),

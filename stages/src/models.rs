@@ -1,6 +1,7 @@
 //! Shared railway models: plain, tested libraries the stages (and the twin) use.
 
 pub mod contact;
+pub mod ensemble;
 pub mod forces;
 pub mod fourier;
 pub mod jet;

@@ -272,6 +272,18 @@ impl Stage for Report {
             doc: "simulation_3d@*.motion",
         },
         InputDecl {
+            slot: "sim_band",
+            many: true,
+            optional: true,
+            doc: "simulation@*.ensemble_band (the reduced model's ensemble over the second curve, drawn as its band)",
+        },
+        InputDecl {
+            slot: "sim_3d_band",
+            many: true,
+            optional: true,
+            doc: "simulation_3d@*.ensemble_band (the full 3D model's)",
+        },
+        InputDecl {
             slot: "table_6_2",
             many: false,
             optional: false,
@@ -1611,12 +1623,31 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
         // lateral force, together and apart; the noisier lasers first, under the gauges
         let simulated = Series::of("reduced model", colour::SIMULATION, Style::Line, &sim_s, &sim_lateral);
         let simulated_3d = full_series(FullTable::Forces, "front_left_lateral_n")?;
+        // each model's ensemble over the second curve: its least and largest force
+        let band = |slot: &str, name: &str, colour: plotters::style::RGBColor| -> Result<Vec<Series>, StageError> {
+            let Some(b) = of_experiment(inputs.many_or_none(slot), &id) else {
+                return Ok(Vec::new());
+            };
+            let s = f64_column(b, "s_front_m")?;
+            let members = i64_column(b, "members")?;
+            if members.iter().all(|m| *m <= 1) {
+                return Ok(Vec::new());
+            }
+            Ok(vec![
+                Series::of(&format!("{name}, ensemble range"), colour, Style::Dashed, &s, &f64_column(b, "front_left_lateral_min_n")?),
+                Series::of("", colour, Style::Dashed, &s, &f64_column(b, "front_left_lateral_max_n")?),
+            ])
+        };
+        let (band_reduced, band_3d) = (
+            band("sim_band", "reduced", colour::SIMULATION)?,
+            band("sim_3d_band", "full 3D", colour::SIMULATION_3D)?,
+        );
         let by_gauges = Series::of("strain gauges", colour::GAUGES, Style::Line, &s, &gauges);
         let by_lasers = Series::of("lasers", colour::LASERS, Style::Line, &s, &lasers);
         let mut together = vec![by_lasers.clone(), by_gauges.clone(), simulated.clone()];
         together.extend(simulated_3d.clone());
-        let mut apart = vec![panel("reduced model (N)", vec![simulated])];
-        apart.extend(simulated_3d.map(|s| panel("full 3D model (N)", vec![s])));
+        let mut apart = vec![panel("reduced model (N)", std::iter::once(simulated).chain(band_reduced).collect())];
+        apart.extend(simulated_3d.map(|s| panel("full 3D model (N)", std::iter::once(s).chain(band_3d).collect())));
         apart.push(panel("strain gauges (N)", vec![by_gauges]));
         apart.push(panel("lasers (N)", vec![by_lasers]));
         if let Some(f) = &full {
@@ -1692,7 +1723,7 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
         }
     }
     if !differences.is_empty() {
-        models_table(page, &differences, &track.spans);
+        models_table(page, &differences, &track.spans, inputs.one("table_6_2")?)?;
     }
     page.end_section();
     Ok(())
@@ -1781,13 +1812,25 @@ impl ModelDifference {
     }
 }
 
-fn models_table(page: &mut Page, differences: &[ModelDifference], spans: &[(f64, f64, f64)]) {
+fn models_table(page: &mut Page, differences: &[ModelDifference], spans: &[(f64, f64, f64)], table_6_2: &Table) -> Result<(), StageError> {
     page.heading("models", "The two models against each other");
-    let mut header: Vec<String> = ["experiment", "reduced", "full 3D", "3D - reduced"]
+    let mut header: Vec<String> = ["experiment", "reduced", "full 3D", "3D - reduced", "reduced", "full 3D", "3D - reduced"]
         .iter()
         .map(|s| s.to_string())
         .collect();
-    let mut groups = vec![(String::new(), 1), ("second curve, mean lateral (N)".to_owned(), 3)];
+    let mut groups = vec![
+        (String::new(), 1),
+        ("Table 6.2: second curve's core, ensembles' mean (N)".to_owned(), 3),
+        ("whole second curve, member 0 (N)".to_owned(), 3),
+    ];
+    let ids = str_column(table_6_2, "experiment")?;
+    let col = |c: &str| optional_f64_column(table_6_2, c);
+    let (reduced, reduced_se, full, full_se) = (
+        f64_column(table_6_2, "simulation_n")?,
+        col("simulation_se_n")?,
+        col("simulation_3d_n")?,
+        col("simulation_3d_se_n")?,
+    );
     for k in 0..spans.len() {
         header.push("lateral".into());
         header.push("normal".into());
@@ -1808,9 +1851,26 @@ fn models_table(page: &mut Page, differences: &[ModelDifference], spans: &[(f64,
         &header_refs,
     );
     t.groups = groups;
+    let mut resolved = 0;
     for d in differences {
+        let core = ids.iter().position(|e| *e == d.experiment);
+        let (r, rs, f, fs) = match core {
+            Some(i) => (Some(reduced[i]), reduced_se[i], full[i], full_se[i]),
+            None => (None, None, None, None),
+        };
+        let difference = match (r, f) {
+            (Some(r), Some(f)) => {
+                let se = crate::simulation_summary::combined_se(rs, fs);
+                resolved += usize::from((f - r).abs() > crate::simulation_summary::RESOLVED_SIGMAS * se);
+                difference_text(f - r, se)
+            }
+            _ => "-".into(),
+        };
         let mut row = vec![
             d.experiment.clone(),
+            plus_minus(r, rs),
+            plus_minus(f, fs),
+            difference,
             num(Some(d.second_curve_n[0]), 2),
             num(Some(d.second_curve_n[1]), 2),
             num(Some(d.second_curve_n[1] - d.second_curve_n[0]), 2),
@@ -1821,9 +1881,14 @@ fn models_table(page: &mut Page, differences: &[ModelDifference], spans: &[(f64,
         }
         t.row(row);
     }
-    t.note = "Both models run at the same measured speed over the same track and irregularities, and are sampled at the same times; the differences are sample against sample over each curve from its entry to its exit. The second-curve means here average the whole curve; Table 6.2 averages its core.".into();
+    t.note = format!(
+        "Both models run at the same measured speed over the same track and irregularities, and are sampled at the same times. Table 6.2's columns: each model's ensemble average over the second curve's core with its standard error; a difference is resolved where it exceeds 1.96 times the two errors combined ({resolved} of {} here). The other columns are member 0's, sample against sample over each curve from its entry to its exit (the second-curve means there average the whole curve).",
+        differences.len()
+    );
     t.sources = differences.iter().flat_map(|d| d.sources.clone()).collect();
+    t.sources.push(table_6_2.source.clone());
     page.table(&t);
+    Ok(())
 }
 
 fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError> {
@@ -1869,14 +1934,20 @@ fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError>
         f64_column(t, "mean_speed_m_s")?,
         str_column(t, "kind")?,
     );
+    // this campaign's columns with their standard errors, printed value ± error
+    let with_se: Vec<(Vec<Option<f64>>, Vec<Option<f64>>)> = [
+        "simulation",
+        "simulation_3d",
+        "simulation_calibrated",
+        "simulation_3d_calibrated",
+        "lasers",
+        "strain_gauges",
+        "twin_truth",
+    ]
+    .iter()
+    .map(|c| Ok((optional_f64_column(t, &format!("{c}_n"))?, optional_f64_column(t, &format!("{c}_se_n"))?)))
+    .collect::<Result<_, StageError>>()?;
     let cols: Vec<Vec<Option<f64>>> = [
-        "simulation_n",
-        "simulation_3d_n",
-        "simulation_calibrated_n",
-        "simulation_3d_calibrated_n",
-        "lasers_n",
-        "strain_gauges_n",
-        "twin_truth_n",
         "thesis_simulation_n",
         "thesis_lasers_n",
         "thesis_strain_gauges_n",
@@ -1887,13 +1958,13 @@ fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError>
     let thesis = optional_i64_column(t, "thesis_experiment")?;
     for i in 0..e.len() {
         let mut row = vec![e[i].clone(), d[i].clone(), num(Some(v[i]), 2), k[i].clone()];
-        row.extend(cols[..7].iter().map(|c| num(c[i], 2)));
+        row.extend(with_se.iter().map(|(v, e)| plus_minus(v[i], e[i])));
         row.push(thesis[i].map(|n| n.to_string()).unwrap_or_else(|| "-".into()));
-        row.extend(cols[7..].iter().map(|c| num(c[i], 2)));
+        row.extend(cols.iter().map(|c| num(c[i], 2)));
         html.row(row);
     }
     html.sources = vec![t.source.clone()];
-    html.note = "Models: the reduced model (5.2) and the full 3D model (5.3) at the params of pipeline.yaml; calibrated: each at its friction and flange clearance identified from the runs (section Calibration); measured: the lasers and the strain gauges (track_run); twin: a twin campaign's true force. The table's shape, as in the thesis: backward runs above forward ones, forward runs falling and backward runs rising with speed. Table 6.2 labels experiment 1 at 1.5 m/s where 6.1.2 gives 1.7 m/s; the rows follow 6.1.2.".into();
+    html.note = "Each of this campaign's values with its standard error (value ± error, N). A model's value is its ensemble's average over the members (simulation_run.rs; docs/conventions.md, section 8), the error that average's standard error; a measured value is one run, its error from the run's own samples with their autocorrelation (it also counts the force's response to the track along the curve, which every run at that speed shares, so it is an upper bound on the run-to-run scatter). The thesis prints no uncertainty. Models: the reduced model (5.2) and the full 3D model (5.3) at the params of pipeline.yaml; calibrated: each at its friction and flange clearance identified from the runs (section Calibration); measured: the lasers and the strain gauges (track_run); twin: a twin campaign's true force. The table's shape, as in the thesis: backward runs above forward ones, forward runs falling and backward runs rising with speed. Table 6.2 labels experiment 1 at 1.5 m/s where 6.1.2 gives 1.7 m/s; the rows follow 6.1.2.".into();
     page.table(&html);
     page.end_section();
     Ok(())
@@ -1946,6 +2017,29 @@ fn target_label(target: &str) -> &str {
         "thesis_table_6_2" => "the thesis's Table 6.2",
         other => other,
     }
+}
+
+/// A value with its standard error, to 0.01: "17.62 ± 0.05"; the value alone without one.
+fn plus_minus(value: Option<f64>, se: Option<f64>) -> String {
+    match (value, se) {
+        // an error below 0.01 keeps its first digit
+        (Some(v), Some(e)) if e < 0.001 => format!("{} ± <0.001", num(Some(v), 2)),
+        (Some(v), Some(e)) if e < 0.01 => format!("{} ± {}", num(Some(v), 2), num(Some(e), 3)),
+        (Some(v), Some(e)) => format!("{} ± {}", num(Some(v), 2), num(Some(e), 2)),
+        (v, _) => num(v, 2),
+    }
+}
+
+/// A difference against its combined standard error: "0.39 ± 0.06 (resolved)", or
+/// "(within the uncertainty)" where |d| <= 1.96 sigma.
+fn difference_text(d: f64, se: f64) -> String {
+    let resolved = d.abs() > crate::simulation_summary::RESOLVED_SIGMAS * se;
+    format!(
+        "{} ± {} {}",
+        num(Some(d), 2),
+        num(Some(se), 2),
+        if resolved { "(resolved)" } else { "(within the uncertainty)" }
+    )
 }
 
 /// A param in its display units: friction as it is, clearance in mm.

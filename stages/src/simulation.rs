@@ -22,16 +22,33 @@ impl Stage for Simulation {
     }
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
-        simulation_run::run_experiment(params, inputs, Model::Reduced, |setup| {
-            vehicle::run(
-                &setup.vehicle,
-                &setup.run,
-                setup.speed.clone(),
-                setup.gauge_m,
-                setup.duration_s,
-                &setup.integration(),
-            )
-        })
+        let calls = simulation_run::ModelCalls {
+            model: Model::Reduced,
+            run: |setup: &simulation_run::RunSetup| {
+                vehicle::run(
+                    &setup.vehicle,
+                    &setup.run,
+                    setup.speed.clone(),
+                    setup.gauge_m,
+                    setup.duration_s,
+                    &setup.integration(),
+                )
+            },
+            resume: |setup: &simulation_run::RunSetup, state: &[f64], t0_s: f64, t_end_s: f64| {
+                vehicle::resume(
+                    &setup.vehicle,
+                    &setup.run,
+                    setup.speed.clone(),
+                    setup.gauge_m,
+                    state,
+                    t0_s,
+                    t_end_s,
+                    &setup.integration(),
+                )
+            },
+            front_lateral_state: vehicle::FRONT_LATERAL_STATE,
+        };
+        simulation_run::run_experiment(params, inputs, calls)
     }
 }
 

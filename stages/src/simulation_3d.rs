@@ -23,16 +23,33 @@ impl Stage for Simulation3d {
     }
 
     fn run(params: &Params, inputs: &Inputs) -> Result<StageOutput, StageError> {
-        simulation_run::run_experiment(params, inputs, Model::Full3d, |setup| {
-            multibody3d::run(
-                &setup.vehicle,
-                &setup.run,
-                setup.speed.clone(),
-                setup.gauge_m,
-                setup.duration_s,
-                &setup.integration(),
-            )
-        })
+        let calls = simulation_run::ModelCalls {
+            model: Model::Full3d,
+            run: |setup: &simulation_run::RunSetup| {
+                multibody3d::run(
+                    &setup.vehicle,
+                    &setup.run,
+                    setup.speed.clone(),
+                    setup.gauge_m,
+                    setup.duration_s,
+                    &setup.integration(),
+                )
+            },
+            resume: |setup: &simulation_run::RunSetup, state: &[f64], t0_s: f64, t_end_s: f64| {
+                multibody3d::resume(
+                    &setup.vehicle,
+                    &setup.run,
+                    setup.speed.clone(),
+                    setup.gauge_m,
+                    state,
+                    t0_s,
+                    t_end_s,
+                    &setup.integration(),
+                )
+            },
+            front_lateral_state: multibody3d::FRONT_LATERAL_STATE,
+        };
+        simulation_run::run_experiment(params, inputs, calls)
     }
 }
 
@@ -69,6 +86,55 @@ mod tests {
         };
         let s = table::f64_column(&t, "s_front_m").unwrap();
         assert!(s[0] > s[s.len() - 1], "backward runs towards s = 0");
+    }
+
+    /// An ensemble of one member is the single run: the forces, the motion and member
+    /// 0's columns of the summary are those of a larger ensemble's member 0, byte for
+    /// byte; it has a mean (member 0's) and no spread.
+    #[test]
+    fn an_ensemble_of_one_member_gives_the_tables_of_a_single_run() {
+        let run = |members: usize| {
+            let mut p = params(Direction::Forward);
+            p.ensemble_members = members;
+            Simulation3d::run(&p, &inputs()).unwrap()
+        };
+        let (one, four) = (run(1), run(4));
+        for name in ["forces", "motion"] {
+            assert_eq!(
+                table::parquet_bytes(&one.tables[name]).unwrap(),
+                table::parquet_bytes(&four.tables[name]).unwrap(),
+                "{name}"
+            );
+        }
+        let t = |out: &StageOutput, name: &str| Table {
+            source: name.into(),
+            frame: out.tables[name].clone(),
+        };
+        let (s1, s4) = (t(&one, "summary"), t(&four, "summary"));
+        for c in s1.frame.get_column_names() {
+            let same = s1.frame.column(c).unwrap().equals_missing(s4.frame.column(c).unwrap());
+            let ensemble = c.contains("ensemble") || c.ends_with("_sd_n") || c.ends_with("_se_n") && c != "mean_lateral_single_run_se_n";
+            assert!(same || ensemble, "summary column {c} differs");
+        }
+        let member_0 = table::f64_column(&s1, "mean_lateral_instrumented_n").unwrap()[0];
+        assert_eq!(table::optional_f64_column(&s1, "mean_lateral_ensemble_n").unwrap()[0], Some(member_0));
+        assert_eq!(table::optional_f64_column(&s1, "mean_lateral_sd_n").unwrap()[0], None);
+        assert_eq!(table::i64_column(&s1, "ensemble_members").unwrap()[0], 1);
+        assert_eq!(table::i64_column(&s4, "ensemble_members").unwrap()[0], 4);
+        let (m1, m4) = (t(&one, "members"), t(&four, "members"));
+        assert_eq!(m1.frame.height(), 1);
+        assert_eq!(m4.frame.height(), 4);
+        assert!(m1.frame.equals_missing(&m4.frame.head(Some(1))), "member 0's row");
+        // the later members are set apart, each by its own draw, and run over the core
+        let perturbation = table::f64_column(&m4, "perturbation_m").unwrap();
+        assert!(perturbation[1..].iter().all(|p| p.abs() > 0.0 && p.abs() < 1e-8), "{perturbation:?}");
+        assert!(table::optional_f64_column(&m4, "mean_lateral_instrumented_n").unwrap().iter().all(Option::is_some));
+        let band = t(&four, "ensemble_band");
+        let (low, high) = (
+            table::f64_column(&band, "front_left_lateral_min_n").unwrap(),
+            table::f64_column(&band, "front_left_lateral_max_n").unwrap(),
+        );
+        assert!(band.frame.height() > 10 && low.iter().zip(&high).all(|(l, h)| l <= h));
     }
 
     #[test]

@@ -122,6 +122,14 @@ pub struct Params {
     /// With a `calibration` input: which of its fits sets the fitted params (the
     /// model's own row of `calibration.identified` for this target).
     pub calibration_target: crate::identified::Target,
+    /// Members of the run's ensemble (docs/conventions.md, section 8), member 0 the run
+    /// itself; 1 runs it alone.
+    pub ensemble_members: usize,
+    /// The later members run on from member 0's state this far (m of track) before the
+    /// second curve's core, each with its front wheelset set off sideways by this size
+    /// times a seeded standard normal draw.
+    pub ensemble_lead_m: f64,
+    pub ensemble_perturbation_m: f64,
 }
 
 impl Default for Params {
@@ -141,9 +149,15 @@ impl Default for Params {
             second_curve_s_m: None,
             measured_speed_smoothing_s: 0.1,
             calibration_target: crate::identified::Target::Runs,
+            ensemble_members: ENSEMBLE_MEMBERS,
+            ensemble_lead_m: 3.0,
+            ensemble_perturbation_m: 1e-9,
         }
     }
 }
+
+/// The default ensemble (docs/conventions.md, section 8 says why this many).
+pub const ENSEMBLE_MEMBERS: usize = 8;
 
 const WHEELS: [(&str, usize, usize); 4] = [
     ("rear_left", 0, 0),
@@ -285,6 +299,14 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "second_curve_to_m" => "end of the averaging window",
     "mean_lateral_instrumented_n" => "average lateral force on the front-left wheel there",
     "max_flange_instrumented_n" => "largest flange normal force on the front-left wheel there",
+    "mean_lateral_single_run_se_n" => "standard error of member 0's mean from its own samples (autocorrelation-corrected, as for a measured run)",
+    "ensemble_members" => "members whose statistics count (member 0 and those that ran)",
+    "mean_lateral_ensemble_n" => "the members' average of mean_lateral_instrumented_n",
+    "mean_lateral_sd_n" => "the members' standard deviation of it (the chaotic scatter of one run); null for one member",
+    "mean_lateral_se_n" => "standard error of the ensemble's average: sd / sqrt(members)",
+    "max_flange_ensemble_n" => "the members' average of max_flange_instrumented_n",
+    "max_flange_sd_n" => "the members' standard deviation of it",
+    "max_flange_se_n" => "standard error of its average",
     "friction_coefficient" => "the wheel-rail friction coefficient of this run (a param the thesis leaves open)",
     "flange_clearance_mm" => "the flange clearance of this run, wheelset centred",
     "rail_head_radius_mm" => "the rail head's transverse radius of this run",
@@ -293,6 +315,25 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "thesis_simulation_n" => "its Table 6.2 simulation value; null where no run matches",
     "thesis_lasers_n" => "its Table 6.2 lasers value",
     "thesis_strain_gauges_n" => "its Table 6.2 strain gauges value",
+];
+
+const MEMBER_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
+    "member" => "0 is the run itself; 1.. run on from its state before the second curve",
+    "perturbation_m" => "how far the member's front wheelset was set off sideways at its start (a seeded draw times ensemble_perturbation_m)",
+    "start_time_s" => "the member's start",
+    "start_s_front_m" => "the front wheelset's s there",
+    "mean_lateral_instrumented_n" => "the member's second-curve mean lateral force on the instrumented wheel; null where it failed",
+    "max_flange_instrumented_n" => "its largest flange force there",
+    "mean_lateral_single_run_se_n" => "standard error of its mean from its own samples",
+    "steps" => "accepted integrator steps",
+    "failure" => "why the member failed; null where it ran",
+];
+const BAND_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
+    "time_s" => "member 0's output time",
+    "s_front_m" => "member 0's front wheelset s",
+    "front_left_lateral_min_n" => "least lateral force on the instrumented wheel over the members",
+    "front_left_lateral_max_n" => "largest",
+    "members" => "members at the sample",
 ];
 
 /// The stages' inputs.
@@ -343,8 +384,18 @@ pub const OUTPUTS: &[OutputDecl] = &[
     },
     OutputDecl {
         name: "summary",
-        doc: "the run, its integrator statistics and the second-curve average",
+        doc: "the run, its integrator statistics and the second-curve average with its ensemble's spread",
         columns: SUMMARY_COLUMNS,
+    },
+    OutputDecl {
+        name: "members",
+        doc: "the run's ensemble, one row per member (member 0 is the run of forces and motion)",
+        columns: MEMBER_COLUMNS,
+    },
+    OutputDecl {
+        name: "ensemble_band",
+        doc: "the least and largest lateral force on the instrumented wheel over the members' stretch, at member 0's samples",
+        columns: BAND_COLUMNS,
     },
 ];
 
@@ -383,14 +434,24 @@ impl RunSetup<'_> {
     }
 }
 
-/// Sets the experiment up from the stage's inputs, runs `simulate` on it and writes
-/// the tables.
-pub fn run_experiment(
-    params: &Params,
-    inputs: &Inputs,
-    model: Model,
-    simulate: impl FnOnce(&RunSetup) -> Result<ModelRun, RunFailure>,
-) -> Result<StageOutput, StageError> {
+/// A model as the simulation stages call it: a run from its static start, a run on
+/// from a given state (the ensemble's later members), and the state coordinate of
+/// the front wheelset's lateral displacement, which sets the members apart.
+pub struct ModelCalls<R, S> {
+    pub model: Model,
+    pub run: R,
+    pub resume: S,
+    pub front_lateral_state: usize,
+}
+
+/// Sets the experiment up from the stage's inputs, runs the model's ensemble on it and
+/// writes the tables.
+pub fn run_experiment<R, S>(params: &Params, inputs: &Inputs, calls: ModelCalls<R, S>) -> Result<StageOutput, StageError>
+where
+    R: FnOnce(&RunSetup) -> Result<ModelRun, RunFailure>,
+    S: Fn(&RunSetup, &[f64], f64, f64) -> Result<ModelRun, RunFailure> + Sync,
+{
+    let model = calls.model;
     let invalid = |m: String| StageError::Invalid {
         artifact: "params of simulation".into(),
         message: m,
@@ -403,6 +464,12 @@ pub fn run_experiment(
         return Err(invalid(
             "`output_rate_hz`, `track_step_m`, `max_step_s` and `shortest_wavelength_m` must be positive".into(),
         ));
+    }
+    if params.ensemble_members == 0 || !(params.ensemble_lead_m >= 0.0) || !(params.ensemble_perturbation_m.is_finite() && params.ensemble_perturbation_m > 0.0) {
+        return Err(invalid(format!(
+            "`ensemble_members` ({}) must be 1 or more, `ensemble_lead_m` ({}) not negative and `ensemble_perturbation_m` ({}) positive",
+            params.ensemble_members, params.ensemble_lead_m, params.ensemble_perturbation_m
+        )));
     }
     let (track, rails, gauge_m) = read_track_and_rails(inputs, params.shortest_wavelength_m)?;
     let (vehicle, calibrated) = match inputs.optional("calibration")? {
@@ -467,9 +534,10 @@ pub fn run_experiment(
     };
     let ModelRun {
         samples,
+        states,
         stats,
         max_constraint_violation_m,
-    } = simulate(&setup).map_err(|failure| match failure {
+    } = (calls.run)(&setup).map_err(|failure| match failure {
         RunFailure::Start(m) => StageError::Numerical(format!("experiment {}: {m}", e.id)),
         RunFailure::Integration(err) => {
             let at = |t: f64| setup.run.s_track(setup.speed.at(t).0 + p.wheelbase_m);
@@ -526,15 +594,23 @@ pub fn run_experiment(
         }
     }
 
-    // the second curve and Table 6.2
+    // the second curve and Table 6.2, by every member of the ensemble
     let (from, to) = match params.second_curve_s_m {
         Some([a, b]) => (a.min(b), a.max(b)),
         None => crate::track_tables::curve_core(&track, 1.0),
     };
-    let inside: Vec<usize> = (0..samples.len()).filter(|&i| s_front[i] >= from && s_front[i] <= to).collect();
-    let lateral: Vec<f64> = inside.iter().map(|&i| samples[i].wheels[1][0].lateral_n).collect();
-    let mean_lateral = lateral.iter().sum::<f64>() / lateral.len().max(1) as f64;
-    let max_flange = inside.iter().map(|&i| samples[i].wheels[1][0].flange_n).fold(0.0f64, f64::max);
+    let first = CoreStats::of(&samples, &s_front, (from, to));
+    let (mean_lateral, max_flange) = (first.mean_lateral_n, first.max_flange_n);
+    let ensemble = run_members(&setup, (&calls.resume, calls.front_lateral_state), &samples, &states, &s_front, (from, to));
+    let ensemble_tables = ensemble.tables(&samples, &s_front, &first, stats.steps)?;
+    let members_ran: Vec<&CoreStats> = std::iter::once(&first)
+        .chain(ensemble.members.iter().filter_map(|m| m.outcome.as_ref().ok().map(|(c, _, _)| c)))
+        .collect();
+    let spread = |f: fn(&CoreStats) -> f64| {
+        let values: Vec<f64> = members_ran.iter().map(|c| f(c)).filter(|v| v.is_finite()).collect();
+        crate::models::ensemble::Spread::of(&values)
+    };
+    let (lateral_spread, flange_spread) = (spread(|c| c.mean_lateral_n), spread(|c| c.max_flange_n));
     let thesis = thesis_run(e.direction, e.speed_m_s());
     let direction = e.direction.name();
     let mut out = StageOutput::default();
@@ -555,6 +631,7 @@ pub fn run_experiment(
             t.simulation_n, t.experiment
         ))
     ));
+    out.summary.push(ensemble.line(lateral_spread.as_ref(), params));
     out.tables.insert("forces".into(), table::frame(force_cols)?);
     out.tables.insert("motion".into(), table::frame(motion_cols)?);
     out.tables.insert(
@@ -575,6 +652,14 @@ pub fn run_experiment(
             f64s("second_curve_to_m", vec![to]),
             f64s("mean_lateral_instrumented_n", vec![mean_lateral]),
             f64s("max_flange_instrumented_n", vec![max_flange]),
+            optional_f64s("mean_lateral_single_run_se_n", vec![first.single_run_se_n]),
+            i64s("ensemble_members", vec![members_ran.len() as i64]),
+            optional_f64s("mean_lateral_ensemble_n", vec![lateral_spread.map(|s| s.mean)]),
+            optional_f64s("mean_lateral_sd_n", vec![lateral_spread.and_then(|s| s.sd)]),
+            optional_f64s("mean_lateral_se_n", vec![lateral_spread.and_then(|s| s.se)]),
+            optional_f64s("max_flange_ensemble_n", vec![flange_spread.map(|s| s.mean)]),
+            optional_f64s("max_flange_sd_n", vec![flange_spread.and_then(|s| s.sd)]),
+            optional_f64s("max_flange_se_n", vec![flange_spread.and_then(|s| s.se)]),
             // the params the thesis leaves open, for sweeps over them (sensitivity)
             f64s("friction_coefficient", vec![vehicle.friction_coefficient]),
             f64s("flange_clearance_mm", vec![vehicle.flange_clearance_m * 1e3]),
@@ -586,7 +671,210 @@ pub fn run_experiment(
             optional_f64s("thesis_strain_gauges_n", vec![thesis.map(|t| t.strain_gauges_n)]),
         ])?,
     );
+    let [members, band] = ensemble_tables;
+    out.tables.insert("members".into(), members);
+    out.tables.insert("ensemble_band".into(), band);
     Ok(out)
+}
+
+/// What Table 6.2 and the report read of one member's run over the second curve's
+/// core: the instrumented wheel's mean lateral force, its largest flange force and,
+/// from the run's own samples, the mean's standard error (`mean_standard_error`, as
+/// for a measured run).
+#[derive(Debug, Clone, Copy)]
+struct CoreStats {
+    mean_lateral_n: f64,
+    max_flange_n: f64,
+    single_run_se_n: Option<f64>,
+}
+
+impl CoreStats {
+    fn of(samples: &[Snapshot], s_front: &[f64], (from, to): (f64, f64)) -> CoreStats {
+        let inside: Vec<usize> = (0..samples.len().min(s_front.len()))
+            .filter(|&i| s_front[i] >= from && s_front[i] <= to)
+            .collect();
+        let lateral: Vec<f64> = inside.iter().map(|&i| samples[i].wheels[1][0].lateral_n).collect();
+        CoreStats {
+            mean_lateral_n: lateral.iter().sum::<f64>() / lateral.len().max(1) as f64,
+            max_flange_n: inside.iter().map(|&i| samples[i].wheels[1][0].flange_n).fold(0.0f64, f64::max),
+            single_run_se_n: crate::models::signal::mean_standard_error(&lateral),
+        }
+    }
+}
+
+/// One of the ensemble's later members.
+struct Member {
+    index: usize,
+    perturbation_m: f64,
+    /// Its statistics and its instrumented wheel's lateral force at each output sample
+    /// from its start, or why it failed.
+    outcome: Result<(CoreStats, Vec<f64>, u64), String>,
+}
+
+/// The ensemble's later members, all started at member 0's output sample `start`
+/// and run to its sample `end` (none where the run does not reach the core).
+struct Ensemble {
+    stretch: Option<(usize, usize)>,
+    members: Vec<Member>,
+    /// Why the members after the first did not run (an ensemble of one, a run that
+    /// does not reach the second curve).
+    none_because: Option<String>,
+}
+
+/// The members after the first, each from member 0's state `ensemble_lead_m` before the
+/// second curve's core (along the direction of travel), its front wheelset set off
+/// sideways by `ensemble_perturbation_m` times its seeded draw, run to where member 0
+/// leaves the core: in parallel, each member's result its own whatever the threads.
+fn run_members<S>(
+    setup: &RunSetup,
+    (resume, front_lateral_state): (&S, usize),
+    samples: &[Snapshot],
+    states: &[Vec<f64>],
+    s_front: &[f64],
+    (from, to): (f64, f64),
+) -> Ensemble
+where
+    S: Fn(&RunSetup, &[f64], f64, f64) -> Result<ModelRun, RunFailure> + Sync,
+{
+    let params = setup.params;
+    let lead = params.ensemble_lead_m;
+    let forward = params.experiment.direction == Direction::Forward;
+    let reached = |s: f64| if forward { s >= from - lead } else { s <= to + lead };
+    let left = |s: f64| if forward { s > to } else { s < from };
+    let start = s_front.iter().position(|s| reached(*s));
+    let none = |why: &str, stretch: Option<(usize, usize)>| Ensemble {
+        stretch,
+        members: Vec::new(),
+        none_because: Some(why.to_owned()),
+    };
+    let Some(start) = start.filter(|&i| i < states.len() && i < samples.len()) else {
+        return none("the run does not reach the second curve", None);
+    };
+    let end = s_front.iter().skip(start).position(|s| left(*s)).map_or(samples.len() - 1, |k| start + k);
+    if params.ensemble_members <= 1 {
+        return none("an ensemble of one member", Some((start, end)));
+    }
+    let (t0, t_end) = (samples[start].t_s, samples[end].t_s);
+    let indices: Vec<usize> = (1..params.ensemble_members).collect();
+    let outcomes = crate::parallel::map(&indices, |&k| {
+        let perturbation = params.ensemble_perturbation_m * crate::models::ensemble::member_draw(&params.experiment.id, k);
+        let mut x = states[start].clone();
+        x[front_lateral_state] += perturbation;
+        let outcome = resume(setup, &x, t0, t_end).map_err(|e| e.to_string()).map(|run| {
+            let s: Vec<f64> = run
+                .samples
+                .iter()
+                .map(|q| setup.run.s_track(q.sigma_m + setup.vehicle.wheelbase_m))
+                .collect();
+            let lateral = run.samples.iter().map(|q| q.wheels[1][0].lateral_n).collect();
+            (CoreStats::of(&run.samples, &s, (from, to)), lateral, run.stats.steps as u64)
+        });
+        Member {
+            index: k,
+            perturbation_m: perturbation,
+            outcome,
+        }
+    });
+    Ensemble {
+        stretch: Some((start, end)),
+        members: outcomes,
+        none_because: None,
+    }
+}
+
+impl Ensemble {
+    fn line(&self, spread: Option<&crate::models::ensemble::Spread>, params: &Params) -> String {
+        let failed: Vec<String> = self
+            .members
+            .iter()
+            .filter_map(|m| m.outcome.as_ref().err().map(|e| format!("member {}: {e}", m.index)))
+            .collect();
+        let mut line = match (spread, &self.none_because) {
+            (_, Some(why)) => format!("ensemble: member 0 only ({why})"),
+            (Some(s), None) => format!(
+                "ensemble of {} members (from {:.1} m before the core, set apart by {:.0e} m): mean lateral force {:.2} N, members' sd {} N, standard error {} N",
+                s.members,
+                params.ensemble_lead_m,
+                params.ensemble_perturbation_m,
+                s.mean,
+                s.sd.map_or("-".into(), |v| format!("{v:.3}")),
+                s.se.map_or("-".into(), |v| format!("{v:.3}"))
+            ),
+            (None, None) => "ensemble: no member reached the core".into(),
+        };
+        if !failed.is_empty() {
+            line.push_str(&format!("; {} failed and are left out ({})", failed.len(), failed.join("; ")));
+        }
+        line
+    }
+
+    /// The `members` table (one row per member, member 0 first) and the band of the
+    /// instrumented wheel's lateral force over the members' stretch.
+    fn tables(
+        &self,
+        samples: &[Snapshot],
+        s_front: &[f64],
+        first: &CoreStats,
+        first_steps: usize,
+    ) -> Result<[polars_core::prelude::DataFrame; 2], StageError> {
+        let start = self.stretch.map_or(0, |(a, _)| a);
+        let mut index = vec![0i64];
+        let mut perturbation = vec![0.0];
+        let mut from_t = vec![0.0];
+        let mut from_s = vec![s_front.first().copied().unwrap_or(f64::NAN)];
+        let mut mean = vec![Some(first.mean_lateral_n)];
+        let mut flange = vec![Some(first.max_flange_n)];
+        let mut se = vec![first.single_run_se_n];
+        let mut steps = vec![Some(first_steps as i64)];
+        let mut failure: Vec<Option<String>> = vec![None];
+        for m in &self.members {
+            index.push(m.index as i64);
+            perturbation.push(m.perturbation_m);
+            from_t.push(samples[start].t_s);
+            from_s.push(s_front[start]);
+            let ok = m.outcome.as_ref().ok();
+            mean.push(ok.map(|o| o.0.mean_lateral_n));
+            flange.push(ok.map(|o| o.0.max_flange_n));
+            se.push(ok.and_then(|o| o.0.single_run_se_n));
+            steps.push(ok.map(|o| o.2 as i64));
+            failure.push(m.outcome.as_ref().err().cloned());
+        }
+        let members = table::frame(vec![
+            i64s("member", index),
+            f64s("perturbation_m", perturbation),
+            f64s("start_time_s", from_t),
+            f64s("start_s_front_m", from_s),
+            optional_f64s("mean_lateral_instrumented_n", mean),
+            optional_f64s("max_flange_instrumented_n", flange),
+            optional_f64s("mean_lateral_single_run_se_n", se),
+            optional_i64s("steps", steps),
+            optional_strs("failure", failure),
+        ])?;
+        // the band: at each of member 0's samples over the stretch, the least and the
+        // largest lateral force of the members that ran
+        let runs: Vec<&Vec<f64>> = self.members.iter().filter_map(|m| m.outcome.as_ref().ok().map(|o| &o.1)).collect();
+        let rows: Vec<usize> = self.stretch.map_or_else(Vec::new, |(a, b)| (a..=b).collect());
+        let mut low = Vec::with_capacity(rows.len());
+        let mut high = Vec::with_capacity(rows.len());
+        let mut count = Vec::with_capacity(rows.len());
+        for &i in &rows {
+            let j = i - start;
+            let values: Vec<f64> = std::iter::once(samples[i].wheels[1][0].lateral_n)
+                .chain(runs.iter().filter_map(|r| r.get(j).copied()))
+                .collect();
+            low.push(values.iter().copied().fold(f64::INFINITY, f64::min));
+            high.push(values.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+            count.push(values.len() as i64);
+        }
+        let band = table::frame(vec![
+            f64s("time_s", rows.iter().map(|&i| samples[i].t_s).collect()),
+            f64s("s_front_m", rows.iter().map(|&i| s_front[i]).collect()),
+            f64s("front_left_lateral_min_n", low),
+            f64s("front_left_lateral_max_n", high),
+            i64s("members", count),
+        ])?;
+        Ok([members, band])
+    }
 }
 
 /// Where a run's bogie reaches at its start, as the distance the rear wheelset has run

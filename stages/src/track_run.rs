@@ -204,6 +204,9 @@ const SUMMARY_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "table_6_2_gauges_n" => "second-curve core mean of the gauges' lateral force",
     "table_6_2_lasers_n" => "second-curve core mean of the lasers' lateral force",
     "table_6_2_truth_n" => "the twin's true mean over the same samples, where the campaign has a truth; null otherwise",
+    "table_6_2_gauges_se_n" => "standard error of the gauges' core mean from the run's own samples (the variance of a mean of correlated samples, models/signal.rs mean_standard_error): a run is one realisation",
+    "table_6_2_lasers_se_n" => "the same for the lasers",
+    "table_6_2_truth_se_n" => "the same for the twin's truth",
 ];
 
 impl Stage for TrackRun {
@@ -625,6 +628,13 @@ impl Stage for TrackRun {
             .map(|(_, _, _, rows)| (stat(&gauges, rows), stat(&lasers, rows), stat(&normal_opt, rows).0))
             .collect();
         let table_6_2 = section_stats.last().map(|s| (s.0 .0, s.1 .0)).unwrap_or((None, None));
+        // one run is one realisation: each core mean's standard error from its own
+        // samples, in time order, their autocorrelation counted
+        let core_se = |v: &[Option<f64>]| -> Option<f64> {
+            let x: Vec<f64> = sections.last().map_or_else(Vec::new, |sec| sec.3.iter().filter_map(|&i| v[i]).collect());
+            crate::models::signal::mean_standard_error(&x)
+        };
+        let table_6_2_se = (core_se(&gauges), core_se(&lasers));
         // a twin campaign's true lateral force, averaged over the same samples as the
         // measurements: shown beside them, nothing computed from it
         let truth_mean = match inputs.optional("truth")? {
@@ -646,10 +656,12 @@ impl Stage for TrackRun {
                             .collect()
                     })
                     .unwrap_or_default();
-                (!rows.is_empty()).then(|| rows.iter().map(|&i| lateral[i]).sum::<f64>() / rows.len() as f64)
+                let x: Vec<f64> = rows.iter().map(|&i| lateral[i]).collect();
+                (!rows.is_empty()).then(|| (x.iter().sum::<f64>() / x.len() as f64, crate::models::signal::mean_standard_error(&x)))
             }
             None => None,
         };
+        let (truth_mean, truth_se) = (truth_mean.map(|t| t.0), truth_mean.and_then(|t| t.1));
         let passed: Vec<usize> = (0..magnets.len())
             .filter(|&k| {
                 let s = magnets[k].s_m;
@@ -750,6 +762,9 @@ impl Stage for TrackRun {
                 optional_f64s("table_6_2_gauges_n", vec![table_6_2.0]),
                 optional_f64s("table_6_2_lasers_n", vec![table_6_2.1]),
                 optional_f64s("table_6_2_truth_n", vec![truth_mean]),
+                optional_f64s("table_6_2_gauges_se_n", vec![table_6_2_se.0]),
+                optional_f64s("table_6_2_lasers_se_n", vec![table_6_2_se.1]),
+                optional_f64s("table_6_2_truth_se_n", vec![truth_se]),
             ])?,
         );
         Ok(out)

@@ -1066,6 +1066,46 @@ pub fn run(
     let run = simulate(&mut model, &x0, 0.0, duration_s, integration.output_step_s, &opts).map_err(RunFailure::Integration)?;
     Ok(ModelRun {
         samples: run.samples,
+        states: run.states.iter().map(|x| x.to_vec()).collect(),
+        stats: run.stats,
+        max_constraint_violation_m: run.max_constraint_violation_m,
+    })
+}
+
+/// The state coordinate of the front wheelset's lateral displacement (m): where an
+/// ensemble's members are set apart (simulation_run.rs).
+pub const FRONT_LATERAL_STATE: usize = PER_BODY + Y;
+
+/// Runs the model on from `state` at `t0_s` to `t_end_s`: a state another run passed
+/// through, perturbed (an ensemble's later members). The state is first put back on
+/// the rails' profiles (the knife-edge constraints), as after any step.
+#[allow(clippy::too_many_arguments)]
+pub fn resume(
+    params: &VehicleParams,
+    track: &RunTrack,
+    motion: Motion,
+    gauge_m: f64,
+    state: &[f64],
+    t0_s: f64,
+    t_end_s: f64,
+    integration: &crate::models::run_sample::Integration,
+) -> Result<crate::models::run_sample::ModelRun, crate::models::run_sample::RunFailure> {
+    use crate::models::run_sample::{ModelRun, RunFailure};
+    let mut x: [f64; STATE] = state
+        .try_into()
+        .map_err(|_| RunFailure::Start(format!("a state of {} values for a model of {STATE}", state.len())))?;
+    let mut model = Vehicle3d::new(params.clone(), track, motion, gauge_m);
+    model
+        .project(t0_s, &mut x)
+        .map_err(|m| RunFailure::Start(format!("the state at t = {t0_s:.3} s does not return to the rails: {m}")))?;
+    let mut opts = default_options(integration.max_step_s);
+    if let Some(rtol) = integration.relative_tolerance {
+        opts.rtol = rtol;
+    }
+    let run = simulate(&mut model, &x, t0_s, t_end_s, integration.output_step_s, &opts).map_err(RunFailure::Integration)?;
+    Ok(ModelRun {
+        samples: run.samples,
+        states: run.states.iter().map(|x| x.to_vec()).collect(),
         stats: run.stats,
         max_constraint_violation_m: run.max_constraint_violation_m,
     })

@@ -84,10 +84,12 @@ impl Model {
     }
 }
 
-/// What a model returns: its output samples, the integrator's statistics and the
-/// largest contact constraint violation over the samples (m).
+/// What a model returns: its output samples, the model's state at each of them (to
+/// run on from, as an ensemble's later members do), the integrator's statistics and
+/// the largest contact constraint violation over the samples (m).
 pub struct ModelRun {
     pub samples: Vec<Snapshot>,
+    pub states: Vec<Vec<f64>>,
     pub stats: crate::models::ode::Stats,
     pub max_constraint_violation_m: f64,
 }

@@ -196,6 +196,41 @@ pub fn std_dev(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
+/// The standard error of the mean of a correlated series (samples in time order):
+/// the variance of the mean from the autocovariances summed up to Geyer's initial
+/// positive sequence (pairs of lags summed while positive and not rising; Geyer 1992,
+/// "Practical Markov chain Monte Carlo", Stat. Sci. 7), so that a slowly varying
+/// signal is not counted as n independent samples. None for fewer than 4 samples.
+pub fn mean_standard_error(x: &[f64]) -> Option<f64> {
+    let n = x.len();
+    if n < 4 {
+        return None;
+    }
+    let mean = x.iter().sum::<f64>() / n as f64;
+    let d: Vec<f64> = x.iter().map(|v| v - mean).collect();
+    let gamma = |k: usize| d[..n - k].iter().zip(&d[k..]).map(|(a, b)| a * b).sum::<f64>() / n as f64;
+    let g0 = gamma(0);
+    if g0 <= 0.0 {
+        return Some(0.0);
+    }
+    let mut sum = 0.0;
+    let mut last = f64::INFINITY;
+    let mut m = 0;
+    while 2 * m + 1 < n {
+        let pair = gamma(2 * m) + gamma(2 * m + 1);
+        if pair <= 0.0 {
+            break;
+        }
+        let pair = pair.min(last);
+        sum += pair;
+        last = pair;
+        m += 1;
+    }
+    // sum over lags -inf..inf of the autocovariance, from the pairs
+    let long_run = (2.0 * sum - g0).max(g0 / n as f64);
+    Some((long_run / n as f64).sqrt())
+}
+
 pub fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
@@ -218,6 +253,27 @@ pub fn peaks(s: &[f64], v: &[f64], count: usize, separation_m: f64) -> Vec<(f64,
 
 #[cfg(test)]
 mod tests {
+
+    /// An AR(1) series x_k = phi x_(k-1) + e_k: the mean's variance is
+    /// sigma_e^2 / (1 - phi)^2 / n for large n; white noise gives sigma / sqrt(n).
+    #[test]
+    fn the_mean_s_standard_error_counts_the_correlation() {
+        let n = 20000;
+        let noise: Vec<f64> = (1..=n).map(|k| crate::models::ensemble::member_draw("ar1", k)).collect();
+        let white = mean_standard_error(&noise).unwrap();
+        assert!((white * (n as f64).sqrt() - 1.0).abs() < 0.1, "{white}");
+        let phi = 0.9;
+        let mut x = vec![0.0; n];
+        for k in 1..n {
+            x[k] = phi * x[k - 1] + noise[k];
+        }
+        let se = mean_standard_error(&x).unwrap();
+        let expected = 1.0 / (1.0 - phi) / (n as f64).sqrt();
+        assert!((se / expected - 1.0).abs() < 0.25, "{se} against {expected}");
+        // a naive sigma / sqrt(n) would be sqrt((1 - phi) / (1 + phi)) = 0.23 of it
+        assert!(se > 3.0 * std_dev(&x) / (n as f64).sqrt());
+        assert!(mean_standard_error(&x[..3]).is_none());
+    }
     use super::*;
 
     #[test]

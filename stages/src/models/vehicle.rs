@@ -915,7 +915,7 @@ pub fn run(
     duration_s: f64,
     integration: &crate::models::run_sample::Integration,
 ) -> Result<crate::models::run_sample::ModelRun, crate::models::run_sample::RunFailure> {
-    use crate::models::run_sample::{ModelRun, RunFailure};
+    use crate::models::run_sample::RunFailure;
     let mut model = Vehicle::new(params.clone(), track, motion, gauge_m);
     let x0 = model.equilibrium().map_err(RunFailure::Start)?;
     let mut opts = default_options(integration.max_step_s);
@@ -923,12 +923,47 @@ pub fn run(
         opts.rtol = rtol;
     }
     let (samples, stats) = simulate(&mut model, &x0, 0.0, duration_s, integration.output_step_s, &opts).map_err(RunFailure::Integration)?;
-    Ok(ModelRun {
+    Ok(model_run(samples, stats))
+}
+
+fn model_run(samples: Vec<Sample>, stats: crate::models::ode::Stats) -> crate::models::run_sample::ModelRun {
+    crate::models::run_sample::ModelRun {
+        states: samples.iter().map(|s| s.state.to_vec()).collect(),
         samples: samples.into_iter().map(|s| s.snapshot).collect(),
         stats,
         // the knife-edge constraints are solved by Newton to 1e-13 m at every evaluation
         max_constraint_violation_m: 0.0,
-    })
+    }
+}
+
+/// The state coordinate of the front wheelset's lateral displacement (m): where an
+/// ensemble's members are set apart (simulation_run.rs).
+pub const FRONT_LATERAL_STATE: usize = 2;
+
+/// Runs the model on from `state` at `t0_s` to `t_end_s`: a state another run passed
+/// through, perturbed (an ensemble's later members).
+#[allow(clippy::too_many_arguments)]
+pub fn resume(
+    params: &VehicleParams,
+    track: &RunTrack,
+    motion: Motion,
+    gauge_m: f64,
+    state: &[f64],
+    t0_s: f64,
+    t_end_s: f64,
+    integration: &crate::models::run_sample::Integration,
+) -> Result<crate::models::run_sample::ModelRun, crate::models::run_sample::RunFailure> {
+    use crate::models::run_sample::RunFailure;
+    let x: [f64; STATE] = state
+        .try_into()
+        .map_err(|_| RunFailure::Start(format!("a state of {} values for a model of {STATE}", state.len())))?;
+    let mut model = Vehicle::new(params.clone(), track, motion, gauge_m);
+    let mut opts = default_options(integration.max_step_s);
+    if let Some(rtol) = integration.relative_tolerance {
+        opts.rtol = rtol;
+    }
+    let (samples, stats) = simulate(&mut model, &x, t0_s, t_end_s, integration.output_step_s, &opts).map_err(RunFailure::Integration)?;
+    Ok(model_run(samples, stats))
 }
 
 /// Integrates from state x0 at t0 to t_end, sampling every `output_step_s`.

@@ -15,7 +15,7 @@ fn mean(v: &[f64]) -> f64 {
 type CurveMeans = (f64, f64, f64);
 
 pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
-    let mut table_6_2: Vec<(String, String, f64, CurveMeans)> = Vec::new();
+    let mut table_6_2: Vec<(String, String, f64, CurveMeans, [Option<f64>; 2])> = Vec::new();
     for id in truth.run_ids() {
         let Some(truth) = truth.table(&format!("runs/{id}.parquet"))? else {
             continue;
@@ -131,14 +131,46 @@ pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(
         ));
         let direction = str_column(&summary, "direction")?.first().cloned().unwrap_or_default();
         let speed = f64_column(&summary, "mean_speed_m_s")?.first().copied().unwrap_or(f64::NAN);
-        table_6_2.push((direction, id.clone(), speed, (truth_mean, g, l)));
+        // the measured means' standard errors, from the run's own samples (track_run)
+        let se = |c: &str| -> Result<Option<f64>, ValidateError> {
+            Ok(optional_f64_column(&summary, c)?.first().copied().flatten())
+        };
+        table_6_2.push((direction, id.clone(), speed, (truth_mean, g, l), [se("table_6_2_gauges_se_n")?, se("table_6_2_lasers_se_n")?]));
+        // the run's single-run standard error against the scatter of the model that
+        // made it: the 3D model's ensemble, at its calibrated params where it has them.
+        // The single-run error also counts the force's response to the track along the
+        // curve, which every member shares, so it bounds the scatter from above (the
+        // reduced model, with members within 0.01 N, shows the same 0.2-0.8 N): the
+        // check is that it does not understate the scatter (docs/conventions.md 8)
+        let ensemble = lookup(&format!("simulation_3d_calibrated@{id}"), "summary").or_else(|| lookup(&format!("simulation_3d@{id}"), "summary"));
+        if let (Some(truth_se), Some(ensemble)) = (se("table_6_2_truth_se_n")?, ensemble) {
+            if let Some(sd) = optional_f64_column(&ensemble, "mean_lateral_sd_n")?.first().copied().flatten() {
+                checks.push(Check::new(
+                    format!(
+                        "{id}: second-curve mean, the truth's single-run standard error ({truth_se:.3} N) over the 3D ensemble's sd ({sd:.3} N, {})",
+                        ensemble.source
+                    ),
+                    truth_se / sd,
+                    Bound::AtLeast,
+                    0.5,
+                    "ratio",
+                ));
+            }
+        }
     }
     // Table 6.2's shape on each measured column: backward above forward, forward
-    // falling with speed, backward rising (reported as how many of the three hold)
+    // falling with speed, backward rising (reported as how many of the three are
+    // consistent with the values' uncertainties)
     for (column, pick) in [("strain gauges", 1usize), ("lasers", 2usize)] {
-        let values: Vec<(&str, f64, f64)> = table_6_2
+        let values: Vec<(&str, f64, f64, Option<f64>)> = table_6_2
             .iter()
-            .map(|r| (r.0.as_str(), r.2, if pick == 1 { r.3 .1 } else { r.3 .2 }))
+            .map(|r| {
+                if pick == 1 {
+                    (r.0.as_str(), r.2, r.3 .1, r.4[0])
+                } else {
+                    (r.0.as_str(), r.2, r.3 .2, r.4[1])
+                }
+            })
             .collect();
         // a shape needs two runs of each direction
         if ["forward", "backward"]
@@ -152,9 +184,9 @@ pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(
         };
         checks.push(Check::new(
             format!(
-                "Table 6.2's shape on the {column} column (backward above forward, forward falling, backward rising): conditions holding"
+                "Table 6.2's shape on the {column} column (backward above forward, forward falling, backward rising): conditions consistent with the uncertainties"
             ),
-            [above, falling, rising].iter().filter(|b| **b).count() as f64,
+            [above, falling, rising].iter().filter(|v| v.consistent()).count() as f64,
             Bound::AtLeast,
             3.0,
             "count",
