@@ -532,7 +532,13 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     // one core for the first (the stages' own parallel work, the ensembles' members
     // among it, sizes itself by the cores the process may use)
     let mut one_core = Command::new("taskset");
-    one_core.arg("-c").arg("0").arg(BIN).arg("-C").arg(&a.dir).args(["run", "--jobs", "1"]);
+    one_core
+        .arg("-c")
+        .arg("0")
+        .arg(BIN)
+        .arg("-C")
+        .arg(&a.dir)
+        .args(["run", "--jobs", "1"]);
     let out = one_core
         .env_remove("WHEELRAIL_DATA")
         .env_remove("WHEELRAIL_STORE")
@@ -557,7 +563,7 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
 
 /// The full 3D model's ensemble spread is the chaos's, not the perturbation's: set
 /// apart by 1e-12, 1e-9 or 1e-6 m (six decades), its members' sd of the second-curve
-/// mean is the same within the sampling error of eight members (a perturbation too
+/// mean is the same within the sampling error of six members (a perturbation too
 /// small to grow would leave the members together).
 #[test]
 fn the_3d_ensemble_s_spread_does_not_depend_on_the_perturbation_s_size() {
@@ -587,9 +593,87 @@ fn the_3d_ensemble_s_spread_does_not_depend_on_the_perturbation_s_size() {
         spreads.push(sd);
     }
     eprintln!("3D ensemble sd of exp4's second-curve mean at 1e-12, 1e-9, 1e-6 m: {spreads:?} N");
-    let (low, high) = (spreads.iter().copied().fold(f64::INFINITY, f64::min), spreads.iter().copied().fold(0.0f64, f64::max));
+    let (low, high) = (
+        spreads.iter().copied().fold(f64::INFINITY, f64::min),
+        spreads.iter().copied().fold(0.0f64, f64::max),
+    );
     assert!(low > 0.05, "{spreads:?}");
     assert!(high / low < 3.0, "{spreads:?}");
+}
+
+/// Issue 38's coverage experiment (`cargo test --release -- --ignored coverage`, about
+/// 25 min on 2 cores): twin seeds 1-8, each run whole; per seed and model the runs
+/// target's friction and clearance with their 95 % intervals against the twin's truth,
+/// printed as a table. Holds the issue's targets for the full 3D model: each interval
+/// covers on 7 of 8 seeds, half-widths at most 0.03 and 0.5 mm.
+#[test]
+#[ignore = "the coverage experiment: eight whole campaigns"]
+fn coverage_of_the_calibration_s_intervals_on_twin_seeds_1_to_8() {
+    let p = Scratch::new("coverage");
+    p.write(
+        "pipeline.yaml",
+        &p.read("pipeline.yaml").replace(SMALL_CALIBRATION, DEFAULT_CALIBRATION),
+    );
+    let mut covered = [0usize; 2];
+    let mut widest = [0.0f64; 2];
+    eprintln!("seed model friction +- half (covers 0.33) clearance_mm +- half (covers 2.10)");
+    for seed in 1..=8 {
+        let dir = format!("seed{seed}");
+        p.ok(&["twin", "--out", &dir, "--seed", &seed.to_string()]);
+        p.ok(&["--data", &dir, "run", "-q"]);
+        let read = |rel: &str| stages::table::read_parquet(std::fs::read(p.path(&format!("{dir}/{rel}"))).unwrap()).unwrap();
+        let truth = read("truth/runs/vehicle.parquet");
+        let quantity: Vec<String> = truth
+            .column("quantity")
+            .unwrap()
+            .str()
+            .unwrap()
+            .into_no_null_iter()
+            .map(str::to_owned)
+            .collect();
+        let value: Vec<f64> = truth.column("value").unwrap().f64().unwrap().into_no_null_iter().collect();
+        let truth_of = |q: &str| value[quantity.iter().position(|x| x == q).unwrap()];
+        let identified = read(".wheelrail/artifacts/calibration/identified.parquet");
+        let col = |c: &str| identified.column(c).unwrap().clone();
+        let (model, target, parameter) = (col("model"), col("target"), col("parameter"));
+        for m in ["full_3d", "reduced"] {
+            let mut line = format!("{seed} {m}");
+            for (k, (param, truth, scale)) in [
+                ("friction_coefficient", truth_of("friction_coefficient"), 1.0),
+                ("flange_clearance_m", truth_of("flange_clearance_mm"), 1e3),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let row = (0..identified.height())
+                    .find(|&i| {
+                        model.str().unwrap().get(i) == Some(m)
+                            && target.str().unwrap().get(i) == Some("runs")
+                            && parameter.str().unwrap().get(i) == Some(param)
+                    })
+                    .unwrap();
+                let get = |c: &str| col(c).f64().unwrap().get(row).map(|v| v * scale);
+                let (v, low, high) = (get("value").unwrap(), get("ci_low"), get("ci_high"));
+                let covers = matches!((low, high), (Some(l), Some(h)) if l <= truth && truth <= h);
+                let half = match (low, high) {
+                    (Some(l), Some(h)) => 0.5 * (h - l),
+                    _ => f64::NAN,
+                };
+                line.push_str(&format!(" {v:.3} +- {half:.3} ({})", if covers { "yes" } else { "no" }));
+                if m == "full_3d" {
+                    covered[k] += usize::from(covers);
+                    widest[k] = widest[k].max(half);
+                }
+            }
+            eprintln!("{line}");
+        }
+    }
+    eprintln!(
+        "full 3D: friction covers {}/8 (widest half-width {:.3}), clearance {}/8 ({:.3} mm)",
+        covered[0], widest[0], covered[1], widest[1]
+    );
+    assert!(covered[0] >= 7 && covered[1] >= 7, "coverage {covered:?} of 8");
+    assert!(widest[0] <= 0.03 && widest[1] <= 0.5, "half-widths {widest:?}");
 }
 
 #[test]
@@ -1690,6 +1774,20 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
         "thesis_lasers_n",
         "thesis_strain_gauges_n",
     ];
+    // this campaign's values print with their standard errors, value ± error
+    let with_se = |name: &str, row: usize| -> String {
+        let value = cell(name, row);
+        let se = frame
+            .column(&name.replace("_n", "_se_n"))
+            .ok()
+            .and_then(|c| c.f64().unwrap().get(row));
+        match se {
+            Some(e) if e < 0.001 => format!("{value} ±\u{a0}<0.001"),
+            Some(e) if e < 0.01 => format!("{value} ±\u{a0}{e:.3}"),
+            Some(e) => format!("{value} ±\u{a0}{e:.2}"),
+            None => value,
+        }
+    };
     let rows: Vec<Vec<String>> = doc
         .select(&scraper::Selector::parse("div#table-6-2 tbody tr").unwrap())
         .map(|tr| {
@@ -1700,11 +1798,15 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
         .collect();
     assert_eq!(rows.len(), frame.height());
     for (r, row) in rows.iter().enumerate() {
-        let expected: Vec<String> = columns.iter().map(|c| cell(c, r)).collect();
+        let expected: Vec<String> = columns
+            .iter()
+            .enumerate()
+            .map(|(k, c)| if (4..11).contains(&k) { with_se(c, r) } else { cell(c, r) })
+            .collect();
         assert_eq!(row, &expected, "Table 6.2 row {r}");
     }
     // the validation: every check of `validate`, all passing here
-    assert!(html.contains("All 122 checks pass."), "validation section");
+    assert!(html.contains("All 128 checks pass."), "validation section");
     tables_fit_the_page_in_a_browser(&p, &html);
     // the calibration: both models on both targets, and a run before and after
     for needle in [

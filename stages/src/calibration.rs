@@ -107,6 +107,13 @@ pub struct Params {
     /// a fitted param without values is held at its optimum, none at all: no grid.
     pub cost_surface_friction: Vec<f64>,
     pub cost_surface_flange_clearance_m: Vec<f64>,
+    /// The models whose descent starts from the best point of a coarse grid (the
+    /// values below, per fitted param) rather than from the stages' default: a rough
+    /// cost (the reduced model's, docs/conventions.md 8) has pits a descent from one
+    /// point stops in.
+    pub start_grid_models: Vec<Model>,
+    pub start_grid_friction: Vec<f64>,
+    pub start_grid_flange_clearance_m: Vec<f64>,
 }
 
 impl Default for Params {
@@ -143,6 +150,9 @@ impl Default for Params {
             contact_points_tread_mm: [-5.0, 0.0, 5.0],
             cost_surface_friction: Vec::new(),
             cost_surface_flange_clearance_m: Vec::new(),
+            start_grid_models: vec![Model::Reduced],
+            start_grid_friction: vec![0.2, 0.35, 0.5],
+            start_grid_flange_clearance_m: vec![1e-3, 2e-3, 3e-3],
         }
     }
 }
@@ -159,6 +169,13 @@ impl Params {
         match p {
             Parameter::FrictionCoefficient => &self.cost_surface_friction,
             Parameter::FlangeClearanceM => &self.cost_surface_flange_clearance_m,
+        }
+    }
+
+    fn start_grid_values(&self, p: Parameter) -> &[f64] {
+        match p {
+            Parameter::FrictionCoefficient => &self.start_grid_friction,
+            Parameter::FlangeClearanceM => &self.start_grid_flange_clearance_m,
         }
     }
 
@@ -194,6 +211,12 @@ impl Params {
             if let Some(v) = self.surface_values(*p).iter().find(|v| !(lo..=hi).contains(*v)) {
                 return Err(format!(
                     "the cost surface's value {v} of {} lies outside its bounds [{lo}, {hi}]",
+                    p.name()
+                ));
+            }
+            if let Some(v) = self.start_grid_values(*p).iter().find(|v| !(lo..=hi).contains(*v)) {
+                return Err(format!(
+                    "the start grid's value {v} of {} lies outside its bounds [{lo}, {hi}]",
                     p.name()
                 ));
             }
@@ -343,7 +366,8 @@ const IDENTIFIED_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "ci_high" => "upper end of the interval",
     "units" => "units of value and interval (- for a ratio)",
     "standard_error" => "the interval's standard error, in `units`",
-    "start" => "the value the fit started from (the simulation stages' default)",
+    "start" => "the simulation stages' default value (what an uncalibrated simulation runs at)",
+    "descent_start" => "the value the descent started from: the best point of the start grid where the model has one, else the default",
     "lower_bound" => "lower bound from physics",
     "upper_bound" => "upper bound from physics",
     "at_bound" => "the optimum lies on a bound: the data ask for a value beyond it",
@@ -365,6 +389,10 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "effective_residuals" => "residuals counted for the intervals after the autocorrelation",
     "stop" => "why the fit stopped",
     "converged" => "whether that is convergence",
+    "start_grid_points" => "points of the coarse start grid evaluated before the descent (0: the descent started from the stages' default)",
+    "gradient_in_noise" => "largest |gradient / its noise| over the free params at the optimum (the noise from the scatter between runs, or rows): the optimum's test",
+    "at_optimum" => "whether the gradient is within its noise (|.| <= 2): the point is an optimum to the cost's roughness, whatever the stop",
+    "interval_method" => "how the 95 % intervals were formed",
 ];
 const SURFACE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "model" => "reduced or full_3d",
@@ -838,6 +866,18 @@ struct Fit {
     /// Per parameter: (standard error, 95 % half-width), NaN where the Jacobian is
     /// singular.
     intervals: Vec<(f64, f64)>,
+    /// How the intervals were formed (the larger of the two ways, for the runs).
+    interval_method: String,
+    /// Per free parameter, the cost's gradient at the optimum over its noise.
+    gradient_z: Vec<f64>,
+    at_optimum: bool,
+    /// The stages' default params and the cost there: the descent may start elsewhere
+    /// (`start_grid_models`).
+    default_start: Vec<f64>,
+    default_cost: f64,
+    descent_start_point: Vec<f64>,
+    /// Points of the start grid evaluated (0 without one).
+    grid_points: usize,
 }
 
 /// The vehicle at a point of the fitted params.
@@ -900,6 +940,28 @@ fn evaluate(
         .collect()
 }
 
+/// Every combination of per-param values: a param without values takes `otherwise`'s.
+fn grid_points(params: &Params, values: impl Fn(Parameter) -> Vec<f64>, otherwise: &[f64]) -> Vec<Vec<f64>> {
+    let mut points: Vec<Vec<f64>> = vec![Vec::new()];
+    for (j, x) in params.parameters.iter().enumerate() {
+        let values = match values(*x) {
+            v if v.is_empty() => vec![otherwise[j]],
+            v => v,
+        };
+        points = points
+            .into_iter()
+            .flat_map(|point| {
+                values.iter().map(move |v| {
+                    let mut q = point.clone();
+                    q.push(*v);
+                    q
+                })
+            })
+            .collect();
+    }
+    points
+}
+
 fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Result<Fit, StageError> {
     let p = setting.params;
     let parameters = &p.parameters;
@@ -907,6 +969,29 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
     // and the optimum
     let mut means: Vec<(Vec<f64>, CaseMeans)> = Vec::new();
     let mut simulations = 0usize;
+    let default_start: Vec<f64> = parameters.iter().map(|x| x.get(&p.vehicle)).collect();
+    // a coarse grid first where asked: the descent starts from its best point (the
+    // default start among the grid's points, so that it can win)
+    let mut grid_costs: Vec<(Vec<f64>, f64)> = Vec::new();
+    let start = if p.start_grid_models.contains(&model) {
+        let mut points = grid_points(p, |x| p.start_grid_values(x).to_vec(), &default_start);
+        if !points.contains(&default_start) {
+            points.push(default_start.clone());
+        }
+        simulations += points.len() * cases.len();
+        for (point, result) in points.iter().zip(evaluate(setting, model, target, cases, &points)) {
+            if let Ok((r, m)) = result {
+                means.push((point.clone(), m));
+                grid_costs.push((point.clone(), 0.5 * r.iter().map(|x| x * x).sum::<f64>()));
+            }
+        }
+        grid_costs
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or_else(|| default_start.clone(), |(q, _)| q.clone())
+    } else {
+        default_start.clone()
+    };
     let residuals = |points: &[Vec<f64>]| -> Vec<Result<Vec<f64>, String>> {
         simulations += points.len() * cases.len();
         evaluate(setting, model, target, cases, points)
@@ -920,7 +1005,6 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             })
             .collect()
     };
-    let start: Vec<f64> = parameters.iter().map(|x| x.get(&p.vehicle)).collect();
     let typical: Vec<f64> = parameters.iter().map(|x| x.typical()).collect();
     let opts = lsq::Options {
         max_iterations: p.max_iterations,
@@ -940,7 +1024,11 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             .find(|(q, _)| q.as_slice() == x)
             .map_or_else(|| vec![None; cases.len()], |(_, m)| m.clone())
     };
-    let (before_n, after_n) = (means_at(&start), means_at(&report.params));
+    let (before_n, after_n) = (means_at(&default_start), means_at(&report.params));
+    let default_cost = grid_costs
+        .iter()
+        .find(|(q, _)| *q == default_start)
+        .map_or(report.initial_cost, |(_, c)| *c);
     // the residuals' lag-one autocorrelation within runs (the thesis's six rows are
     // independent runs)
     let autocorrelation = match target {
@@ -971,18 +1059,58 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             v > lo && v < hi
         })
         .collect();
+    // each residual's run: the runs are the independent units (each its own chaotic
+    // realisation, its own speed and direction); the bins of one run are not
+    let cluster: Vec<usize> = cases
+        .iter()
+        .enumerate()
+        .flat_map(|(c, case)| {
+            let count = match target {
+                Target::Runs => case.bins.len(),
+                Target::ThesisTable62 => 1,
+            };
+            std::iter::repeat(c).take(count)
+        })
+        .collect();
+    let gradient_z = report.gradient_in_noise(&cluster, &free).unwrap_or_default();
+    // the optimum's test: the cost's gradient within its noise (a rough cost's pit
+    // included); a fit that stopped at its start passes it or has no optimum
+    let at_optimum = !gradient_z.is_empty() && gradient_z.iter().all(|z| z.abs() <= OPTIMUM_GRADIENT_Z);
+    let covariance = match (report.stop, at_optimum) {
+        (lsq::Stop::NoDescent, false) => None,
+        _ => report.covariance_of(&free, inflation),
+    };
+    // the runs' intervals: the larger of the bins' AR(1) variance and the scatter
+    // between the runs (cluster-robust, Student's t on runs - 1), which holds the
+    // chaotic realisation of each run and the biases that differ from run to run
+    let clustered = match (target, &covariance) {
+        (Target::Runs, Some(_)) => report.covariance_clustered(&cluster, &free),
+        _ => None,
+    };
+    let runs = cases.len();
     let dof = (effective_residuals.floor() as usize).saturating_sub(free.len()).max(1);
     let t = lsq::student_t_quantile(0.95, dof);
-    // a fit that never left its start has no optimum for the Jacobian to describe
-    let covariance = match report.stop {
-        lsq::Stop::NoDescent => None,
-        _ => report.covariance_of(&free, inflation),
+    let t_runs = lsq::student_t_quantile(0.95, runs.saturating_sub(1).max(1));
+    let mut interval_method = match (&covariance, target) {
+        (None, _) => "none".to_owned(),
+        (Some(_), Target::ThesisTable62) => "Jacobian, s^2 (J^T J)^-1, Student's t on rows - params".to_owned(),
+        (Some(_), Target::Runs) => "Jacobian with the bins' AR(1) autocorrelation".to_owned(),
     };
     let intervals = (0..parameters.len())
         .map(|j| match (&covariance, free.iter().position(|&f| f == j)) {
             (Some(c), Some(k)) => {
                 let se = c[(k, k)].sqrt();
-                (se, t * se)
+                match &clustered {
+                    Some(cr) if cr[(k, k)].sqrt() * t_runs > se * t => {
+                        interval_method = format!(
+                            "between the {runs} runs (cluster-robust, Student's t on {} degrees of freedom)",
+                            runs - 1
+                        );
+                        let se = cr[(k, k)].sqrt();
+                        (se, t_runs * se)
+                    }
+                    _ => (se, t * se),
+                }
             }
             _ => (f64::NAN, f64::NAN),
         })
@@ -997,8 +1125,19 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         autocorrelation,
         effective_residuals,
         intervals,
+        interval_method,
+        gradient_z,
+        at_optimum,
+        default_start,
+        default_cost,
+        descent_start_point: start,
+        grid_points: grid_costs.len(),
     })
 }
+
+/// The gradient of a fit's cost counts as within its noise up to this many of its
+/// standard deviations (about 95 %).
+const OPTIMUM_GRADIENT_Z: f64 = 2.0;
 
 /// The fit's cost over the grid of `cost_surface_*`, and how far each direction's
 /// runs lie from the thesis's simulation there.
@@ -1007,23 +1146,8 @@ fn cost_surface(setting: &Setting, fit: &Fit, cases: &[Case], rows: &mut Surface
     if p.parameters.iter().all(|x| p.surface_values(*x).is_empty()) {
         return Ok(());
     }
-    let mut points: Vec<Vec<f64>> = vec![Vec::new()];
-    for (j, x) in p.parameters.iter().enumerate() {
-        let values = match p.surface_values(*x) {
-            [] => vec![fit.report.params[j]],
-            v => v.to_vec(),
-        };
-        points = points
-            .into_iter()
-            .flat_map(|point| {
-                values.iter().map(move |v| {
-                    let mut q = point.clone();
-                    q.push(*v);
-                    q
-                })
-            })
-            .collect();
-    }
+    // a fitted param without values is held at its optimum
+    let points = grid_points(p, |x| p.surface_values(x).to_vec(), &fit.report.params);
     let results = evaluate(setting, fit.model, fit.target, cases, &points);
     for (point, result) in points.iter().zip(results) {
         let v = vehicle_at(p, point);
@@ -1092,6 +1216,12 @@ impl SurfaceRows {
 }
 
 impl Fit {
+    /// Where the descent of parameter `j` started.
+    fn descent_start(&self, j: usize) -> f64 {
+        // the report keeps no start; the grid's best is the lowest-cost grid point
+        self.descent_start_point.get(j).copied().unwrap_or(self.default_start[j])
+    }
+
     fn rms(&self, cost: f64) -> f64 {
         (2.0 * cost / self.report.residual_count.max(1) as f64).sqrt()
     }
@@ -1107,17 +1237,28 @@ impl Fit {
                 Parameter::FlangeClearanceM => format!("flange clearance {:.2} +- {:.2} mm", v * 1e3, half * 1e3),
             })
             .collect();
+        let grid = if self.grid_points > 0 {
+            format!("from the best of a start grid of {} points, ", self.grid_points)
+        } else {
+            String::new()
+        };
         format!(
-            "{} model on {}: {}; RMS {:.2} -> {:.2} N; {} iterations, {} simulations in {seconds:.1} s ({:.2} s each over the threads; {})",
+            "{} model on {}: {}; RMS {:.2} -> {:.2} N; {grid}{} iterations, {} simulations in {seconds:.1} s ({:.2} s each over the threads; {}; {}; intervals {})",
             self.model.name(),
             self.target.name(),
             values.join(", "),
-            self.rms(self.report.initial_cost),
+            self.rms(self.default_cost),
             self.rms(self.report.cost),
             self.report.iterations,
             self.simulations,
             seconds / self.simulations.max(1) as f64,
-            self.report.stop.name()
+            self.report.stop.name(),
+            if self.at_optimum {
+                "gradient within its noise"
+            } else {
+                "gradient beyond its noise: the runs push one way"
+            },
+            self.interval_method
         )
     }
 }
@@ -1139,6 +1280,7 @@ struct IdentifiedRows {
     units: Vec<String>,
     standard_error: Vec<f64>,
     start: Vec<f64>,
+    descent_start: Vec<f64>,
     lower: Vec<f64>,
     upper: Vec<f64>,
     at_bound: Vec<bool>,
@@ -1159,6 +1301,7 @@ impl IdentifiedRows {
             self.units.push(param.units().into());
             self.standard_error.push(se);
             self.start.push(param.get(&params.vehicle));
+            self.descent_start.push(fit.descent_start(j));
             self.lower.push(lo);
             self.upper.push(hi);
             self.at_bound.push(v <= lo || v >= hi);
@@ -1176,6 +1319,7 @@ impl IdentifiedRows {
             strs("units", self.units),
             optional_f64s("standard_error", finite(self.standard_error)),
             f64s("start", self.start),
+            f64s("descent_start", self.descent_start),
             f64s("lower_bound", self.lower),
             f64s("upper_bound", self.upper),
             bools("at_bound", self.at_bound),
@@ -1199,6 +1343,10 @@ struct FitRows {
     effective: Vec<f64>,
     stop: Vec<String>,
     converged: Vec<bool>,
+    grid_points: Vec<i64>,
+    gradient_z: Vec<Option<f64>>,
+    at_optimum: Vec<bool>,
+    interval_method: Vec<String>,
 }
 
 impl FitRows {
@@ -1207,9 +1355,9 @@ impl FitRows {
         self.target.push(fit.target.name().into());
         self.runs.push(runs as i64);
         self.residuals.push(fit.report.residual_count as i64);
-        self.cost[0].push(fit.report.initial_cost);
+        self.cost[0].push(fit.default_cost);
         self.cost[1].push(fit.report.cost);
-        self.rms[0].push(fit.rms(fit.report.initial_cost));
+        self.rms[0].push(fit.rms(fit.default_cost));
         self.rms[1].push(fit.rms(fit.report.cost));
         self.iterations.push(fit.report.iterations as i64);
         self.simulations.push(fit.simulations as i64);
@@ -1219,6 +1367,10 @@ impl FitRows {
         self.effective.push(fit.effective_residuals);
         self.stop.push(fit.report.stop.name().into());
         self.converged.push(fit.report.stop.converged());
+        self.grid_points.push(fit.grid_points as i64);
+        self.gradient_z.push(fit.gradient_z.iter().map(|z| z.abs()).reduce(f64::max));
+        self.at_optimum.push(fit.at_optimum);
+        self.interval_method.push(fit.interval_method.clone());
     }
 
     fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
@@ -1241,6 +1393,10 @@ impl FitRows {
             f64s("effective_residuals", self.effective),
             strs("stop", self.stop),
             bools("converged", self.converged),
+            i64s("start_grid_points", self.grid_points),
+            optional_f64s("gradient_in_noise", self.gradient_z),
+            bools("at_optimum", self.at_optimum),
+            strs("interval_method", self.interval_method),
         ])
     }
 }

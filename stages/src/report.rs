@@ -1634,7 +1634,13 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
                 return Ok(Vec::new());
             }
             Ok(vec![
-                Series::of(&format!("{name}, ensemble range"), colour, Style::Dashed, &s, &f64_column(b, "front_left_lateral_min_n")?),
+                Series::of(
+                    &format!("{name}, ensemble range"),
+                    colour,
+                    Style::Dashed,
+                    &s,
+                    &f64_column(b, "front_left_lateral_min_n")?,
+                ),
                 Series::of("", colour, Style::Dashed, &s, &f64_column(b, "front_left_lateral_max_n")?),
             ])
         };
@@ -1814,10 +1820,18 @@ impl ModelDifference {
 
 fn models_table(page: &mut Page, differences: &[ModelDifference], spans: &[(f64, f64, f64)], table_6_2: &Table) -> Result<(), StageError> {
     page.heading("models", "The two models against each other");
-    let mut header: Vec<String> = ["experiment", "reduced", "full 3D", "3D - reduced", "reduced", "full 3D", "3D - reduced"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let mut header: Vec<String> = [
+        "experiment",
+        "reduced",
+        "full 3D",
+        "3D - reduced",
+        "reduced",
+        "full 3D",
+        "3D - reduced",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     let mut groups = vec![
         (String::new(), 1),
         ("Table 6.2: second curve's core, ensembles' mean (N)".to_owned(), 3),
@@ -1945,16 +1959,17 @@ fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError>
         "twin_truth",
     ]
     .iter()
-    .map(|c| Ok((optional_f64_column(t, &format!("{c}_n"))?, optional_f64_column(t, &format!("{c}_se_n"))?)))
+    .map(|c| {
+        Ok((
+            optional_f64_column(t, &format!("{c}_n"))?,
+            optional_f64_column(t, &format!("{c}_se_n"))?,
+        ))
+    })
     .collect::<Result<_, StageError>>()?;
-    let cols: Vec<Vec<Option<f64>>> = [
-        "thesis_simulation_n",
-        "thesis_lasers_n",
-        "thesis_strain_gauges_n",
-    ]
-    .iter()
-    .map(|c| optional_f64_column(t, c))
-    .collect::<Result<_, _>>()?;
+    let cols: Vec<Vec<Option<f64>>> = ["thesis_simulation_n", "thesis_lasers_n", "thesis_strain_gauges_n"]
+        .iter()
+        .map(|c| optional_f64_column(t, c))
+        .collect::<Result<_, _>>()?;
     let thesis = optional_i64_column(t, "thesis_experiment")?;
     for i in 0..e.len() {
         let mut row = vec![e[i].clone(), d[i].clone(), num(Some(v[i]), 2), k[i].clone()];
@@ -1977,6 +1992,7 @@ struct IdentifiedParam {
     parameter: String,
     value: f64,
     ci: [Option<f64>; 2],
+    standard_error: Option<f64>,
     start: f64,
     at_bound: bool,
 }
@@ -1990,6 +2006,7 @@ fn read_identified(t: &Table) -> Result<Vec<IdentifiedParam>, StageError> {
         f64_column(t, "start")?,
     );
     let at_bound = bool_column(t, "at_bound")?;
+    let standard_error = optional_f64_column(t, "standard_error")?;
     Ok((0..model.len())
         .map(|i| IdentifiedParam {
             model: model[i].clone(),
@@ -1997,6 +2014,7 @@ fn read_identified(t: &Table) -> Result<Vec<IdentifiedParam>, StageError> {
             parameter: parameter[i].clone(),
             value: value[i],
             ci: [low[i], high[i]],
+            standard_error: standard_error[i],
             start: start[i],
             at_bound: at_bound[i],
         })
@@ -2022,10 +2040,11 @@ fn target_label(target: &str) -> &str {
 /// A value with its standard error, to 0.01: "17.62 ± 0.05"; the value alone without one.
 fn plus_minus(value: Option<f64>, se: Option<f64>) -> String {
     match (value, se) {
-        // an error below 0.01 keeps its first digit
-        (Some(v), Some(e)) if e < 0.001 => format!("{} ± <0.001", num(Some(v), 2)),
-        (Some(v), Some(e)) if e < 0.01 => format!("{} ± {}", num(Some(v), 2), num(Some(e), 3)),
-        (Some(v), Some(e)) => format!("{} ± {}", num(Some(v), 2), num(Some(e), 2)),
+        // an error below 0.01 keeps its first digit; a narrow column breaks the line
+        // before the ±, never after it
+        (Some(v), Some(e)) if e < 0.001 => format!("{} ±\u{a0}<0.001", num(Some(v), 2)),
+        (Some(v), Some(e)) if e < 0.01 => format!("{} ±\u{a0}{}", num(Some(v), 2), num(Some(e), 3)),
+        (Some(v), Some(e)) => format!("{} ±\u{a0}{}", num(Some(v), 2), num(Some(e), 2)),
         (v, _) => num(v, 2),
     }
 }
@@ -2035,7 +2054,7 @@ fn plus_minus(value: Option<f64>, se: Option<f64>) -> String {
 fn difference_text(d: f64, se: f64) -> String {
     let resolved = d.abs() > crate::simulation_summary::RESOLVED_SIGMAS * se;
     format!(
-        "{} ± {} {}",
+        "{} ±\u{a0}{} {}",
         num(Some(d), 2),
         num(Some(se), 2),
         if resolved { "(resolved)" } else { "(within the uncertainty)" }
@@ -2117,14 +2136,14 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             start,
         ]);
     }
-    t.note = "The intervals count only the scatter of the residuals about the model: the track's survey, the model's own assumptions and the gauges' calibration each bias a fit by more, so that a fit may miss a known value (a twin's) by several of its widths. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that found no step lowering its cost from the start (its stop, below), whose value is then the start's, not an identified one, and whose calibrated simulations are the uncalibrated ones.".into();
+    t.note = "The runs' intervals are the wider of two: the bins' scatter about the model (with their autocorrelation) and the scatter between the runs (cluster-robust, Student's t on runs - 1 degrees of freedom), which holds each run's chaotic realisation and the biases that differ from run to run; a bias all runs share (the survey's, the gauges' calibration) is in neither (docs/conventions.md 8). The thesis's intervals come from its six rows. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that stopped at its start with the cost's gradient beyond its noise (its stop and test, below): its value is then the start's, not an identified one, and its calibrated simulations are the uncalibrated ones. Start: the simulation stages' default; the reduced model's descent starts from the best point of a coarse grid (calibration.identified, descent_start).".into();
     t.sources = vec![identified.source.clone()];
     page.table(&t);
 
     // the fits' costs
     let mut c = HtmlTable::new(
         "table-calibration-fit",
-        "Each fit: its residuals, the RMS residual before (at the start values) and after, and its work.",
+        "Each fit: its residuals, the RMS residual before (at the simulation stages' default values) and after, its work, why it stopped, and the optimum's test: the cost's largest gradient over its noise (from the scatter between runs, or rows), within 2 at an optimum found to the cost's roughness.",
         &[
             "model",
             "target",
@@ -2134,7 +2153,14 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             "iterations",
             "simulations",
             "stop",
+            "gradient / noise",
+            "intervals",
         ],
+    );
+    let (gradient_z, at_optimum, method) = (
+        optional_f64_column(fit, "gradient_in_noise")?,
+        bool_column(fit, "at_optimum")?,
+        str_column(fit, "interval_method")?,
     );
     let (fm, ft) = (str_column(fit, "model")?, str_column(fit, "target")?);
     let (n, before, after) = (
@@ -2157,6 +2183,16 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             iterations[i].to_string(),
             simulations[i].to_string(),
             stop[i].clone(),
+            format!(
+                "{} ({})",
+                num(gradient_z[i], 2),
+                if at_optimum[i] {
+                    "an optimum"
+                } else {
+                    "beyond: the runs push one way; the optimum lies further, or the cost's roughness stopped the descent"
+                }
+            ),
+            method[i].clone(),
         ]);
     }
     c.sources = vec![fit.source.clone()];
@@ -2243,10 +2279,40 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
         find("reduced", "runs", "friction_coefficient"),
         find("full_3d", "runs", "friction_coefficient"),
     ) {
+        // only identified values are compared: a fit that kept its start has none
+        let identified = |p: &IdentifiedParam| p.standard_error.is_some() && !p.at_bound;
+        let with_interval = |p: &IdentifiedParam| format!("{} (95 % {})", param_text(&p.parameter, p.value), interval(Some(p)));
+        let text = match (identified(reduced), identified(full)) {
+            (true, true) => {
+                let (a, b) = (reduced.standard_error.unwrap_or(0.0), full.standard_error.unwrap_or(0.0));
+                let d = full.value - reduced.value;
+                let resolved = d.abs() > crate::simulation_summary::RESOLVED_SIGMAS * (a * a + b * b).sqrt();
+                format!(
+                    "On this campaign's runs the two models ask for friction {} (reduced) and {} (full 3D): a difference of {} that {} their combined uncertainty.",
+                    with_interval(reduced),
+                    with_interval(full),
+                    num(Some(d), 3),
+                    if resolved { "exceeds" } else { "lies within" }
+                )
+            }
+            (r, f) => format!(
+                "On this campaign's runs {}: no comparison of the two models' friction is made.",
+                [(r, reduced, "reduced"), (f, full, "full 3D")]
+                    .iter()
+                    .map(|(ok, p, name)| if *ok {
+                        format!("the {name} model asks for friction {}", with_interval(p))
+                    } else {
+                        format!(
+                            "the {name} model's fit identified no friction (it kept {} or reached a bound)",
+                            param_text(&p.parameter, p.value)
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", and ")
+            ),
+        };
         page.paragraph(&format!(
-            "On this campaign's runs the two models ask for friction {} (reduced) and {} (full 3D). On a twin campaign the runs were made by the full 3D model, so its value is the one to hold to the twin's truth (the validation does); the reduced model's offset from it is the reduced model's form error, not a property of the track.",
-            param_text(&reduced.parameter, reduced.value),
-            param_text(&full.parameter, full.value)
+            "{text} On a twin campaign the runs were made by the full 3D model, so its value is the one to hold to the twin's truth (the validation does); the reduced model's offset from it is the reduced model's form error, not a property of the track."
         ));
     }
 

@@ -117,7 +117,10 @@ mod tests {
             assert!(same || ensemble, "summary column {c} differs");
         }
         let member_0 = table::f64_column(&s1, "mean_lateral_instrumented_n").unwrap()[0];
-        assert_eq!(table::optional_f64_column(&s1, "mean_lateral_ensemble_n").unwrap()[0], Some(member_0));
+        assert_eq!(
+            table::optional_f64_column(&s1, "mean_lateral_ensemble_n").unwrap()[0],
+            Some(member_0)
+        );
         assert_eq!(table::optional_f64_column(&s1, "mean_lateral_sd_n").unwrap()[0], None);
         assert_eq!(table::i64_column(&s1, "ensemble_members").unwrap()[0], 1);
         assert_eq!(table::i64_column(&s4, "ensemble_members").unwrap()[0], 4);
@@ -127,8 +130,14 @@ mod tests {
         assert!(m1.frame.equals_missing(&m4.frame.head(Some(1))), "member 0's row");
         // the later members are set apart, each by its own draw, and run over the core
         let perturbation = table::f64_column(&m4, "perturbation_m").unwrap();
-        assert!(perturbation[1..].iter().all(|p| p.abs() > 0.0 && p.abs() < 1e-8), "{perturbation:?}");
-        assert!(table::optional_f64_column(&m4, "mean_lateral_instrumented_n").unwrap().iter().all(Option::is_some));
+        assert!(
+            perturbation[1..].iter().all(|p| p.abs() > 0.0 && p.abs() < 1e-8),
+            "{perturbation:?}"
+        );
+        assert!(table::optional_f64_column(&m4, "mean_lateral_instrumented_n")
+            .unwrap()
+            .iter()
+            .all(Option::is_some));
         let band = t(&four, "ensemble_band");
         let (low, high) = (
             table::f64_column(&band, "front_left_lateral_min_n").unwrap(),

@@ -150,14 +150,14 @@ impl Default for Params {
             measured_speed_smoothing_s: 0.1,
             calibration_target: crate::identified::Target::Runs,
             ensemble_members: ENSEMBLE_MEMBERS,
-            ensemble_lead_m: 3.0,
+            ensemble_lead_m: 2.0,
             ensemble_perturbation_m: 1e-9,
         }
     }
 }
 
 /// The default ensemble (docs/conventions.md, section 8 says why this many).
-pub const ENSEMBLE_MEMBERS: usize = 8;
+pub const ENSEMBLE_MEMBERS: usize = 6;
 
 const WHEELS: [(&str, usize, usize); 4] = [
     ("rear_left", 0, 0),
@@ -465,7 +465,10 @@ where
             "`output_rate_hz`, `track_step_m`, `max_step_s` and `shortest_wavelength_m` must be positive".into(),
         ));
     }
-    if params.ensemble_members == 0 || !(params.ensemble_lead_m >= 0.0) || !(params.ensemble_perturbation_m.is_finite() && params.ensemble_perturbation_m > 0.0) {
+    if params.ensemble_members == 0
+        || !(params.ensemble_lead_m >= 0.0)
+        || !(params.ensemble_perturbation_m.is_finite() && params.ensemble_perturbation_m > 0.0)
+    {
         return Err(invalid(format!(
             "`ensemble_members` ({}) must be 1 or more, `ensemble_lead_m` ({}) not negative and `ensemble_perturbation_m` ({}) positive",
             params.ensemble_members, params.ensemble_lead_m, params.ensemble_perturbation_m
@@ -601,7 +604,14 @@ where
     };
     let first = CoreStats::of(&samples, &s_front, (from, to));
     let (mean_lateral, max_flange) = (first.mean_lateral_n, first.max_flange_n);
-    let ensemble = run_members(&setup, (&calls.resume, calls.front_lateral_state), &samples, &states, &s_front, (from, to));
+    let ensemble = run_members(
+        &setup,
+        (&calls.resume, calls.front_lateral_state),
+        &samples,
+        &states,
+        &s_front,
+        (from, to),
+    );
     let ensemble_tables = ensemble.tables(&samples, &s_front, &first, stats.steps)?;
     let members_ran: Vec<&CoreStats> = std::iter::once(&first)
         .chain(ensemble.members.iter().filter_map(|m| m.outcome.as_ref().ok().map(|(c, _, _)| c)))
@@ -750,7 +760,11 @@ where
     let Some(start) = start.filter(|&i| i < states.len() && i < samples.len()) else {
         return none("the run does not reach the second curve", None);
     };
-    let end = s_front.iter().skip(start).position(|s| left(*s)).map_or(samples.len() - 1, |k| start + k);
+    let end = s_front
+        .iter()
+        .skip(start)
+        .position(|s| left(*s))
+        .map_or(samples.len() - 1, |k| start + k);
     if params.ensemble_members <= 1 {
         return none("an ensemble of one member", Some((start, end)));
     }

@@ -30,7 +30,7 @@ const TABLE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "mean_speed_m_s" => "cruise speed of the entry",
     "kind" => "measured (the entry has a log) or simulation only",
     "simulation_n" => "this pipeline's simulation by the reduced model (thesis 5.2), second-curve mean lateral force: its ensemble's average (simulation_run.rs; member 0's value for an ensemble of one)",
-    "*_se_n" => "the standard error of the column before it: for a simulation, of its ensemble's average (members' sd / sqrt(members)); for a measurement or the twin's truth, of the one run's mean from its own samples (autocorrelation-corrected); null where there is none (an ensemble of one)",
+    "*_se_n" => "the standard error of the column of the same name without _se: for a simulation, of its ensemble's average (members' sd / sqrt(members)); for a measurement or the twin's truth, of the one run's mean from its own samples (autocorrelation-corrected); null where there is none (an ensemble of one)",
     "simulation_3d_n" => "the same by the full 3D model (thesis 5.3); null where it did not run",
     "simulation_calibrated_n" => "the reduced model at its friction and flange clearance identified from the runs (calibration, target runs); null where it did not run",
     "simulation_3d_calibrated_n" => "the full 3D model at its identified params (target runs); null where it did not run",
@@ -150,7 +150,9 @@ impl Stage for SimulationSummary {
                 ),
                 None => "no run of the thesis at this direction and speed".into(),
             };
-            let truth = r.twin_truth_n.map_or(String::new(), |v| format!(", the twin's truth {} N", pm(Some(v))));
+            let truth = r
+                .twin_truth_n
+                .map_or(String::new(), |v| format!(", the twin's truth {} N", pm(Some(v))));
             let calibrated = match (r.simulation_calibrated_n, r.simulation_3d_calibrated_n) {
                 (None, None) => String::new(),
                 (a, b) => format!(", calibrated {} / {} N", pm(a), pm(b)),
@@ -177,23 +179,24 @@ impl Stage for SimulationSummary {
                 f64s("mean_speed_m_s", rows.iter().map(|r| r.mean_speed_m_s).collect()),
                 strs("kind", rows.iter().map(|r| r.kind().to_owned()).collect()),
                 f64s("simulation_n", rows.iter().map(|r| r.simulation_n.0).collect()),
-                optional_f64s("simulation_se_n", rows.iter().map(|r| r.simulation_n.1).collect()),
                 optional_f64s("simulation_3d_n", value(|r| r.simulation_3d_n)),
-                optional_f64s("simulation_3d_se_n", se(|r| r.simulation_3d_n)),
                 optional_f64s("simulation_calibrated_n", value(|r| r.simulation_calibrated_n)),
-                optional_f64s("simulation_calibrated_se_n", se(|r| r.simulation_calibrated_n)),
                 optional_f64s("simulation_3d_calibrated_n", value(|r| r.simulation_3d_calibrated_n)),
-                optional_f64s("simulation_3d_calibrated_se_n", se(|r| r.simulation_3d_calibrated_n)),
                 optional_f64s("lasers_n", value(|r| r.lasers_n)),
-                optional_f64s("lasers_se_n", se(|r| r.lasers_n)),
                 optional_f64s("strain_gauges_n", value(|r| r.strain_gauges_n)),
-                optional_f64s("strain_gauges_se_n", se(|r| r.strain_gauges_n)),
                 optional_f64s("twin_truth_n", value(|r| r.twin_truth_n)),
-                optional_f64s("twin_truth_se_n", se(|r| r.twin_truth_n)),
                 optional_i64s("thesis_experiment", rows.iter().map(|r| r.thesis_experiment).collect()),
                 optional_f64s("thesis_simulation_n", rows.iter().map(|r| r.thesis[0]).collect()),
                 optional_f64s("thesis_lasers_n", rows.iter().map(|r| r.thesis[1]).collect()),
                 optional_f64s("thesis_strain_gauges_n", rows.iter().map(|r| r.thesis[2]).collect()),
+                // this campaign's columns' standard errors, in the same order
+                optional_f64s("simulation_se_n", rows.iter().map(|r| r.simulation_n.1).collect()),
+                optional_f64s("simulation_3d_se_n", se(|r| r.simulation_3d_n)),
+                optional_f64s("simulation_calibrated_se_n", se(|r| r.simulation_calibrated_n)),
+                optional_f64s("simulation_3d_calibrated_se_n", se(|r| r.simulation_3d_calibrated_n)),
+                optional_f64s("lasers_se_n", se(|r| r.lasers_n)),
+                optional_f64s("strain_gauges_se_n", se(|r| r.strain_gauges_n)),
+                optional_f64s("twin_truth_se_n", se(|r| r.twin_truth_n)),
             ])?,
         );
         Ok(out)

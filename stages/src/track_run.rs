@@ -631,7 +631,9 @@ impl Stage for TrackRun {
         // one run is one realisation: each core mean's standard error from its own
         // samples, in time order, their autocorrelation counted
         let core_se = |v: &[Option<f64>]| -> Option<f64> {
-            let x: Vec<f64> = sections.last().map_or_else(Vec::new, |sec| sec.3.iter().filter_map(|&i| v[i]).collect());
+            let x: Vec<f64> = sections
+                .last()
+                .map_or_else(Vec::new, |sec| sec.3.iter().filter_map(|&i| v[i]).collect());
             crate::models::signal::mean_standard_error(&x)
         };
         let table_6_2_se = (core_se(&gauges), core_se(&lasers));
@@ -657,7 +659,12 @@ impl Stage for TrackRun {
                     })
                     .unwrap_or_default();
                 let x: Vec<f64> = rows.iter().map(|&i| lateral[i]).collect();
-                (!rows.is_empty()).then(|| (x.iter().sum::<f64>() / x.len() as f64, crate::models::signal::mean_standard_error(&x)))
+                (!rows.is_empty()).then(|| {
+                    (
+                        x.iter().sum::<f64>() / x.len() as f64,
+                        crate::models::signal::mean_standard_error(&x),
+                    )
+                })
             }
             None => None,
         };

@@ -255,6 +255,79 @@ impl Report {
         let cov = &bread * meat * &bread;
         (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)
     }
+
+    /// The covariance of the parameters `free` where the residuals come in independent
+    /// clusters, each free to be correlated within (the bins of one run share its
+    /// chaotic realisation and whatever biases that run): the cluster-robust sandwich
+    /// (J^T J)^-1 (sum_g J_g^T r_g r_g^T J_g) (J^T J)^-1 with the small-sample factor
+    /// G/(G - 1) (m - 1)/(m - n) (Liang and Zeger 1986; Cameron and Miller 2015, "A
+    /// practitioner's guide to cluster-robust inference", J. Human Resources 50). The
+    /// scatter between clusters is what it measures: read it with Student's t on G - 1
+    /// degrees of freedom. `cluster` gives each residual's cluster; None as for
+    /// `covariance_of`, or with fewer than two clusters.
+    pub fn covariance_clustered(&self, cluster: &[usize], free: &[usize]) -> Option<DMatrix<f64>> {
+        let m = self.jacobian.nrows();
+        let n = free.len();
+        let groups = cluster.iter().copied().max().map_or(0, |g| g + 1);
+        let used = (0..groups).filter(|g| cluster.contains(g)).count();
+        if !self.jacobian_at_params
+            || n == 0
+            || m <= n
+            || cluster.len() != m
+            || used < 2
+            || free.iter().any(|&j| j >= self.jacobian.ncols())
+        {
+            return None;
+        }
+        let jacobian = self.jacobian.select_columns(free);
+        let scores = self.cluster_scores(cluster, &jacobian, groups);
+        let meat = scores.iter().fold(DMatrix::<f64>::zeros(n, n), |acc, g| acc + g * g.transpose());
+        let (inv_scaled, scale) = scaled_normal_inverse(&jacobian)?;
+        let bread = DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j]));
+        let factor = used as f64 / (used - 1) as f64 * (m - 1) as f64 / (m - n) as f64;
+        let cov = (&bread * meat * &bread) * factor;
+        (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)
+    }
+
+    /// The gradient J^T r of the cost at `params` over the parameters `free`, against
+    /// its own noise from the clusters' scatter (the square root of the diagonal of
+    /// sum_g J_g^T r_g r_g^T J_g): per parameter, gradient / noise. Near an optimum
+    /// found to its noise each is within about 2 (a rough cost whose start is one of
+    /// its pits included); far beyond, a descent direction was missed.
+    pub fn gradient_in_noise(&self, cluster: &[usize], free: &[usize]) -> Option<Vec<f64>> {
+        let m = self.jacobian.nrows();
+        if !self.jacobian_at_params || cluster.len() != m || free.iter().any(|&j| j >= self.jacobian.ncols()) {
+            return None;
+        }
+        let jacobian = self.jacobian.select_columns(free);
+        let groups = cluster.iter().copied().max().map_or(0, |g| g + 1);
+        let scores = self.cluster_scores(cluster, &jacobian, groups);
+        let gradient: DVector<f64> = scores.iter().fold(DVector::zeros(free.len()), |acc, g| acc + g);
+        Some(
+            (0..free.len())
+                .map(|j| {
+                    let noise = scores.iter().map(|g| g[j] * g[j]).sum::<f64>().sqrt();
+                    if noise > 0.0 {
+                        gradient[j] / noise
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        )
+    }
+
+    /// Per cluster, J_g^T r_g.
+    fn cluster_scores(&self, cluster: &[usize], jacobian: &DMatrix<f64>, groups: usize) -> Vec<DVector<f64>> {
+        let n = jacobian.ncols();
+        let mut scores = vec![DVector::<f64>::zeros(n); groups];
+        for (i, &g) in cluster.iter().enumerate() {
+            for p in 0..n {
+                scores[g][p] += jacobian[(i, p)] * self.residuals[i];
+            }
+        }
+        scores
+    }
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -132,17 +132,22 @@ pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(
         let direction = str_column(&summary, "direction")?.first().cloned().unwrap_or_default();
         let speed = f64_column(&summary, "mean_speed_m_s")?.first().copied().unwrap_or(f64::NAN);
         // the measured means' standard errors, from the run's own samples (track_run)
-        let se = |c: &str| -> Result<Option<f64>, ValidateError> {
-            Ok(optional_f64_column(&summary, c)?.first().copied().flatten())
-        };
-        table_6_2.push((direction, id.clone(), speed, (truth_mean, g, l), [se("table_6_2_gauges_se_n")?, se("table_6_2_lasers_se_n")?]));
+        let se = |c: &str| -> Result<Option<f64>, ValidateError> { Ok(optional_f64_column(&summary, c)?.first().copied().flatten()) };
+        table_6_2.push((
+            direction,
+            id.clone(),
+            speed,
+            (truth_mean, g, l),
+            [se("table_6_2_gauges_se_n")?, se("table_6_2_lasers_se_n")?],
+        ));
         // the run's single-run standard error against the scatter of the model that
         // made it: the 3D model's ensemble, at its calibrated params where it has them.
         // The single-run error also counts the force's response to the track along the
         // curve, which every member shares, so it bounds the scatter from above (the
         // reduced model, with members within 0.01 N, shows the same 0.2-0.8 N): the
         // check is that it does not understate the scatter (docs/conventions.md 8)
-        let ensemble = lookup(&format!("simulation_3d_calibrated@{id}"), "summary").or_else(|| lookup(&format!("simulation_3d@{id}"), "summary"));
+        let ensemble =
+            lookup(&format!("simulation_3d_calibrated@{id}"), "summary").or_else(|| lookup(&format!("simulation_3d@{id}"), "summary"));
         if let (Some(truth_se), Some(ensemble)) = (se("table_6_2_truth_se_n")?, ensemble) {
             if let Some(sd) = optional_f64_column(&ensemble, "mean_lateral_sd_n")?.first().copied().flatten() {
                 checks.push(Check::new(
