@@ -623,14 +623,8 @@ fn coverage_of_the_calibration_s_intervals_on_twin_seeds_1_to_8() {
         p.ok(&["--data", &dir, "run", "-q"]);
         let read = |rel: &str| stages::table::read_parquet(std::fs::read(p.path(&format!("{dir}/{rel}"))).unwrap()).unwrap();
         let truth = read("truth/runs/vehicle.parquet");
-        let quantity: Vec<String> = truth
-            .column("quantity")
-            .unwrap()
-            .str()
-            .unwrap()
-            .into_no_null_iter()
-            .map(str::to_owned)
-            .collect();
+        let names = truth.column("quantity").unwrap().str().unwrap().clone();
+        let quantity: Vec<String> = (0..truth.height()).map(|i| names.get(i).unwrap_or_default().to_owned()).collect();
         let value: Vec<f64> = truth.column("value").unwrap().f64().unwrap().into_no_null_iter().collect();
         let truth_of = |q: &str| value[quantity.iter().position(|x| x == q).unwrap()];
         let identified = read(".wheelrail/artifacts/calibration/identified.parquet");

@@ -108,9 +108,11 @@ pub struct Params {
     pub cost_surface_friction: Vec<f64>,
     pub cost_surface_flange_clearance_m: Vec<f64>,
     /// The models whose descent starts from the best point of a coarse grid (the
-    /// values below, per fitted param) rather than from the stages' default: a rough
-    /// cost (the reduced model's, docs/conventions.md 8) has pits a descent from one
-    /// point stops in.
+    /// values below inside the bounds, per fitted param) rather than from the stages'
+    /// default: a rough cost (the reduced model's, docs/conventions.md 8) has pits a
+    /// descent from one point stops in. None by default (the note of issue 38: on the
+    /// twin it did not free the reduced fit that kept its start, and on a smooth cost
+    /// that flattens at high friction it started the descent where it stalled).
     pub start_grid_models: Vec<Model>,
     pub start_grid_friction: Vec<f64>,
     pub start_grid_flange_clearance_m: Vec<f64>,
@@ -150,7 +152,7 @@ impl Default for Params {
             contact_points_tread_mm: [-5.0, 0.0, 5.0],
             cost_surface_friction: Vec::new(),
             cost_surface_flange_clearance_m: Vec::new(),
-            start_grid_models: vec![Model::Reduced],
+            start_grid_models: Vec::new(),
             start_grid_friction: vec![0.2, 0.35, 0.5],
             start_grid_flange_clearance_m: vec![1e-3, 2e-3, 3e-3],
         }
@@ -211,12 +213,6 @@ impl Params {
             if let Some(v) = self.surface_values(*p).iter().find(|v| !(lo..=hi).contains(*v)) {
                 return Err(format!(
                     "the cost surface's value {v} of {} lies outside its bounds [{lo}, {hi}]",
-                    p.name()
-                ));
-            }
-            if let Some(v) = self.start_grid_values(*p).iter().find(|v| !(lo..=hi).contains(*v)) {
-                return Err(format!(
-                    "the start grid's value {v} of {} lies outside its bounds [{lo}, {hi}]",
                     p.name()
                 ));
             }
@@ -974,7 +970,12 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
     // default start among the grid's points, so that it can win)
     let mut grid_costs: Vec<(Vec<f64>, f64)> = Vec::new();
     let start = if p.start_grid_models.contains(&model) {
-        let mut points = grid_points(p, |x| p.start_grid_values(x).to_vec(), &default_start);
+        // the grid's values inside the bounds only (the bounds may be narrowed alone)
+        let inside = |x: Parameter| {
+            let [lo, hi] = p.bounds(x);
+            p.start_grid_values(x).iter().copied().filter(|v| (lo..=hi).contains(v)).collect()
+        };
+        let mut points = grid_points(p, inside, &default_start);
         if !points.contains(&default_start) {
             points.push(default_start.clone());
         }
