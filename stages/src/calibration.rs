@@ -1070,7 +1070,7 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
                 Target::Runs => case.bins.len(),
                 Target::ThesisTable62 => 1,
             };
-            std::iter::repeat(c).take(count)
+            std::iter::repeat_n(c, count)
         })
         .collect();
     let gradient_z = report.gradient_in_noise(&cluster, &free).unwrap_or_default();

@@ -1635,7 +1635,7 @@ fn runs_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -> Resul
             }
             Ok(vec![
                 Series::of(
-                    &format!("{name}, ensemble range"),
+                    format!("{name}, ensemble range"),
                     colour,
                     Style::Dashed,
                     &s,
@@ -1949,7 +1949,8 @@ fn table_6_2_section(page: &mut Page, inputs: &Inputs) -> Result<(), StageError>
         str_column(t, "kind")?,
     );
     // this campaign's columns with their standard errors, printed value ± error
-    let with_se: Vec<(Vec<Option<f64>>, Vec<Option<f64>>)> = [
+    type WithSe = (Vec<Option<f64>>, Vec<Option<f64>>);
+    let with_se: Vec<WithSe> = [
         "simulation",
         "simulation_3d",
         "simulation_calibrated",

@@ -466,7 +466,8 @@ where
         ));
     }
     if params.ensemble_members == 0
-        || !(params.ensemble_lead_m >= 0.0)
+        || params.ensemble_lead_m.is_nan()
+        || params.ensemble_lead_m < 0.0
         || !(params.ensemble_perturbation_m.is_finite() && params.ensemble_perturbation_m > 0.0)
     {
         return Err(invalid(format!(

@@ -14,8 +14,12 @@ fn mean(v: &[f64]) -> f64 {
 /// every method has a value and the vehicle moves.
 type CurveMeans = (f64, f64, f64);
 
+/// A run's row of Table 6.2 for the shape: (direction, id, speed, means, the gauges'
+/// and the lasers' standard errors).
+type ShapeRow = (String, String, f64, CurveMeans, [Option<f64>; 2]);
+
 pub fn runs(lookup: &Lookup, truth: &Truth, checks: &mut Vec<Check>) -> Result<(), ValidateError> {
-    let mut table_6_2: Vec<(String, String, f64, CurveMeans, [Option<f64>; 2])> = Vec::new();
+    let mut table_6_2: Vec<ShapeRow> = Vec::new();
     for id in truth.run_ids() {
         let Some(truth) = truth.table(&format!("runs/{id}.parquet"))? else {
             continue;
