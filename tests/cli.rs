@@ -1159,7 +1159,8 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
         &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2, ramp_up_m: 2.0, ramp_down_m: 2.0}}\n"),
     );
     p.write("pipeline.yaml", &added);
-    // the report draws every experiment; the validation has no truth for exp7
+    // the report draws every experiment; the validation reads every 3D ensemble's
+    // summary (it has no truth for exp7)
     assert_eq!(
         sorted(ran(&p.ok(&["run"]))),
         [
@@ -1167,7 +1168,8 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
             "sensitivity",
             "simulation@exp7",
             "simulation_3d@exp7",
-            "simulation_summary"
+            "simulation_summary",
+            "validation"
         ]
     );
     let table = p.ok(&["show", "simulation_summary.table_6_2"]);
@@ -1188,14 +1190,17 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
     assert_eq!(row("exp7")[3], "\"simulation only\"", "{table}");
     assert!(row("exp7")[5] != "null", "the 3D model runs it too: {table}");
     assert_eq!(
-        row("exp7")[6..],
+        row("exp7")[6..15],
         ["null", "null", "null", "null", "null", "null", "null", "null", "null"],
         "{table}"
     );
     assert_eq!(row("exp1")[3], "\"measured\"", "{table}");
     assert!(row("exp1")[6] != "null" && row("exp1")[7] != "null", "calibrated: {table}");
     assert!(row("exp1")[10] != "null", "the twin's truth beside the measurement: {table}");
-    assert_eq!(row("exp1")[11..], ["1", "24.160000", "21.840000", "21.660000"], "{table}");
+    assert_eq!(row("exp1")[11..15], ["1", "24.160000", "21.840000", "21.660000"], "{table}");
+    // this campaign's standard errors follow the thesis's columns: the 3D model's for
+    // exp7 (a simulation only), none of a measurement
+    assert!(row("exp7")[16] != "null" && row("exp7")[19] == "null", "{table}");
     // another speed for one run: that run and the summary only
     p.write(
         "pipeline.yaml",
@@ -1213,7 +1218,8 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
             "simulation_3d@exp2",
             "simulation_3d_calibrated@exp2",
             "simulation_calibrated@exp2",
-            "simulation_summary"
+            "simulation_summary",
+            "validation"
         ]
     );
     // one run by name, or all of a fanned-out stage by its base name
@@ -1966,7 +1972,8 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
             "sensitivity",
             "simulation@mu-forward-mean_speed_m_s-2p0-friction_coefficient-0p45",
             "simulation_3d@mu-forward-mean_speed_m_s-2p0-friction_coefficient-0p45",
-            "simulation_summary"
+            "simulation_summary",
+            "validation"
         ],
         "{out}"
     );
