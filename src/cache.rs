@@ -199,8 +199,8 @@ impl Cache {
     }
 
     /// Every object under `dir/` of the prefix (`objects`, `keys`): its name relative to
-    /// the prefix and its bytes.
-    pub fn list(&self, dir: &str) -> Result<Vec<(String, u64)>, CacheError> {
+    /// the prefix, its bytes and when it was last written.
+    pub fn list(&self, dir: &str) -> Result<Vec<crate::gc::Entry>, CacheError> {
         use futures::TryStreamExt;
         let base = self.path(dir);
         let strip = if self.prefix.is_empty() {
@@ -216,7 +216,11 @@ impl Cache {
             .into_iter()
             .map(|m| {
                 let name = m.location.to_string();
-                (name.strip_prefix(&strip).unwrap_or(&name).to_owned(), m.size)
+                crate::gc::Entry {
+                    name: name.strip_prefix(&strip).unwrap_or(&name).to_owned(),
+                    bytes: m.size,
+                    written: std::time::SystemTime::from(m.last_modified),
+                }
             })
             .collect())
     }

@@ -1,8 +1,12 @@
 //! `wheelrail gc`: finds the objects and key records that no kept lock references, and
 //! deletes them only when asked. The kept set is the lock in the working tree plus the
 //! locks at the named git revisions (`--keep REV`, `--keep-tags`); the same set applies
-//! to the S3 cache's prefix with `--cache`. Refused while a run holds the store, so a
-//! run never loses an object it is about to record.
+//! to the S3 cache's prefix with `--cache`. What was written less than `--older-than`
+//! days ago is kept too: 30 days by default in the cache, which a group shares and
+//! where another branch's results are not in any lock here (the unsafe default DVC's
+//! users reported, its issue 2325), none by default in this working tree's own store.
+//! Refused while a run holds the store, so a run never loses an object it is about to
+//! record.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
@@ -17,6 +21,20 @@ pub struct Options {
     pub keep: Vec<String>,
     pub keep_tags: bool,
     pub delete: bool,
+    /// Only what is older counts as garbage; None: each place's default.
+    pub older_than_days: Option<f64>,
+}
+
+/// The cache's default age: a month, so that what a colleague's branch ran recently
+/// survives a gc run from another branch.
+pub const CACHE_OLDER_THAN_DAYS: f64 = 30.0;
+
+/// A file of the store or an object of the cache: its name, its bytes and when it was
+/// last written.
+pub struct Entry {
+    pub name: String,
+    pub bytes: u64,
+    pub written: std::time::SystemTime,
 }
 
 /// What is kept: object file names (`<hex>.<ext>`) and stage keys (hex).
@@ -39,11 +57,13 @@ impl Kept {
     }
 }
 
-/// What nothing kept references, by name, with bytes.
+/// What nothing kept references, by name, with bytes: old enough to go, and too young.
 #[derive(Default)]
 pub struct Garbage {
     pub objects: BTreeMap<String, u64>,
     pub records: BTreeMap<String, u64>,
+    /// Unreferenced, but written within the age limit: kept.
+    pub young: BTreeMap<String, u64>,
 }
 
 impl Garbage {
@@ -68,8 +88,8 @@ fn kept(p: &Pipeline, opts: &Options) -> Result<Kept, String> {
     Ok(kept)
 }
 
-/// Files of `dir` that are not hidden, with their bytes.
-fn files(dir: &Path) -> Result<Vec<(String, u64)>, String> {
+/// Files of `dir` that are not hidden, with their bytes and modification times.
+fn files(dir: &Path) -> Result<Vec<Entry>, String> {
     let entries = match fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
@@ -81,35 +101,57 @@ fn files(dir: &Path) -> Result<Vec<(String, u64)>, String> {
         if name.starts_with('.') {
             continue;
         }
-        let bytes = e.metadata().map(|m| m.len()).unwrap_or(0);
-        out.push((name, bytes));
+        let meta = e.metadata().map_err(|err| format!("{}: {err}", e.path().display()))?;
+        out.push(Entry {
+            name,
+            bytes: meta.len(),
+            written: meta.modified().unwrap_or(std::time::SystemTime::UNIX_EPOCH),
+        });
     }
     Ok(out)
 }
 
-fn garbage(objects: Vec<(String, u64)>, records: Vec<(String, u64)>, kept: &Kept, strip: (&str, &str)) -> Garbage {
+/// The unreferenced among `objects` and `records`: those written before `written_before`
+/// as garbage, the later ones as young.
+fn garbage(objects: Vec<Entry>, records: Vec<Entry>, kept: &Kept, strip: (&str, &str), written_before: std::time::SystemTime) -> Garbage {
     let mut g = Garbage::default();
-    for (name, bytes) in objects {
-        let bare = name.strip_prefix(strip.0).unwrap_or(&name);
+    for e in objects {
+        let bare = e.name.strip_prefix(strip.0).unwrap_or(&e.name);
         if !kept.objects.contains(bare) {
-            g.objects.insert(name, bytes);
+            let place = if e.written < written_before { &mut g.objects } else { &mut g.young };
+            place.insert(e.name, e.bytes);
         }
     }
-    for (name, bytes) in records {
-        let bare = name.strip_prefix(strip.1).unwrap_or(&name);
+    for e in records {
+        let bare = e.name.strip_prefix(strip.1).unwrap_or(&e.name);
         let key = bare.strip_suffix(".json").unwrap_or(bare);
         if !kept.keys.contains(key) {
-            g.records.insert(name, bytes);
+            let place = if e.written < written_before { &mut g.records } else { &mut g.young };
+            place.insert(e.name, e.bytes);
         }
     }
     g
 }
 
-fn describe(out: &mut String, place: &str, g: &Garbage, delete: bool, list: bool) {
+/// The time before which an unreferenced file is garbage, `days` before now.
+fn written_before(days: f64) -> std::time::SystemTime {
+    let now = std::time::SystemTime::now();
+    now.checked_sub(std::time::Duration::from_secs_f64(days * 86_400.0))
+        .unwrap_or(std::time::SystemTime::UNIX_EPOCH)
+}
+
+fn describe(out: &mut String, place: &str, g: &Garbage, (delete, list): (bool, bool), days: f64) {
     if list {
         for (name, bytes) in g.objects.iter().chain(&g.records) {
             out.push_str(&format!("{bytes:>12}  {name}\n"));
         }
+    }
+    if !g.young.is_empty() {
+        out.push_str(&format!(
+            "{place}: kept {} unreferenced objects and key records, {}, written in the last {days} days (another branch's results may be among them; --older-than sets the age)\n",
+            g.young.len(),
+            human_bytes(g.young.values().sum())
+        ));
     }
     let verb = if delete {
         "deleted"
@@ -143,11 +185,13 @@ pub fn gc(p: &Pipeline, opts: &Options, cache: Option<&Cache>, list: bool) -> an
     let kept = kept(p, opts).map_err(anyhow::Error::msg)?;
     let mut out = format!("kept: the objects of {}\n", kept.locks.join(", "));
     let root = store.root();
+    let local_days = opts.older_than_days.unwrap_or(0.0);
     let local = garbage(
         files(&root.join("objects")).map_err(anyhow::Error::msg)?,
         files(&root.join("keys")).map_err(anyhow::Error::msg)?,
         &kept,
         ("", ""),
+        written_before(local_days),
     );
     if opts.delete {
         for name in local.objects.keys() {
@@ -162,9 +206,16 @@ pub fn gc(p: &Pipeline, opts: &Options, cache: Option<&Cache>, list: bool) -> an
         stats.forget_missing();
         stats.save();
     }
-    describe(&mut out, &p.project.display(root), &local, opts.delete, list);
+    describe(&mut out, &p.project.display(root), &local, (opts.delete, list), local_days);
     if let Some(c) = cache {
-        let remote = garbage(c.list("objects")?, c.list("keys")?, &kept, ("objects/", "keys/"));
+        let days = opts.older_than_days.unwrap_or(CACHE_OLDER_THAN_DAYS);
+        let remote = garbage(
+            c.list("objects")?,
+            c.list("keys")?,
+            &kept,
+            ("objects/", "keys/"),
+            written_before(days),
+        );
         if opts.delete {
             // records first: a record never names an object that is gone
             let records: Vec<String> = remote.records.keys().cloned().collect();
@@ -172,7 +223,7 @@ pub fn gc(p: &Pipeline, opts: &Options, cache: Option<&Cache>, list: bool) -> an
             let objects: Vec<String> = remote.objects.keys().cloned().collect();
             c.delete(&objects)?;
         }
-        describe(&mut out, c.url(), &remote, opts.delete, list);
+        describe(&mut out, c.url(), &remote, (opts.delete, list), days);
     }
     Ok(out)
 }
@@ -204,4 +255,56 @@ fn drop_dangling_views(root: &Path) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Duration, SystemTime};
+
+    fn entry(name: &str, days_ago: f64) -> Entry {
+        Entry {
+            name: name.into(),
+            bytes: 10,
+            written: SystemTime::now() - Duration::from_secs_f64(days_ago * 86_400.0),
+        }
+    }
+
+    #[test]
+    fn what_no_lock_references_is_garbage_only_once_it_is_older_than_the_age() {
+        let mut kept = Kept::default();
+        kept.objects.insert("aa.parquet".into());
+        kept.keys.insert("k1".into());
+        let objects = vec![
+            entry("objects/aa.parquet", 90.0),
+            entry("objects/bb.parquet", 40.0),
+            entry("objects/cc.parquet", 1.0),
+        ];
+        let records = vec![
+            entry("keys/k1.json", 90.0),
+            entry("keys/k2.json", 31.0),
+            entry("keys/k3.json", 29.0),
+        ];
+        let g = garbage(
+            objects,
+            records,
+            &kept,
+            ("objects/", "keys/"),
+            written_before(CACHE_OLDER_THAN_DAYS),
+        );
+        assert_eq!(g.objects.keys().collect::<Vec<_>>(), ["objects/bb.parquet"]);
+        assert_eq!(g.records.keys().collect::<Vec<_>>(), ["keys/k2.json"]);
+        assert_eq!(g.young.keys().collect::<Vec<_>>(), ["keys/k3.json", "objects/cc.parquet"]);
+        // no age: everything unreferenced goes, however young
+        let objects = vec![entry("objects/cc.parquet", 0.0)];
+        let g = garbage(
+            objects,
+            Vec::new(),
+            &kept,
+            ("objects/", "keys/"),
+            written_before(0.0) + Duration::from_secs(1),
+        );
+        assert_eq!(g.objects.len(), 1);
+        assert!(g.young.is_empty());
+    }
 }

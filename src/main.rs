@@ -215,6 +215,11 @@ enum Command {
         /// in the S3 prefix.
         #[arg(long)]
         delete: bool,
+        /// Only what was written more than this many days ago counts as garbage: a
+        /// younger object may be a colleague's on another branch. Default: 30 for the
+        /// --cache, which a group shares, and 0 for this working tree's own store.
+        #[arg(long, value_name = "DAYS", value_parser = non_negative_days)]
+        older_than: Option<f64>,
         /// Print only the totals, not each object.
         #[arg(short, long)]
         quiet: bool,
@@ -258,6 +263,14 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+}
+
+/// `--older-than`: a number of days, 0 or more.
+fn non_negative_days(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(days) if days.is_finite() && days >= 0.0 => Ok(days),
+        _ => Err(format!("`{text}` is not a number of days (0 or more)")),
+    }
 }
 
 fn main() -> ExitCode {
@@ -567,11 +580,17 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             keep,
             keep_tags,
             delete,
+            older_than,
             quiet,
         } => {
             let p = pipeline::load(&loc)?;
             let cache = open_cache(cli_cache.as_deref())?;
-            let opts = gc::Options { keep, keep_tags, delete };
+            let opts = gc::Options {
+                keep,
+                keep_tags,
+                delete,
+                older_than_days: older_than,
+            };
             print!("{}", gc::gc(&p, &opts, cache.as_ref(), !quiet)?);
             Ok(ExitCode::SUCCESS)
         }

@@ -14,6 +14,10 @@ struct Scratch {
     dir: PathBuf,
 }
 
+/// A directory's files as they are, links as links (a store's view is a relative link
+/// to its object, so a copied store's views name the copy's objects). Dot files stay
+/// behind: a store's (the stat cache, the trace, the run record, the params memo, the
+/// logs) belong to the runs that wrote them.
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {
@@ -22,13 +26,42 @@ fn copy_dir(from: &Path, to: &Path) {
         if name.to_string_lossy().starts_with('.') {
             continue;
         }
-        let p = e.path();
-        if p.is_dir() {
-            copy_dir(&p, &to.join(&name));
+        let kind = e.file_type().unwrap();
+        if kind.is_symlink() {
+            std::os::unix::fs::symlink(std::fs::read_link(e.path()).unwrap(), to.join(&name)).unwrap();
+        } else if kind.is_dir() {
+            copy_dir(&e.path(), &to.join(&name));
         } else {
-            std::fs::copy(&p, to.join(&name)).unwrap();
+            std::fs::copy(e.path(), to.join(&name)).unwrap();
         }
     }
+}
+
+/// The project directory of a store that the tests' small pipeline with these runs
+/// has run into: made once a test process, by the first test that asks (the others
+/// wait), for the tests whose cold run only sets the stage. Those tests copy it
+/// (`Scratch::with_store_of`) instead of each paying for a cold run.
+fn ran_store(runs: &[&str]) -> PathBuf {
+    static STORES: std::sync::Mutex<std::collections::BTreeMap<String, PathBuf>> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+    let mut stores = STORES.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let name = format!("store-of-{}", runs.join("-"));
+    if let Some(dir) = stores.get(&name) {
+        return dir.clone();
+    }
+    // the stores earlier test processes left (a process's statics are never dropped)
+    let ours = format!("wheelrail-test-{}-", std::process::id());
+    for e in std::fs::read_dir(std::env::temp_dir()).unwrap().flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        if file.starts_with("wheelrail-test-") && file.contains("-store-of-") && !file.starts_with(&ours) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    let p = Scratch::with_runs(&name, runs);
+    p.ok(&["run", "-q"]);
+    let dir = p.dir.clone();
+    std::mem::forget(p);
+    stores.insert(name, dir.clone());
+    dir
 }
 
 /// The calibration's params in the bundled pipeline.yaml.
@@ -36,21 +69,109 @@ const DEFAULT_CALIBRATION: &str = "      models: [reduced, full_3d]\n      param
 /// The tests' small calibration: both models on the runs, one iteration (the start's
 /// residuals, one Jacobian, a step). Every stage and table is there; a cold run takes
 /// a fifth of the default one's time.
-const SMALL_CALIBRATION: &str = "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs]\n      max_iterations: 1\n";
+const SMALL_CALIBRATION: &str =
+    "      models: [reduced, full_3d]\n      parameters: [friction_coefficient, flange_clearance_m]\n      targets: [runs]\n      max_iterations: 1\n      optimum_members: 0\n";
+
+/// The bundled campaign's six measured runs, the experiments of pipeline.yaml.
+const BUNDLED_RUNS: [&str; 6] = ["exp1", "exp2", "exp3", "exp4", "exp5", "exp6"];
+/// The experiments of the tests' small pipeline: one run, the slowest forward one (the
+/// cheapest to simulate). A cold run of it takes about a quarter of the CPU time of
+/// the six runs' (22 s against 92 s on 2 cores, both with the small calibration).
+const SMALL_RUNS: [&str; 1] = ["exp1"];
+
+/// The experiment id of an entry line of pipeline.yaml (`  - {id: exp1, ...}`).
+fn entry_id(line: &str) -> Option<&str> {
+    line.strip_prefix("  - {id: ")?.split(',').next()
+}
+
+/// The last experiment entry of a pipeline.yaml, where the tests add theirs.
+fn last_entry(spec: &str) -> String {
+    spec.lines()
+        .rev()
+        .find(|l| entry_id(l).is_some())
+        .expect("an experiment entry")
+        .to_owned()
+}
+
+/// Every stage of the bundled pipeline with these experiments, sorted.
+fn stages_of(runs: &[&str]) -> Vec<String> {
+    let mut stages: Vec<String> = [
+        "bench_calibration",
+        "calibration",
+        "fem_import",
+        "geometry_fit",
+        "irregularities",
+        "report",
+        "roughness",
+        "sensitivity",
+        "simulation_summary",
+        "station_sync",
+        "survey_ingest",
+        "validation",
+    ]
+    .map(String::from)
+    .into();
+    for run in runs {
+        for kind in [
+            "simulation",
+            "simulation_3d",
+            "simulation_3d_calibrated",
+            "simulation_calibrated",
+            "track_run",
+        ] {
+            stages.push(format!("{kind}@{run}"));
+        }
+    }
+    stages.sort();
+    stages
+}
+
+/// The tests' small pipeline.yaml with these of the bundled experiments.
+fn small_spec(runs: &[&str]) -> String {
+    let spec = std::fs::read_to_string(Path::new(ROOT).join("pipeline.yaml")).unwrap();
+    assert!(
+        spec.contains(DEFAULT_CALIBRATION),
+        "the bundled pipeline's calibration params moved"
+    );
+    let kept: Vec<&str> = spec.lines().filter(|l| entry_id(l).is_none_or(|id| runs.contains(&id))).collect();
+    assert_eq!(
+        kept.iter().filter(|l| entry_id(l).is_some()).count(),
+        runs.len(),
+        "an experiment of {runs:?} is not in the bundled pipeline"
+    );
+    (kept.join("\n") + "\n").replace(DEFAULT_CALIBRATION, SMALL_CALIBRATION)
+}
 
 impl Scratch {
     /// A scratch project on the bundled campaign with the tests' small pipeline: the
-    /// bundled one with a small calibration (`SMALL_CALIBRATION`), so that the engine's
-    /// tests do not each pay for the full calibration.
+    /// bundled one with one run (`SMALL_RUNS`) and a small calibration
+    /// (`SMALL_CALIBRATION`), so that the engine's tests do not each pay for the six
+    /// runs and the full calibration.
     fn new(name: &str) -> Scratch {
+        Scratch::with_runs(name, &SMALL_RUNS)
+    }
+
+    /// The tests' small pipeline with these of the bundled experiments (the campaign's
+    /// data is copied whole): for the tests that need more than one run.
+    fn with_runs(name: &str, runs: &[&str]) -> Scratch {
         let p = Scratch::with_default_pipeline(name);
-        let spec = p.read("pipeline.yaml");
-        assert!(
-            spec.contains(DEFAULT_CALIBRATION),
-            "the bundled pipeline's calibration params moved"
-        );
-        p.write("pipeline.yaml", &spec.replace(DEFAULT_CALIBRATION, SMALL_CALIBRATION));
+        p.write("pipeline.yaml", &small_spec(runs));
         p
+    }
+
+    /// The tests' small pipeline with these runs and a store it has run into.
+    fn warm(name: &str, runs: &[&str]) -> Scratch {
+        let p = Scratch::with_runs(name, runs);
+        p.with_store_of(runs);
+        p
+    }
+
+    /// Takes a copy of the store of the tests' small pipeline with these runs
+    /// (`ran_store`): its artifacts and its lock, as a cold run here would write them.
+    fn with_store_of(&self, runs: &[&str]) {
+        let from = ran_store(runs);
+        copy_dir(&from.join("artifacts"), &self.path("artifacts"));
+        std::fs::copy(from.join("pipeline.lock"), self.path("pipeline.lock")).unwrap();
     }
 
     /// A scratch project with the bundled pipeline.yaml as it is: for the few tests of
@@ -148,54 +269,10 @@ fn ran(stdout: &str) -> Vec<String> {
         .collect()
 }
 
-/// Every stage of the bundled pipeline, sorted.
-const ALL_STAGES: [&str; 42] = [
-    "bench_calibration",
-    "calibration",
-    "fem_import",
-    "geometry_fit",
-    "irregularities",
-    "report",
-    "roughness",
-    "sensitivity",
-    "simulation@exp1",
-    "simulation@exp2",
-    "simulation@exp3",
-    "simulation@exp4",
-    "simulation@exp5",
-    "simulation@exp6",
-    "simulation_3d@exp1",
-    "simulation_3d@exp2",
-    "simulation_3d@exp3",
-    "simulation_3d@exp4",
-    "simulation_3d@exp5",
-    "simulation_3d@exp6",
-    "simulation_3d_calibrated@exp1",
-    "simulation_3d_calibrated@exp2",
-    "simulation_3d_calibrated@exp3",
-    "simulation_3d_calibrated@exp4",
-    "simulation_3d_calibrated@exp5",
-    "simulation_3d_calibrated@exp6",
-    "simulation_calibrated@exp1",
-    "simulation_calibrated@exp2",
-    "simulation_calibrated@exp3",
-    "simulation_calibrated@exp4",
-    "simulation_calibrated@exp5",
-    "simulation_calibrated@exp6",
-    "simulation_summary",
-    "station_sync",
-    "survey_ingest",
-    "track_run@exp1",
-    "track_run@exp2",
-    "track_run@exp3",
-    "track_run@exp4",
-    "track_run@exp5",
-    "track_run@exp6",
-    "validation",
-];
-/// Tables (the calibration's four, three per calibrated run, the ensemble's two per
-/// simulation), plus the report's page and one SVG per figure.
-const ALL_OUTPUTS: usize = 108 + 4 + 12 * 3 + 24 * 2 + 1 + REPORT_FIGURES;
+/// The bundled pipeline's outputs: tables (the irregularities' noise, the calibration's
+/// four, three per calibrated run, the ensemble's two per simulation), plus the
+/// report's page and one SVG per figure.
+const ALL_OUTPUTS: usize = 108 + 1 + 4 + 12 * 3 + 24 * 2 + 1 + REPORT_FIGURES;
 /// The report's figures on the bundled campaign: track, wheelset, six per run, one
 /// forward and one backward run before and after calibration.
 const REPORT_FIGURES: usize = 10 + 8 + 6 * 6 + 2;
@@ -209,7 +286,8 @@ fn sorted(mut v: Vec<String>) -> Vec<String> {
 fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     let p = Scratch::with_default_pipeline("cold");
     let out = p.ok(&["run"]);
-    assert_eq!(sorted(ran(&out)), ALL_STAGES);
+    let all_stages = stages_of(&BUNDLED_RUNS);
+    assert_eq!(sorted(ran(&out)), all_stages);
     // the committed pipeline.lock is what a cold run of the bundled pipeline writes
     let committed = std::fs::read_to_string(Path::new(ROOT).join("pipeline.lock")).unwrap();
     assert!(
@@ -229,6 +307,7 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
         "geometry_fit/fit_stats",
         "irregularities/at_points",
         "irregularities/rails",
+        "irregularities/noise",
         "irregularities/quality",
         "irregularities/peaks",
         "fem_import/coefficients",
@@ -282,15 +361,16 @@ fn cold_run_writes_every_artifact_and_the_lock_and_a_second_run_runs_nothing() {
     assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
     let out = p.ok(&["run"]);
     assert!(ran(&out).is_empty(), "{out}");
-    assert!(out.contains(&format!("0 run, {} fresh", ALL_STAGES.len())), "{out}");
+    assert!(out.contains(&format!("0 run, {} fresh", all_stages.len())), "{out}");
     assert!(out.contains("report: artifacts/report/page.html"), "{out}");
     assert!(p.run(&["status"]).status.success());
+    // the same run's report (one default run for both: it is the suite's costliest)
+    the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_2_as_the_summary(&p);
 }
 
 #[test]
 fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_it() {
-    let p = Scratch::new("param");
-    p.ok(&["run"]);
+    let p = Scratch::warm("param", &SMALL_RUNS);
     let cold_lock = std::fs::read(p.path("pipeline.lock")).unwrap();
     let ingest_key = p.key_of("survey_ingest");
     p.write(
@@ -330,8 +410,7 @@ fn changing_one_param_of_station_sync_reruns_station_sync_only_and_status_names_
 
 #[test]
 fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependants() {
-    let p = Scratch::new("touch");
-    p.ok(&["run"]);
+    let p = Scratch::warm("touch", &SMALL_RUNS);
     let file = std::fs::File::options().write(true).open(p.path("data/survey/sync_P.csv")).unwrap();
     file.set_modified(SystemTime::now() - Duration::from_secs(3600)).unwrap();
     drop(file);
@@ -352,9 +431,9 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     );
     let e = p.ok(&["explain", "station_sync"]);
     assert!(e.lines().any(|l| l.starts_with("*") && l.contains("data/survey/sync_P.csv")), "{e}");
-    // the track and everything that runs on it: the six runs' sections, the
+    // the track and everything that runs on it: the run's sections, the
     // simulations, the calibration and their summaries
-    let mut downstream = vec![
+    let mut downstream: Vec<String> = [
         "geometry_fit",
         "irregularities",
         "station_sync",
@@ -363,8 +442,10 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
         "validation",
         "sensitivity",
         "report",
-    ];
-    downstream.extend(ALL_STAGES.iter().filter(|s| {
+    ]
+    .map(String::from)
+    .into();
+    downstream.extend(stages_of(&SMALL_RUNS).into_iter().filter(|s| {
         [
             "simulation@",
             "simulation_3d@",
@@ -383,7 +464,7 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
     let lines: Vec<&str> = station.lines().collect();
     p.write("data/survey/station3.csv", &(lines[..lines.len() - 200].join("\n") + "\n"));
     let mut with_survey = downstream.clone();
-    with_survey.push("survey_ingest");
+    with_survey.push("survey_ingest".into());
     with_survey.sort();
     let order = ran(&p.ok(&["run"]));
     assert_eq!(sorted(order.clone()), with_survey);
@@ -417,8 +498,7 @@ fn touching_a_data_file_reruns_nothing_and_changing_its_bytes_reruns_its_dependa
 
 #[test]
 fn a_flipped_byte_fails_audit_naming_the_artifact_and_the_next_run_restores_it() {
-    let p = Scratch::new("flip");
-    p.ok(&["run"]);
+    let p = Scratch::warm("flip", &SMALL_RUNS);
     assert!(p.ok(&["audit"]).contains("audit passed"));
     let view = p.path("artifacts/station_sync/centre_line.parquet");
     let mut bytes = std::fs::read(&view).unwrap();
@@ -522,7 +602,7 @@ fn a_second_concurrent_run_exits_at_once_with_a_clear_message_or_waits_if_asked(
     drop(held);
     let out = waiting.wait_with_output().unwrap();
     assert!(out.status.success());
-    assert_eq!(p.output_hashes().len(), ALL_OUTPUTS);
+    assert!(p.run(&["status"]).status.success(), "the waiting run left a stage stale");
 }
 
 #[test]
@@ -557,7 +637,7 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
     assert_eq!(a.read("pipeline.lock"), b.read("pipeline.lock"));
     assert!(!a.read("pipeline.lock").contains("wall_time"));
     let record: serde_json::Value = serde_json::from_str(&a.read("artifacts/.run-record.json")).unwrap();
-    assert_eq!(record.as_object().unwrap().len(), ALL_STAGES.len(), "{record}");
+    assert_eq!(record.as_object().unwrap().len(), stages_of(&SMALL_RUNS).len(), "{record}");
     assert!(record["geometry_fit"]["wall_time_s"].as_f64().unwrap() > 0.0);
 }
 
@@ -567,7 +647,7 @@ fn cold_runs_in_two_directories_and_with_one_or_two_threads_give_the_same_bytes(
 /// small to grow would leave the members together).
 #[test]
 fn the_3d_ensemble_s_spread_does_not_depend_on_the_perturbation_s_size() {
-    let p = Scratch::new("ensemble-size");
+    let p = Scratch::with_runs("ensemble-size", &["exp4"]);
     let spec = p.read("pipeline.yaml");
     let stage = "  simulation_3d:\n    uses: simulation_3d\n    foreach: experiments\n    inputs:\n      horizontal: geometry_fit.horizontal\n      vertical: geometry_fit.vertical\n      rails: irregularities.rails\n      odometry: track_run@{id}.odometry?\n    params:\n      output_rate_hz: 200\n";
     assert!(spec.contains(stage), "the bundled pipeline's simulation_3d moved");
@@ -609,7 +689,7 @@ fn the_3d_ensemble_s_spread_does_not_depend_on_the_perturbation_s_size() {
 #[test]
 #[ignore = "the coverage experiment: eight whole campaigns"]
 fn coverage_of_the_calibration_s_intervals_on_twin_seeds_1_to_8() {
-    let p = Scratch::new("coverage");
+    let p = Scratch::with_runs("coverage", &BUNDLED_RUNS);
     p.write(
         "pipeline.yaml",
         &p.read("pipeline.yaml").replace(SMALL_CALIBRATION, DEFAULT_CALIBRATION),
@@ -672,8 +752,7 @@ fn coverage_of_the_calibration_s_intervals_on_twin_seeds_1_to_8() {
 
 #[test]
 fn audit_reproduce_rederives_every_artifact_bit_for_bit() {
-    let p = Scratch::new("reproduce");
-    p.ok(&["run"]);
+    let p = Scratch::warm("reproduce", &SMALL_RUNS);
     let out = p.ok(&["audit", "--reproduce"]);
     assert!(out.contains("reproduce passed"), "{out}");
     assert!(out.contains("same  station_sync.centre_line"), "{out}");
@@ -788,7 +867,8 @@ fn bad_inputs_give_clear_errors_exit_2_and_leave_the_lock_and_artifacts_intact()
         },
         &["data/survey/station1.parquet", "not a readable Parquet file"],
     );
-    let spec = std::fs::read_to_string(Path::new(ROOT).join("pipeline.yaml")).unwrap();
+    // the lines of the tests' pipeline, where the edits below are made
+    let spec = small_spec(&SMALL_RUNS);
     let params_line = spec.lines().position(|l| l.trim_start().starts_with("max_residual_mm")).unwrap();
     let at_line = format!("line {params_line}");
     bad_input(
@@ -1031,7 +1111,7 @@ fn bad_run_logs_are_refused_naming_the_file_the_channel_and_the_row() {
 
 #[test]
 fn a_damaged_log_fails_its_run_and_the_report_is_drawn_with_what_succeeded() {
-    let p = Scratch::new("keep-going");
+    let p = Scratch::with_runs("keep-going", &["exp1", "exp2"]);
     // the logger's file cut in half, as a copy interrupted midway leaves it
     let bridges = p.path("data/runs/exp2/bridges.parquet");
     let bytes = std::fs::read(&bridges).unwrap();
@@ -1045,13 +1125,7 @@ fn a_damaged_log_fails_its_run_and_the_report_is_drawn_with_what_succeeded() {
     );
     // every stage that does not need exp2's run still ran and is in the lock
     let lock = p.lock();
-    for stage in [
-        "geometry_fit",
-        "track_run@exp1",
-        "track_run@exp6",
-        "simulation@exp1",
-        "simulation_3d@exp5",
-    ] {
+    for stage in ["geometry_fit", "track_run@exp1", "simulation@exp1", "simulation_3d@exp1"] {
         assert!(lock["stages"][stage].is_mapping(), "{stage} ran: {err}");
     }
     // nothing failed, or drawn from a failure, is in the lock: exp2's simulations wait
@@ -1148,15 +1222,14 @@ fn a_saturated_channel_is_left_out_and_a_missed_beacon_is_bridged_by_the_encoder
 
 #[test]
 fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
-    let p = Scratch::new("experiments");
-    p.ok(&["run", "-q"]);
+    let p = Scratch::warm("experiments", &["exp1", "exp2"]);
     let spec = p.read("pipeline.yaml");
-    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
-    assert!(spec.contains(exp6));
+    let exp2 = "  - {id: exp2, direction: forward, mean_speed_m_s: 2.0, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp2}\n";
+    assert!(spec.contains(exp2));
     // an entry without a log is simulated only: its simulation and the summary run
     let added = spec.replace(
-        exp6,
-        &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2, ramp_up_m: 2.0, ramp_down_m: 2.0}}\n"),
+        exp2,
+        &format!("{exp2}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2, ramp_up_m: 2.0, ramp_down_m: 2.0}}\n"),
     );
     p.write("pipeline.yaml", &added);
     // the report draws every experiment; the validation reads every 3D ensemble's
@@ -1223,29 +1296,29 @@ fn a_new_experiment_runs_only_its_own_simulation_and_the_summary() {
         ]
     );
     // one run by name, or all of a fanned-out stage by its base name
-    assert!(p.ok(&["run", "simulation@exp3"]).contains("fresh    simulation@exp3"));
+    assert!(p.ok(&["run", "simulation@exp1"]).contains("fresh    simulation@exp1"));
     assert!(p.ok(&["run", "simulation"]).contains("fresh    simulation@exp7"));
 }
 
 #[test]
 fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_summary() {
-    let p = Scratch::new("experiment-log");
-    p.ok(&["run", "-q"]);
+    let p = Scratch::warm("experiment-log", &SMALL_RUNS);
     let spec = p.read("pipeline.yaml");
-    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
-    // a seventh run with a log of its own (a copy of the third run's logger directory)
-    copy_dir(&p.path("data/runs/exp3"), &p.path("data/runs/exp7"));
+    let exp1 = "  - {id: exp1, direction: forward, mean_speed_m_s: 1.7, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp1}\n";
+    assert!(spec.contains(exp1));
+    // another run with a log of its own (a copy of the first run's logger directory)
+    copy_dir(&p.path("data/runs/exp1"), &p.path("data/runs/exp7"));
     p.write(
         "pipeline.yaml",
         &spec.replace(
-            exp6,
-            &format!("{exp6}  - {{id: exp7, direction: forward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp7}}\n"),
+            exp1,
+            &format!("{exp1}  - {{id: exp7, direction: forward, mean_speed_m_s: 1.7, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp7}}\n"),
         ),
     );
     // the calibration fits every measured run: a new one moves it, and with it every
     // calibrated simulation
     let out = p.ok(&["run"]);
-    let mut expected = vec![
+    let expected = vec![
         "calibration",
         "report",
         "sensitivity",
@@ -1257,7 +1330,8 @@ fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_su
         "track_run@exp7",
         "validation",
     ];
-    expected.extend(ALL_STAGES.iter().filter(|s| s.contains("_calibrated@")));
+    let calibrated = stages_of(&SMALL_RUNS).into_iter().filter(|s| s.contains("_calibrated@"));
+    let mut expected: Vec<String> = expected.into_iter().map(String::from).chain(calibrated).collect();
     expected.sort();
     assert_eq!(sorted(ran(&out)), expected, "{out}");
     // the same log gives the same measurement, and the simulation runs at its speed
@@ -1272,7 +1346,7 @@ fn a_new_experiment_with_a_log_runs_only_its_track_run_its_simulation_and_the_su
             .1
             .to_owned()
     };
-    assert_eq!(of("track_run@exp7.forces"), of("track_run@exp3.forces"));
+    assert_eq!(of("track_run@exp7.forces"), of("track_run@exp1.forces"));
     let summary = p.ok(&["show", "simulation@exp7.summary"]);
     assert!(summary.contains("\"measured\""), "{summary}");
 }
@@ -1306,9 +1380,9 @@ fn fan_out_mistakes_are_refused_naming_the_line() {
         ),
         (
             "bad-entry",
-            "id: exp3, direction: forward",
-            "id: exp3, direction: sideways",
-            "experiment `exp3`",
+            "id: exp1, direction: forward",
+            "id: exp1, direction: sideways",
+            "experiment `exp1`",
         ),
     ] {
         let p = Scratch::new(&format!("fan-{name}"));
@@ -1344,8 +1418,7 @@ fn a_saturated_load_cell_flags_its_plateau_and_leaves_it_out() {
 
 #[test]
 fn a_meter_record_that_does_not_cover_the_track_is_refused_naming_the_file() {
-    let p = Scratch::new("meter-cover");
-    p.ok(&["run", "-q"]);
+    let p = Scratch::warm("meter-cover", &SMALL_RUNS);
     let lock = p.lock();
     edit_csv(&p, "data/survey/gauge_cant_meter.csv", |l| l.truncate(900));
     let out = p.run(&["run"]);
@@ -1392,9 +1465,9 @@ fn a_bad_experiment_speed_is_refused_in_the_yaml_s_own_terms() {
 
     // a matrix that leaves the speed out: found when the pipeline loads, by run, status
     // and dag alike, once, as the user wrote it, with its line; nothing runs
-    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap();
+    let last = last_entry(&spec);
     let matrix = "  - {matrix: {direction: [forward], vehicle.friction_coefficient: [0.3, 0.35, 0.4, 0.45]}, id: mu}";
-    let with_matrix = spec.replace(exp6, &format!("{exp6}\n{matrix}"));
+    let with_matrix = spec.replace(&last, &format!("{last}\n{matrix}"));
     let line = with_matrix.lines().position(|l| l == matrix).unwrap() + 1;
     p.write("pipeline.yaml", &with_matrix);
     for command in [&["run", "-q"][..], &["status"], &["dag"]] {
@@ -1420,7 +1493,11 @@ fn survey_ingest_finds_the_stops_at_25_50_and_100_mm_steps_with_the_default_para
     for step_m in ["0.025", "0.05", "0.1"] {
         let campaign = p.path(&format!("step{step_m}"));
         let config = p.path(&format!("step{step_m}.yaml"));
-        std::fs::write(&config, format!("survey:\n  step_m: {step_m}\nmeter:\n  step_m: {step_m}\n")).unwrap();
+        std::fs::write(
+            &config,
+            format!("survey:\n  step_m: {step_m}\nmeter:\n  step_m: {step_m}\n# the survey's test: no runs to drive\nruns:\n  runs: []\n"),
+        )
+        .unwrap();
         p.ok(&[
             "twin",
             "--out",
@@ -1440,7 +1517,7 @@ fn survey_ingest_finds_the_stops_at_25_50_and_100_mm_steps_with_the_default_para
 
 #[test]
 fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart() {
-    let p = Scratch::new("campaign");
+    let p = Scratch::with_runs("campaign", &["exp4"]);
     // seed 1: at the far end of its track the rails lie 2.5 mm aside of the fitted
     // line, where the backward runs' static balance needs its fallback
     let campaign = p.path("seed1");
@@ -1461,7 +1538,7 @@ fn another_campaign_runs_without_editing_the_pipeline_and_keeps_its_store_apart(
 /// seed 33's 3D exp3 and exp4 stalled on a crest the fit had made 3 mm long.
 #[test]
 fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
-    let p = Scratch::new("failed-seeds");
+    let p = Scratch::with_runs("failed-seeds", &BUNDLED_RUNS);
     let spec = p.read("pipeline.yaml");
     let start_only = spec.replace(SMALL_CALIBRATION, &SMALL_CALIBRATION.replace("[reduced, full_3d]", "[reduced]"));
     assert_ne!(start_only, spec);
@@ -1473,15 +1550,30 @@ fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
         &spec[..params],
         &spec[params..]
     );
-    let cases: [(&str, &str, &[&str]); 4] = [
-        ("24", &start_only, &["calibration"]),
-        ("53", &start_only, &["calibration"]),
-        ("25", &calibrated_25, &["simulation_3d@exp5"]),
-        ("33", &spec, &["simulation_3d@exp3", "simulation_3d@exp4"]),
+    // the twin drives only the runs a case reads (each run's draws are its own, so
+    // they are the bytes the whole campaign has)
+    let all_runs = "";
+    let exp5 = "runs:\n  runs:\n    - {id: exp5, direction: backward, setpoint_m_s: 2.0}\n";
+    let exp3_4 = "runs:\n  runs:\n    - {id: exp3, direction: forward, setpoint_m_s: 2.5}\n    - {id: exp4, direction: backward, setpoint_m_s: 1.5}\n";
+    let cases: [(&str, &str, &[&str], &str); 4] = [
+        ("24", &start_only, &["calibration"], all_runs),
+        ("53", &start_only, &["calibration"], all_runs),
+        ("25", &calibrated_25, &["simulation_3d@exp5"], exp5),
+        ("33", &spec, &["simulation_3d@exp3", "simulation_3d@exp4"], exp3_4),
     ];
-    for (seed, pipeline, stages) in cases {
+    for (seed, pipeline, stages, twin_runs) in cases {
         let campaign = p.path(&format!("seed{seed}"));
-        p.ok(&["twin", "--out", campaign.to_str().unwrap(), "--seed", seed]);
+        let config = p.path(&format!("seed{seed}.yaml"));
+        p.write(&format!("seed{seed}.yaml"), twin_runs);
+        p.ok(&[
+            "twin",
+            "--out",
+            campaign.to_str().unwrap(),
+            "--seed",
+            seed,
+            "--config",
+            config.to_str().unwrap(),
+        ]);
         p.write("pipeline.yaml", pipeline);
         let mut args = vec!["--data", campaign.to_str().unwrap(), "run", "-q"];
         args.extend_from_slice(stages);
@@ -1497,8 +1589,7 @@ fn the_twin_campaigns_that_failed_run_through_where_they_failed() {
 
 #[test]
 fn validate_passes_on_the_bundled_campaign_and_fails_when_the_pipeline_is_wrong() {
-    let p = Scratch::new("validate");
-    p.ok(&["run", "-q"]);
+    let p = Scratch::warm("validate", &SMALL_RUNS);
     let out = p.ok(&["validate"]);
     assert!(out.contains("0 failed"), "{out}");
     let json: serde_json::Value = serde_json::from_str(&p.ok(&["validate", "--json"])).unwrap();
@@ -1545,7 +1636,7 @@ fn the_twin_regenerates_the_bundled_campaign_byte_for_byte() {
 
 #[test]
 fn dag_and_show_describe_the_pipeline_and_its_artifacts() {
-    let p = Scratch::new("dag");
+    let p = Scratch::warm("dag", &SMALL_RUNS);
     let d = p.ok(&["dag"]);
     assert!(
         d.contains("station_sync (station_sync)") && d.contains("<- points     survey_ingest.points"),
@@ -1587,11 +1678,8 @@ fn artifact_ends(p: &Scratch, view: &str, x: &str, y: &str) -> ((f64, f64), (f64
     (points[0], *points.last().unwrap())
 }
 
-#[test]
-fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_2_as_the_summary() {
-    let p = Scratch::with_default_pipeline("report");
-    let out = p.ok(&["run", "-q"]);
-    assert!(out.contains("report: artifacts/report/page.html"), "{out}");
+/// The cold test's second half, on its default run: the report.
+fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_2_as_the_summary(p: &Scratch) {
     let bytes = std::fs::read(p.path("artifacts/report/page.html")).unwrap();
     assert!(bytes.len() <= 5_000_000, "the page is {} bytes", bytes.len());
     let html = String::from_utf8(bytes.clone()).unwrap();
@@ -1653,7 +1741,7 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
 
     // the data drawn: the first and the last point of each series are the artifact's
     let check = |figure: &str, panel: &str, series: &str, view: &str, x: &str, y: &str| {
-        let (first, last) = artifact_ends(&p, view, x, y);
+        let (first, last) = artifact_ends(p, view, x, y);
         assert_eq!(
             drawn_point(&doc, figure, panel, series, "data-first"),
             first,
@@ -1807,7 +1895,7 @@ fn the_report_is_one_page_with_every_figure_traced_to_its_artifacts_and_table_6_
     }
     // the validation: every check of `validate`, all passing here
     assert!(html.contains("All 128 checks pass."), "validation section");
-    tables_fit_the_page_in_a_browser(&p, &html);
+    tables_fit_the_page_in_a_browser(p, &html);
     // the calibration: both models on both targets, and a run before and after
     for needle in [
         "id=\"calibration\"",
@@ -1883,11 +1971,12 @@ fn a_campaign_without_runs_gets_a_report_that_says_it_has_no_measured_run() {
 fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_its_entries_and_the_summaries() {
     let p = Scratch::new("sweep");
     let spec = p.read("pipeline.yaml");
-    let exp6 = "  - {id: exp6, direction: backward, mean_speed_m_s: 2.5, ramp_up_m: 3.0, ramp_down_m: 3.0, log: runs/exp6}\n";
+    let last = last_entry(&spec) + "\n";
+    let last = last.as_str();
     let sweep = |mus: &str| {
         spec.replace(
-            exp6,
-            &format!("{exp6}  - {{matrix: {{direction: [forward, backward], mean_speed_m_s: [1.5, 2.0, 2.5], vehicle.friction_coefficient: [{mus}]}}, id: mu}}\n"),
+            last,
+            &format!("{last}  - {{matrix: {{direction: [forward, backward], mean_speed_m_s: [1.5, 2.0, 2.5], vehicle.friction_coefficient: [{mus}]}}, id: mu}}\n"),
         )
     };
     // the issue's example: 2 x 3 x 4 = 24 entries, each id made from its values
@@ -1906,7 +1995,7 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
     assert!(e.contains("kind simulation") && e.contains("* params"), "{e}");
 
     // a mistyped override is refused with the entry's line, and nothing runs
-    let line = spec.lines().position(|l| l == exp6.trim_end()).unwrap() + 2;
+    let line = spec.lines().position(|l| l == last.trim_end()).unwrap() + 2;
     p.write(
         "pipeline.yaml",
         &sweep("0.25").replace("vehicle.friction_coefficient", "vehicle.friction_coeficient"),
@@ -1936,8 +2025,8 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
     p.write(
         "pipeline.yaml",
         &spec.replace(
-            exp6,
-            &format!("{exp6}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35]}}, id: mu}}\n"),
+            last,
+            &format!("{last}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35]}}, id: mu}}\n"),
         ),
     );
     p.ok(&["run", "-q"]);
@@ -1960,8 +2049,8 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
     p.write(
         "pipeline.yaml",
         &spec.replace(
-            exp6,
-            &format!("{exp6}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35, 0.45]}}, id: mu}}\n"),
+            last,
+            &format!("{last}  - {{matrix: {{direction: [forward], mean_speed_m_s: [2.0], vehicle.friction_coefficient: [0.25, 0.35, 0.45]}}, id: mu}}\n"),
         ),
     );
     let out = p.ok(&["run"]);
@@ -2099,12 +2188,13 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     // machine A: every stage misses, runs, and is uploaded
     let a = with_cache("a", &["run"]);
     assert!(a.status.success(), "{}", text(&a.stderr));
-    assert_eq!(sorted(ran(&text(&a.stdout))), ALL_STAGES);
+    let all_stages = stages_of(&SMALL_RUNS);
+    assert_eq!(sorted(ran(&text(&a.stdout))), all_stages);
     // machine B, an empty store: every stage is a hit, nothing runs, the same lock
     let b = with_cache("b", &["run"]);
     assert!(b.status.success(), "{}", text(&b.stderr));
     let out = text(&b.stdout);
-    assert!(ran(&out).is_empty() && cached(&out) == ALL_STAGES.len(), "{out}");
+    assert!(ran(&out).is_empty() && cached(&out) == all_stages.len(), "{out}");
     assert_eq!(lock_of("a"), lock_of("b"));
     assert!(with_cache("b", &["audit"]).status.success());
     for o in [&a, &b] {
@@ -2129,7 +2219,7 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     assert_eq!(ran(&text(&c.stdout)), ["station_sync"]);
     assert_eq!(lock_of("c"), lock_of("a"));
     let d = with_cache("d", &["run"]);
-    assert_eq!(cached(&text(&d.stdout)), ALL_STAGES.len(), "{}", text(&d.stderr));
+    assert_eq!(cached(&text(&d.stdout)), all_stages.len(), "{}", text(&d.stderr));
 
     // a key record of another build (another compiler or locked crate) is a miss: the
     // stage runs here, and its record goes back with this build
@@ -2176,23 +2266,41 @@ fn the_s3_cache_serves_hits_runs_misses_refuses_corrupt_objects_and_survives_a_l
     assert!(pulled.status.success(), "{}", text(&pulled.stderr));
     assert!(text(&pulled.stdout).contains("pulled"), "{}", text(&pulled.stdout));
     let fresh = text(&p.run(&["--store", &store("f"), "run"]).stdout);
-    assert!(fresh.contains(&format!("0 run, {} fresh", ALL_STAGES.len())), "{fresh}");
+    assert!(fresh.contains(&format!("0 run, {} fresh", all_stages.len())), "{fresh}");
 
     // gc of the cache: what store a's lock does not reference (machine e's station_sync
-    // and report) is listed, then deleted; a new machine still gets every stage
-    let listed = with_cache("a", &["gc", "-q"]);
-    let listed = text(&listed.stdout);
-    let cache_line = listed
+    // and report) is listed but kept, since it was written in the last 30 days (it may
+    // be a colleague's on another branch); with --older-than 0 it is deleted, and a new
+    // machine still gets every stage
+    let listed = text(&with_cache("a", &["gc", "-q"]).stdout);
+    assert!(
+        listed.contains("s3://wheelrail/campaign: 0 objects and 0 key records")
+            && listed.contains("s3://wheelrail/campaign: kept ")
+            && listed.contains("written in the last 30 days"),
+        "{listed}"
+    );
+    let kept = text(&with_cache("a", &["gc", "--delete", "-q"]).stdout);
+    assert!(
+        kept.contains("s3://wheelrail/campaign: 0 objects and 0 key records, 0 bytes, deleted"),
+        "{kept}"
+    );
+    assert!(kept.contains("s3://wheelrail/campaign: kept "), "{kept}");
+    let deleted = text(&with_cache("a", &["gc", "--delete", "--older-than", "0", "-q"]).stdout);
+    let cache_line = deleted
         .lines()
         .find(|l| l.starts_with("s3://wheelrail/campaign:"))
-        .unwrap_or_else(|| panic!("{listed}"));
-    assert!(!cache_line.contains(": 0 objects"), "{listed}");
-    let deleted = text(&with_cache("a", &["gc", "--delete", "-q"]).stdout);
-    assert!(deleted.contains("deleted"), "{deleted}");
-    let after = text(&with_cache("a", &["gc", "-q"]).stdout);
-    assert!(after.contains("s3://wheelrail/campaign: 0 objects and 0 key records"), "{after}");
+        .unwrap_or_else(|| panic!("{deleted}"));
+    assert!(!cache_line.contains(": 0 objects") && cache_line.ends_with("deleted"), "{deleted}");
+    let after = text(&with_cache("a", &["gc", "--older-than", "0", "-q"]).stdout);
+    assert!(
+        after.contains("s3://wheelrail/campaign: 0 objects and 0 key records") && !after.contains("kept "),
+        "{after}"
+    );
+    let bad = with_cache("a", &["gc", "--older-than=-1"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(text(&bad.stderr).contains("is not a number of days"), "{}", text(&bad.stderr));
     let i = with_cache("i", &["run"]);
-    assert_eq!(cached(&text(&i.stdout)), ALL_STAGES.len(), "{}", text(&i.stderr));
+    assert_eq!(cached(&text(&i.stdout)), all_stages.len(), "{}", text(&i.stderr));
 
     // the server lost mid-run: a warning, and the analysis finishes here
     p.write(
@@ -2343,13 +2451,9 @@ fn the_slurm_executor_gives_the_local_bytes_and_a_failed_or_cancelled_job_is_a_f
     // the whole analysis as SLURM jobs against the store: the same lock, byte for byte
     let out = p.run(&["run", "--executor", "slurm", "--max-jobs", "4"]);
     assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
-    assert_eq!(sorted(ran(&text(&out.stdout))), ALL_STAGES);
-    let local = Scratch::new("slurm-local");
-    local.ok(&["run", "-q"]);
-    assert!(
-        p.read("pipeline.lock") == local.read("pipeline.lock"),
-        "the SLURM run's lock differs from the local one"
-    );
+    assert_eq!(sorted(ran(&text(&out.stdout))), stages_of(&SMALL_RUNS));
+    let local = std::fs::read_to_string(ran_store(&SMALL_RUNS).join("pipeline.lock")).unwrap();
+    assert!(p.read("pipeline.lock") == local, "the SLURM run's lock differs from the local one");
     assert!(p.ok(&["audit"]).contains("audit passed"));
 
     // a job that fails: the stage's name, the job's state and its log
@@ -2429,11 +2533,15 @@ fn a_twin_campaign_made_at_friction_0_4_is_calibrated_back_to_0_4_by_the_3d_mode
     ]);
     let truth = std::fs::read_to_string(campaign.join("truth/campaign.yaml")).unwrap();
     assert!(truth.contains("friction_coefficient: 0.4"), "{truth}");
-    // the model that drove the runs, on the runs alone
+    // the model that drove the runs, on the runs alone; without the realisations at the
+    // optimum, which widen the intervals but leave the value (the descent's end) as it is
     let spec = p.read("pipeline.yaml");
     let narrowed = spec
         .replace("      models: [reduced, full_3d]\n", "      models: [full_3d]\n")
-        .replace("      targets: [runs, thesis_table_6_2]\n", "      targets: [runs]\n");
+        .replace(
+            "      targets: [runs, thesis_table_6_2]\n",
+            "      targets: [runs]\n      optimum_members: 0\n",
+        );
     assert_ne!(narrowed, spec, "the calibration's params moved in pipeline.yaml");
     p.write("pipeline.yaml", &narrowed);
     let data = campaign.to_str().unwrap();
@@ -2523,8 +2631,8 @@ fn git(p: &Scratch, args: &[&str]) -> String {
 }
 
 /// A scratch project as a git repository with its first commit.
-fn git_project(name: &str) -> Scratch {
-    let p = Scratch::new(name);
+fn git_project(name: &str, runs: &[&str]) -> Scratch {
+    let p = Scratch::with_runs(name, runs);
     p.write(".gitignore", "/artifacts\n");
     git(&p, &["init", "-q", "-b", "main"]);
     git(&p, &["add", "-A"]);
@@ -2578,8 +2686,8 @@ fn lock_objects(lock: &str) -> std::collections::BTreeSet<String> {
 
 #[test]
 fn gc_lists_what_no_kept_lock_references_deletes_it_only_when_asked_keeps_a_named_revision_and_waits_for_no_run() {
-    let p = git_project("gc");
-    p.ok(&["run", "-q"]);
+    let p = git_project("gc", &["exp1", "exp2"]);
+    p.with_store_of(&["exp1", "exp2"]);
     git(&p, &["add", "pipeline.lock"]);
     git(&p, &["commit", "-q", "-m", "results"]);
     git(&p, &["tag", "v1"]);
@@ -2691,7 +2799,7 @@ fn gc_lists_what_no_kept_lock_references_deletes_it_only_when_asked_keeps_a_name
 
 #[test]
 fn a_value_tried_again_comes_from_the_run_cache_and_the_trace_says_how_each_stage_came() {
-    let p = Scratch::new("run-cache");
+    let p = Scratch::with_runs("run-cache", &["exp1", "exp2", "exp3"]);
     let target = ["run", "sensitivity"];
     let sims = |out: &str| ran(out).into_iter().filter(|s| s.starts_with("simulation")).count();
     set_friction(&p, "exp1", "0.30");
@@ -2703,7 +2811,7 @@ fn a_value_tried_again_comes_from_the_run_cache_and_the_trace_says_how_each_stag
     let dry = p.ok(&["run", "-n", "sensitivity"]);
     assert!(
         dry.lines()
-            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "1", "0", "0", "5"]),
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "1", "0", "0", "2"]),
         "{dry}"
     );
     assert!(dry.contains("nothing written"), "{dry}");
@@ -2714,7 +2822,7 @@ fn a_value_tried_again_comes_from_the_run_cache_and_the_trace_says_how_each_stag
     let dry = p.ok(&["run", "-n", "sensitivity"]);
     assert!(
         dry.lines()
-            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "0", "1", "0", "5"]),
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["simulation", "0", "1", "0", "2"]),
         "{dry}"
     );
     // the third step: no simulation, both taken from the run-cache
@@ -2788,7 +2896,8 @@ fn a_value_tried_again_comes_from_the_run_cache_and_the_trace_says_how_each_stag
 
 #[test]
 fn two_branches_that_add_experiments_merge_without_a_hand_edit_of_the_lock() {
-    let p = git_project("merge-lock");
+    let p = git_project("merge-lock", &SMALL_RUNS);
+    p.with_store_of(&SMALL_RUNS);
     p.write(".gitattributes", "pipeline.lock merge=wheelrail-lock\n");
     git(
         &p,
@@ -2798,13 +2907,14 @@ fn two_branches_that_add_experiments_merge_without_a_hand_edit_of_the_lock() {
     git(&p, &["add", "-A"]);
     git(&p, &["commit", "-q", "-m", "results"]);
     let spec = p.read("pipeline.yaml");
-    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap();
+    let last = last_entry(&spec);
+    let last = last.as_str();
     let exp1 = spec.lines().find(|l| l.contains("{id: exp1,")).unwrap();
 
     git(&p, &["checkout", "-q", "-b", "exp7"]);
     p.write(
         "pipeline.yaml",
-        &spec.replace(exp6, &format!("{exp6}\n  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2}}")),
+        &spec.replace(last, &format!("{last}\n  - {{id: exp7, direction: forward, mean_speed_m_s: 1.2}}")),
     );
     p.ok(&["run", "-q"]);
     git(&p, &["commit", "-q", "-am", "exp7"]);
@@ -2845,19 +2955,18 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     if !slurm_available() {
         return;
     }
-    let sweep = "  - {matrix: {direction: [forward], mean_speed_m_s: [1.5], vehicle.friction_coefficient: [0.21, 0.22, 0.23, 0.24, 0.25, 0.26, 0.27, 0.28, 0.29, 0.31]}, id: sw}\n";
+    let sweep = "  - {matrix: {direction: [forward], mean_speed_m_s: [1.5], vehicle.friction_coefficient: [0.21, 0.23, 0.25, 0.27, 0.29, 0.31]}, id: sw}\n";
     let with_sweep = |p: &Scratch| {
         let spec = p.read("pipeline.yaml");
-        let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap().to_owned();
-        p.write("pipeline.yaml", &spec.replace(&exp6, &format!("{exp6}\n{}", sweep.trim_end())));
+        let last = last_entry(&spec);
+        p.write("pipeline.yaml", &spec.replace(&last, &format!("{last}\n{}", sweep.trim_end())));
     };
     // the local reference
-    let local = Scratch::new("slurm-array-local");
+    let local = Scratch::warm("slurm-array-local", &SMALL_RUNS);
     with_sweep(&local);
     local.ok(&["run", "-q", "simulation", "simulation_3d"]);
 
-    let p = Scratch::new("slurm-array");
-    p.ok(&["run", "-q", "simulation", "simulation_3d"]);
+    let p = Scratch::warm("slurm-array", &SMALL_RUNS);
     with_sweep(&p);
     let out = p.run(&[
         "run",
@@ -2871,7 +2980,8 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     ]);
     assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
     let ran_here = ran(&text(&out.stdout));
-    assert_eq!(ran_here.len(), 20, "{ran_here:?}");
+    // the sweep's six entries, each by both models
+    assert_eq!(ran_here.len(), 12, "{ran_here:?}");
     assert!(ran_here.iter().all(|s| s.contains("@sw-")), "{ran_here:?}");
     assert!(
         p.read("pipeline.lock") == local.read("pipeline.lock"),
@@ -2884,41 +2994,42 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
         .filter(|l| l.contains("@sw-") && l.split('\t').nth(3) == Some("ran"))
         .map(|l| l.split('\t').nth(4).unwrap().to_owned())
         .collect();
-    assert_eq!(places.len(), 20, "{trace}");
+    assert_eq!(places.len(), 12, "{trace}");
     let arrays: std::collections::BTreeSet<&str> = places
         .iter()
         .map(|w| w.strip_prefix("slurm:").unwrap().split_once('_').expect("an array task id").0)
         .collect();
     assert_eq!(arrays.len(), 2, "{places:?}");
 
-    // batches: ten forced reruns, five per array task; the same bytes
+    // batches: every run of the simulation forced (the sweep's six and the pipeline's
+    // own), three per array task; the same bytes
     let out = p.run(&[
         "run",
         "--executor",
         "slurm",
         "--array",
         "--batch",
-        "5",
+        "3",
         "--force",
         "simulation",
         "simulation",
     ]);
     assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
-    assert_eq!(ran(&text(&out.stdout)).len(), 16);
+    assert_eq!(ran(&text(&out.stdout)).len(), 6 + SMALL_RUNS.len());
     assert!(p.read("pipeline.lock") == local.read("pipeline.lock"));
 
     // a node that goes down under a running job: the job ends NODE_FAIL and is resubmitted
     let spec = p.read("pipeline.yaml");
-    let exp6 = spec.lines().find(|l| l.contains("{id: exp6,")).unwrap().to_owned();
+    let last = last_entry(&spec);
     p.write(
         "pipeline.yaml",
         &spec.replace(
-            &exp6,
-            &format!("{exp6}\n  - {{id: slow, direction: forward, mean_speed_m_s: 0.25}}"),
+            &last,
+            &format!("{last}\n  - {{id: slow, direction: forward, mean_speed_m_s: 0.25}}"),
         ),
     );
     let child = p
-        .cmd(&["run", "--executor", "slurm", "--retries", "1", "simulation_3d@slow"])
+        .cmd(&["run", "--executor", "slurm", "--retries", "1", "simulation@slow"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -2927,7 +3038,7 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     let t0 = std::time::Instant::now();
     let node = loop {
         let q = text(&Command::new("squeue").args(["-h", "-o", "%j %T %N"]).output().unwrap().stdout);
-        if let Some(l) = q.lines().find(|l| l.starts_with("wr-simulation_3d@slow RUNNING ")) {
+        if let Some(l) = q.lines().find(|l| l.starts_with("wr-simulation@slow RUNNING ")) {
             break l.rsplit(' ').next().unwrap().to_owned();
         }
         assert!(t0.elapsed() < Duration::from_secs(60), "the job never ran: {q}");
@@ -2951,7 +3062,7 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     assert!(out.status.success(), "{}\n{}", text(&out.stdout), text(&out.stderr));
     let err = text(&out.stderr);
     assert!(err.contains("ended NODE_FAIL; resubmitted (retry 1 of 1)"), "{err}");
-    assert!(p.lock()["stages"]["simulation_3d@slow"]["key"].is_string());
+    assert!(p.lock()["stages"]["simulation@slow"]["key"].is_string());
 
     // a batch whose first stage fails: that stage is a failure naming its own error, the
     // other's result is recorded
@@ -2959,9 +3070,9 @@ fn slurm_arrays_run_a_sweep_with_the_local_bytes_and_a_job_lost_to_a_node_failur
     p.write(
         "pipeline.yaml",
         &spec.replace(
-            &exp6,
+            &last,
             &format!(
-                "{exp6}\n  - {{id: nofit, direction: forward, mean_speed_m_s: 1.5, ramp_up_m: 500.0}}\n  - {{id: fits, direction: backward, mean_speed_m_s: 1.5}}"
+                "{last}\n  - {{id: nofit, direction: forward, mean_speed_m_s: 1.5, ramp_up_m: 500.0}}\n  - {{id: fits, direction: backward, mean_speed_m_s: 1.5}}"
             ),
         ),
     );

@@ -65,12 +65,17 @@ pub struct Params {
     /// twice the nominal clearance.
     pub friction_coefficient_bounds: [f64; 2],
     pub flange_clearance_bounds_m: [f64; 2],
-    /// Differencing steps: well above the scatter of the integrator's error control
-    /// (a few hundredths of a newton on a curve's mean), well below the intervals.
+    /// Differencing steps: large enough that the 3D model's chaos is a small share of
+    /// the differences (J^T J's friction diagonal on twin seed 3: 0.96 at 0.02 and
+    /// 0.2 mm with 0.5 m bins, 0.24 at these with 2.5 m bins; docs/conventions.md 8).
     pub friction_coefficient_step: f64,
     pub flange_clearance_step_m: f64,
     /// The vehicle the simulation stages run, the fitted params' start values with it.
     pub vehicle: VehicleParams,
+    /// The runs' residuals: one per bin of this length along the curves. Long enough to
+    /// average the 3D model's chaos along a curve (its share of the differences' J^T J
+    /// on twin seeds 1 and 5: 0.6 and 0.57 at 0.5 m, 0.43 and 0.40 at 1 m, 0.32 and 0.23
+    /// at 2.5 m), short enough to keep a curve's entry apart from its body.
     pub bin_length_m: f64,
     /// Straight track simulated before the stretch the residuals cover.
     pub lead_in_m: f64,
@@ -116,6 +121,20 @@ pub struct Params {
     pub start_grid_models: Vec<Model>,
     pub start_grid_friction: Vec<f64>,
     pub start_grid_flange_clearance_m: Vec<f64>,
+    /// Realisations simulated at the descent's end besides its own (docs/conventions.md
+    /// 8): their scatter per residual is the chaos's share taken off J^T J, the scatter
+    /// of the steps they ask for the chaotic part of the interval. 0: none, the
+    /// descent's own intervals as they are.
+    pub optimum_members: usize,
+    /// Each of them runs at the friction coefficient times 1 + this times its seeded
+    /// standard normal draw: far below any physical meaning, enough for the 3D
+    /// model's chaos to give another realisation.
+    pub optimum_perturbation: f64,
+    /// Take the Gauss-Newton step on the fresh members' mean residual as the identified
+    /// value. Off by default: on twin seeds 1-8 it moved the 3D friction down by
+    /// 0.005-0.02 from descents that ended 0.001-0.009 from the truth, and by 0.039 on
+    /// a campaign made at 0.4 (the note of issue 38); the value is then the descent's end.
+    pub optimum_step: bool,
 }
 
 impl Default for Params {
@@ -127,10 +146,10 @@ impl Default for Params {
             targets: vec![Target::Runs, Target::ThesisTable62],
             friction_coefficient_bounds: [0.1, 0.6],
             flange_clearance_bounds_m: [0.5e-3, 4e-3],
-            friction_coefficient_step: 0.02,
-            flange_clearance_step_m: 2e-4,
+            friction_coefficient_step: 0.05,
+            flange_clearance_step_m: 5e-4,
             vehicle: sim.vehicle,
-            bin_length_m: 0.5,
+            bin_length_m: 2.5,
             lead_in_m: 8.0,
             lead_out_m: 0.5,
             output_rate_hz: 50.0,
@@ -155,6 +174,9 @@ impl Default for Params {
             start_grid_models: Vec::new(),
             start_grid_friction: vec![0.2, 0.35, 0.5],
             start_grid_flange_clearance_m: vec![1e-3, 2e-3, 3e-3],
+            optimum_members: 5,
+            optimum_perturbation: 1e-12,
+            optimum_step: false,
         }
     }
 }
@@ -248,6 +270,12 @@ impl Params {
         }
         if !(self.lead_in_m >= 0.0 && self.lead_out_m >= 0.0) {
             return Err("`lead_in_m` and `lead_out_m` must not be negative".into());
+        }
+        if !(self.optimum_perturbation > 0.0 && self.optimum_perturbation <= 1e-6) {
+            return Err(format!(
+                "`optimum_perturbation` must lie in (0, 1e-6], a relative change without physical meaning, got {}",
+                self.optimum_perturbation
+            ));
         }
         Ok(())
     }
@@ -357,13 +385,14 @@ const IDENTIFIED_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "model" => "reduced (thesis 5.2) or full_3d (thesis 5.3)",
     "target" => "runs (the campaign's measured runs along both curves) or thesis_table_6_2 (the six strain-gauge means of Table 6.2)",
     "parameter" => "the VehicleParams field fitted",
-    "value" => "identified value, in `units`",
-    "ci_low" => "95 % interval from the Jacobian at the optimum (Student's t; for runs with the residuals' autocorrelation); null on a bound, for a singular Jacobian, or for a fit that found no descent from its start (calibration.fit's stop)",
+    "value" => "identified value, in `units`: the descent's end, or with the param optimum_step one Gauss-Newton step from there on the mean residual of its later realisations",
+    "ci_low" => "95 % interval (calibration.fit's interval_method), within the bounds from physics (lower, upper); null on a bound, for a singular Jacobian, or for a fit that found no descent from its start (calibration.fit's stop)",
     "ci_high" => "upper end of the interval",
     "units" => "units of value and interval (- for a ratio)",
     "standard_error" => "the interval's standard error, in `units`",
     "start" => "the simulation stages' default value (what an uncalibrated simulation runs at)",
     "descent_start" => "the value the descent started from: the best point of the start grid where the model has one, else the default",
+    "descent_end" => "where the descent stopped, on member 0's realisation alone",
     "lower_bound" => "lower bound from physics",
     "upper_bound" => "upper bound from physics",
     "at_bound" => "the optimum lies on a bound: the data ask for a value beyond it",
@@ -374,7 +403,7 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "simulated_runs" => "runs simulated per evaluation",
     "residuals" => "residuals (runs: bins along the curves; thesis: Table 6.2 rows)",
     "cost_before_n2" => "1/2 sum of squared residuals at the start values",
-    "cost_after_n2" => "1/2 sum of squared residuals at the optimum",
+    "cost_after_n2" => "1/2 sum of squared residuals at the descent's end (the mean residual of its realisations)",
     "rms_before_n" => "RMS residual at the start values",
     "rms_after_n" => "RMS residual at the optimum",
     "iterations" => "Levenberg-Marquardt iterations",
@@ -389,6 +418,8 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "gradient_in_noise" => "largest |gradient / its noise| over the free params at the optimum (the noise from the scatter between runs, or rows): the optimum's test",
     "at_optimum" => "whether the gradient is within its noise (|.| <= 2): the point is an optimum to the cost's roughness, whatever the stop",
     "interval_method" => "how the 95 % intervals were formed",
+    "optimum_realisations" => "realisations simulated at the descent's end, member 0 included (1: the descent's own alone)",
+    "chaos_share_of_curvature" => "largest share, over the directions of the free params, of the curvature J^T J that the realisations' chaos puts there (taken off for the intervals, at most 0.75 of any direction); null with one realisation",
 ];
 const SURFACE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "model" => "reduced or full_3d",
@@ -874,6 +905,16 @@ struct Fit {
     descent_start_point: Vec<f64>,
     /// Points of the start grid evaluated (0 without one).
     grid_points: usize,
+    /// Where the descent stopped, and the identified value: the same, or with
+    /// `optimum_step` one Gauss-Newton step from there on the later realisations' mean
+    /// residual.
+    descent_end: Vec<f64>,
+    identified: Vec<f64>,
+    /// Realisations at the descent's end behind the residuals, member 0 included.
+    realisations: usize,
+    /// The largest share, over the directions of the free params, of the cost's
+    /// curvature J^T J that is the realisations' chaos; None with one realisation.
+    chaos_share: Option<f64>,
 }
 
 /// The vehicle at a point of the fitted params.
@@ -895,12 +936,24 @@ fn evaluate(
     cases: &[Case],
     points: &[Vec<f64>],
 ) -> Vec<Result<(Vec<f64>, CaseMeans), String>> {
+    let vehicles: Vec<VehicleParams> = points.iter().map(|x| vehicle_at(setting.params, x)).collect();
+    evaluate_vehicles(setting, model, target, cases, &vehicles)
+}
+
+/// `evaluate` for vehicles given whole (the members at an optimum).
+fn evaluate_vehicles(
+    setting: &Setting,
+    model: Model,
+    target: Target,
+    cases: &[Case],
+    vehicles: &[VehicleParams],
+) -> Vec<Result<(Vec<f64>, CaseMeans), String>> {
     let mut order: Vec<usize> = (0..cases.len()).collect();
     order.sort_by(|a, b| cases[*b].duration_s.total_cmp(&cases[*a].duration_s));
-    let tasks: Vec<(usize, usize)> = (0..points.len()).flat_map(|k| order.iter().map(move |&c| (k, c))).collect();
-    let vehicles: Vec<VehicleParams> = points.iter().map(|x| vehicle_at(setting.params, x)).collect();
+    let tasks: Vec<(usize, usize)> = (0..vehicles.len()).flat_map(|k| order.iter().map(move |&c| (k, c))).collect();
     let series = crate::parallel::map(&tasks, |&(k, c)| simulate(setting, model, &vehicles[k], &cases[c]));
-    let mut per_point: Vec<Vec<Option<Result<Series, String>>>> = points.iter().map(|_| (0..cases.len()).map(|_| None).collect()).collect();
+    let mut per_point: Vec<Vec<Option<Result<Series, String>>>> =
+        vehicles.iter().map(|_| (0..cases.len()).map(|_| None).collect()).collect();
     for (&(k, c), s) in tasks.iter().zip(series) {
         per_point[k][c] = Some(s);
     }
@@ -1017,7 +1070,7 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         one_sided_differences: true,
         jacobian_at_solution: true,
     };
-    let report = lsq::minimise_batched(residuals, &start, &typical, &opts)
+    let mut report = lsq::minimise_batched(residuals, &start, &typical, &opts)
         .map_err(|e| StageError::Numerical(format!("calibration of the {} model on {}: {e}", model.name(), target.name())))?;
     let means_at = |x: &[f64]| {
         means
@@ -1025,7 +1078,20 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             .find(|(q, _)| q.as_slice() == x)
             .map_or_else(|| vec![None; cases.len()], |(_, m)| m.clone())
     };
-    let (before_n, after_n) = (means_at(&default_start), means_at(&report.params));
+    let before_n = means_at(&default_start);
+    let mut after_n = means_at(&report.params);
+    // the descent's end in other realisations: their mean residual is the ensemble's
+    // objective there, their scatter the chaos in the differences and in the value
+    // (docs/conventions.md 8)
+    let descent_end = report.params.clone();
+    let at_end = optimum_members(setting, model, target, cases, &report, &after_n);
+    simulations += at_end.simulated;
+    let realisations = at_end.residuals.len();
+    if realisations > 1 {
+        report.residuals = at_end.mean_residuals.clone();
+        report.cost = 0.5 * report.residuals.iter().map(|r| r * r).sum::<f64>();
+        after_n = at_end.mean_case_means.clone();
+    }
     let default_cost = grid_costs
         .iter()
         .find(|(q, _)| *q == default_start)
@@ -1073,6 +1139,35 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             std::iter::repeat_n(c, count)
         })
         .collect();
+    // the Jacobian's differences carry each realisation's chaos: its share of J^T J,
+    // from the realisations' scatter per residual, is taken off (else the intervals
+    // shrink and the steps shorten with the chaos)
+    if realisations > 1 {
+        let r = realisations as f64;
+        let variances: Vec<f64> = (0..report.residuals.len())
+            .map(|i| {
+                let mean = at_end.residuals.iter().map(|x| x[i]).sum::<f64>() / r;
+                at_end.residuals.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (r - 1.0)
+            })
+            .collect();
+        let steps: Vec<f64> = parameters.iter().map(|x| p.step(*x)).collect();
+        report.jacobian_noise = Some(lsq::Report::difference_noise(&variances, &steps));
+    }
+    // the chaos's largest share of the curvature the differences show
+    let chaos_share = report.noise_share(&free);
+    let steps: Vec<nalgebra::DVector<f64>> = at_end
+        .residuals
+        .iter()
+        .skip(1)
+        .filter_map(|r| report.gauss_newton_step(r, &free))
+        .collect();
+    let chaos_covariance = (steps.len() >= 2 && steps.len() + 1 == realisations).then(|| {
+        let n = steps.len() as f64;
+        let mean = steps.iter().fold(nalgebra::DVector::zeros(free.len()), |acc, d| acc + d) / n;
+        steps.iter().fold(nalgebra::DMatrix::zeros(free.len(), free.len()), |acc, d| {
+            acc + (d - &mean) * (d - &mean).transpose()
+        }) / ((n - 1.0) * n)
+    });
     let gradient_z = report.gradient_in_noise(&cluster, &free).unwrap_or_default();
     // the optimum's test: the cost's gradient within its noise (a rough cost's pit
     // included); a fit that stopped at its start passes it or has no optimum
@@ -1097,7 +1192,7 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         (Some(_), Target::ThesisTable62) => "Jacobian, s^2 (J^T J)^-1, Student's t on rows - params".to_owned(),
         (Some(_), Target::Runs) => "Jacobian with the bins' AR(1) autocorrelation".to_owned(),
     };
-    let intervals = (0..parameters.len())
+    let intervals: Vec<(f64, f64)> = (0..parameters.len())
         .map(|j| match (&covariance, free.iter().position(|&f| f == j)) {
             (Some(c), Some(k)) => {
                 let se = c[(k, k)].sqrt();
@@ -1116,6 +1211,49 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             _ => (f64::NAN, f64::NAN),
         })
         .collect();
+    // the chaos left in the mean of the realisations, added in quadrature (each part
+    // with its own Student's t: conservative where the two overlap)
+    let intervals = match (&covariance, &chaos_covariance) {
+        (Some(_), Some(chaos)) => {
+            let fresh = realisations - 1;
+            let t_chaos = lsq::student_t_quantile(0.95, fresh - 1);
+            interval_method = format!(
+                "{interval_method}, and the scatter of {fresh} more realisations at the optimum (Student's t on {} degrees of freedom)",
+                fresh - 1
+            );
+            intervals
+                .iter()
+                .enumerate()
+                .map(|(j, &(se, half))| match free.iter().position(|&f| f == j) {
+                    Some(k) => {
+                        let c = chaos[(k, k)].max(0.0);
+                        ((se * se + c).sqrt(), (half * half + t_chaos * t_chaos * c).sqrt())
+                    }
+                    None => (se, half),
+                })
+                .collect()
+        }
+        _ => intervals,
+    };
+    // with `optimum_step`, one step on the later realisations' mean residual, within
+    // the differences' span: beyond it the Jacobian extrapolates, and a long step
+    // there is the noise's (the whole step shortened alike)
+    let mut identified = descent_end.clone();
+    let step = (p.optimum_step && covariance.is_some() && chaos_covariance.is_some())
+        .then(|| report.gauss_newton_step(&report.residuals, &free))
+        .flatten();
+    if let Some(d) = step {
+        let reach = free
+            .iter()
+            .enumerate()
+            .map(|(k, &j)| d[k].abs() / p.step(parameters[j]))
+            .fold(0.0, f64::max);
+        let scale = if reach > 1.0 { 1.0 / reach } else { 1.0 };
+        for (k, &j) in free.iter().enumerate() {
+            let [lo, hi] = p.bounds(parameters[j]);
+            identified[j] = (descent_end[j] + scale * d[k]).clamp(lo, hi);
+        }
+    }
     Ok(Fit {
         model,
         target,
@@ -1133,7 +1271,79 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         default_cost,
         descent_start_point: start,
         grid_points: grid_costs.len(),
+        descent_end,
+        identified,
+        realisations,
+        chaos_share,
     })
+}
+
+/// The realisations at a descent's end: member 0 (the descent's own residuals and
+/// means) and `optimum_members` more, each at the friction times 1 + the perturbation
+/// times its seeded draw. A member whose simulations fail is left out.
+struct AtOptimum {
+    residuals: Vec<Vec<f64>>,
+    mean_residuals: Vec<f64>,
+    mean_case_means: CaseMeans,
+    simulated: usize,
+}
+
+fn optimum_members(
+    setting: &Setting,
+    model: Model,
+    target: Target,
+    cases: &[Case],
+    report: &lsq::Report,
+    own_means: &CaseMeans,
+) -> AtOptimum {
+    let p = setting.params;
+    let id = format!("calibration {} {}", model.name(), target.name());
+    let vehicles: Vec<VehicleParams> = (1..=p.optimum_members)
+        .map(|k| {
+            let mut v = vehicle_at(p, &report.params);
+            v.friction_coefficient *= 1.0 + p.optimum_perturbation * crate::models::ensemble::member_draw(&id, k);
+            v
+        })
+        .collect();
+    let mut residuals = vec![report.residuals.clone()];
+    let mut means = vec![own_means.clone()];
+    for (r, m) in evaluate_vehicles(setting, model, target, cases, &vehicles).into_iter().flatten() {
+        if r.len() == report.residuals.len() {
+            residuals.push(r);
+            means.push(m);
+        }
+    }
+    // the mean of the members after the first: member 0's residuals are the base of
+    // the Jacobian's differences, so its chaos is in J as well, and J^T r would carry
+    // it twice (a bias of -sum var_i / (h R) in each component of the gradient)
+    let fresh = &residuals[residuals.len().min(1)..];
+    let mean_residuals = if fresh.is_empty() {
+        report.residuals.clone()
+    } else {
+        let n = fresh.len() as f64;
+        (0..report.residuals.len())
+            .map(|i| fresh.iter().map(|r| r[i]).sum::<f64>() / n)
+            .collect()
+    };
+    // a case's mean over the members that reached the second curve
+    let mean_case_means = (0..cases.len())
+        .map(|c| {
+            let reached: Vec<[f64; 2]> = means.iter().filter_map(|m| m.get(c).copied().flatten()).collect();
+            (!reached.is_empty()).then(|| {
+                let k = reached.len() as f64;
+                [
+                    reached.iter().map(|v| v[0]).sum::<f64>() / k,
+                    reached.iter().map(|v| v[1]).sum::<f64>() / k,
+                ]
+            })
+        })
+        .collect();
+    AtOptimum {
+        residuals,
+        mean_residuals,
+        mean_case_means,
+        simulated: vehicles.len() * cases.len(),
+    }
 }
 
 /// The gradient of a fit's cost counts as within its noise up to this many of its
@@ -1148,7 +1358,7 @@ fn cost_surface(setting: &Setting, fit: &Fit, cases: &[Case], rows: &mut Surface
         return Ok(());
     }
     // a fitted param without values is held at its optimum
-    let points = grid_points(p, |x| p.surface_values(x).to_vec(), &fit.report.params);
+    let points = grid_points(p, |x| p.surface_values(x).to_vec(), &fit.identified);
     let results = evaluate(setting, fit.model, fit.target, cases, &points);
     for (point, result) in points.iter().zip(results) {
         let v = vehicle_at(p, point);
@@ -1231,7 +1441,7 @@ impl Fit {
         let values: Vec<String> = params
             .parameters
             .iter()
-            .zip(&self.report.params)
+            .zip(&self.identified)
             .zip(&self.intervals)
             .map(|((param, v), (_, half))| match param {
                 Parameter::FrictionCoefficient => format!("mu {v:.3} +- {half:.3}"),
@@ -1244,7 +1454,7 @@ impl Fit {
             String::new()
         };
         format!(
-            "{} model on {}: {}; RMS {:.2} -> {:.2} N; {grid}{} iterations, {} simulations in {seconds:.1} s ({:.2} s each over the threads; {}; {}; intervals {})",
+            "{} model on {}: {}; RMS {:.2} -> {:.2} N; {grid}{} iterations, {} simulations in {seconds:.1} s ({:.2} s each over the threads; {} realisations at the end{}; {}; {}; intervals {})",
             self.model.name(),
             self.target.name(),
             values.join(", "),
@@ -1253,6 +1463,8 @@ impl Fit {
             self.report.iterations,
             self.simulations,
             seconds / self.simulations.max(1) as f64,
+            self.realisations,
+            self.chaos_share.map_or_else(String::new, |c| format!(", chaos {:.0} % of the curvature", 100.0 * c)),
             self.report.stop.name(),
             if self.at_optimum {
                 "gradient within its noise"
@@ -1282,6 +1494,7 @@ struct IdentifiedRows {
     standard_error: Vec<f64>,
     start: Vec<f64>,
     descent_start: Vec<f64>,
+    descent_end: Vec<f64>,
     lower: Vec<f64>,
     upper: Vec<f64>,
     at_bound: Vec<bool>,
@@ -1290,19 +1503,28 @@ struct IdentifiedRows {
 impl IdentifiedRows {
     fn push(&mut self, params: &Params, fit: &Fit) {
         for (j, param) in params.parameters.iter().enumerate() {
-            let v = fit.report.params[j];
+            let v = fit.identified[j];
             let (se, half) = fit.intervals[j];
             let [lo, hi] = params.bounds(*param);
             self.model.push(fit.model.name().into());
             self.target.push(fit.target.name().into());
             self.parameter.push(param.name().into());
             self.value.push(v);
-            self.ci_low.push(v - half);
-            self.ci_high.push(v + half);
+            // the interval stays inside the bounds from physics: a flat cost can stretch
+            // it past them (the reduced model's Table 6.2 clearance reached -1 mm), where
+            // no value is possible
+            let (low, high) = if half.is_finite() {
+                ((v - half).max(lo), (v + half).min(hi))
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            self.ci_low.push(low);
+            self.ci_high.push(high);
             self.units.push(param.units().into());
             self.standard_error.push(se);
             self.start.push(param.get(&params.vehicle));
             self.descent_start.push(fit.descent_start(j));
+            self.descent_end.push(fit.descent_end[j]);
             self.lower.push(lo);
             self.upper.push(hi);
             self.at_bound.push(v <= lo || v >= hi);
@@ -1321,6 +1543,7 @@ impl IdentifiedRows {
             optional_f64s("standard_error", finite(self.standard_error)),
             f64s("start", self.start),
             f64s("descent_start", self.descent_start),
+            f64s("descent_end", self.descent_end),
             f64s("lower_bound", self.lower),
             f64s("upper_bound", self.upper),
             bools("at_bound", self.at_bound),
@@ -1348,6 +1571,8 @@ struct FitRows {
     gradient_z: Vec<Option<f64>>,
     at_optimum: Vec<bool>,
     interval_method: Vec<String>,
+    realisations: Vec<i64>,
+    chaos_share: Vec<Option<f64>>,
 }
 
 impl FitRows {
@@ -1372,6 +1597,8 @@ impl FitRows {
         self.gradient_z.push(fit.gradient_z.iter().map(|z| z.abs()).reduce(f64::max));
         self.at_optimum.push(fit.at_optimum);
         self.interval_method.push(fit.interval_method.clone());
+        self.realisations.push(fit.realisations as i64);
+        self.chaos_share.push(fit.chaos_share);
     }
 
     fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
@@ -1398,6 +1625,8 @@ impl FitRows {
             optional_f64s("gradient_in_noise", self.gradient_z),
             bools("at_optimum", self.at_optimum),
             strs("interval_method", self.interval_method),
+            i64s("optimum_realisations", self.realisations),
+            optional_f64s("chaos_share_of_curvature", self.chaos_share),
         ])
     }
 }
@@ -1551,6 +1780,52 @@ mod tests {
         );
         assert!(after < 0.2 * before, "RMS {before} -> {after}");
         assert!(table::i64_column(&fit, "simulations").unwrap()[0] >= 4);
+    }
+
+    /// The reduced model is not chaotic: its realisations at the optimum agree, so the
+    /// step on their mean barely moves the value and their share of the curvature is
+    /// nil; without members the value is the descent's end itself.
+    #[test]
+    fn realisations_of_a_model_without_chaos_agree_at_the_optimum() {
+        let inputs = measured_inputs(0.42);
+        let fit = |out: &StageOutput| Table {
+            source: "calibration.fit".into(),
+            frame: out.tables["fit"].clone(),
+        };
+        let realisations = |out: &StageOutput| table::i64_column(&fit(out), "optimum_realisations").unwrap()[0];
+        let chaos_share = |out: &StageOutput| table::optional_f64_column(&fit(out), "chaos_share_of_curvature").unwrap()[0];
+        let descent_end = |out: &StageOutput| {
+            let t = Table {
+                source: "calibration.identified".into(),
+                frame: out.tables["identified"].clone(),
+            };
+            table::f64_column(&t, "descent_end").unwrap()[0]
+        };
+        let with = Calibration::run(
+            &Params {
+                optimum_members: 3,
+                ..reduced_on_runs()
+            },
+            &inputs,
+        )
+        .unwrap();
+        let (mu, _, _) = identified(&with, "friction_coefficient");
+        assert_eq!(realisations(&with), 4);
+        assert!((mu - descent_end(&with)).abs() < 2e-3, "{mu} from {}", descent_end(&with));
+        let share = chaos_share(&with).unwrap();
+        assert!(share < 0.05, "chaos share {share}");
+        let without = Calibration::run(
+            &Params {
+                optimum_members: 0,
+                ..reduced_on_runs()
+            },
+            &inputs,
+        )
+        .unwrap();
+        let (mu0, _, _) = identified(&without, "friction_coefficient");
+        assert_eq!(mu0, descent_end(&without));
+        assert_eq!(realisations(&without), 1);
+        assert_eq!(chaos_share(&without), None);
     }
 
     #[test]

@@ -58,6 +58,9 @@ pub struct Params {
     pub peak_separation_m: f64,
     /// The meter record may leave at most this much of the track uncovered.
     pub max_meter_gap_m: f64,
+    /// The rails the simulations run on are each channel's Wiener estimate against the
+    /// survey's own noise (docs/conventions.md 6), rather than the channel as measured.
+    pub filter_survey_noise: bool,
 }
 
 impl Default for Params {
@@ -80,6 +83,7 @@ impl Default for Params {
             peak_count: 5,
             peak_separation_m: 1.0,
             max_meter_gap_m: 1.0,
+            filter_survey_noise: true,
         }
     }
 }
@@ -109,6 +113,15 @@ const POINT_COLUMNS: &[ColumnDecl] = &[
         name: "cross_level_mm",
         doc: "cross-level irregularity (meter, interpolated at s), > 0 left rail higher",
     },
+];
+const NOISE_COLUMNS: &[ColumnDecl] = crate::columns![
+    "channel" => "alignment, vertical, gauge or cross_level",
+    "points" => "readings the channel is measured at",
+    "spacing_m" => "median distance between them",
+    "noise_sd_mm" => "white noise per reading, from the pseudo-residuals against the neighbours (Gasser et al. 1986)",
+    "removed_rms_mm" => "RMS of the measured channel minus the rails' estimate",
+    "estimate_error_sd_mm" => "the estimate's remaining error, from Wiener's gains (0 where not filtered)",
+    "filtered" => "whether the rails carry the estimate (param filter_survey_noise)",
 ];
 const RAIL_COLUMNS: &[ColumnDecl] = &[
     ColumnDecl {
@@ -243,8 +256,13 @@ impl Stage for Irregularities {
         },
         OutputDecl {
             name: "rails",
-            doc: "channels and rail components on a uniform s grid (simulation input)",
+            doc: "channels and rail components on a uniform s grid, the survey's noise filtered out (simulation input)",
             columns: RAIL_COLUMNS,
+        },
+        OutputDecl {
+            name: "noise",
+            doc: "each channel's measurement noise and what the rails' estimate removed",
+            columns: NOISE_COLUMNS,
         },
         OutputDecl {
             name: "quality",
@@ -325,7 +343,37 @@ impl Stage for Irregularities {
         let gv = signal::resample_linear(&s, &vertical, &grid);
         let gg = signal::resample_linear(&meter.s_m, &gauge_irr, &grid);
         let gc = signal::resample_linear(&meter.s_m, &cross, &grid);
-        let rails = rails::rail_components(&ga, &gv, &gg, &gc);
+        // the rails: each channel's estimate against the noise of its own readings
+        let noise_sources: [NoiseSource; 4] = [
+            ("alignment", &s, &alignment, &ga),
+            ("vertical", &s, &vertical, &gv),
+            ("gauge", &meter.s_m, &gauge_irr, &gg),
+            ("cross_level", &meter.s_m, &cross, &gc),
+        ];
+        let mut noise = NoiseRows::default();
+        let [ea, ev, eg, ec] = noise_sources.map(|(name, at, values, on_grid)| {
+            let spacing = signal::median(at.windows(2).map(|w| w[1] - w[0]).collect());
+            let sd = signal::difference_noise_sd(at, values).unwrap_or(0.0);
+            let (estimate, error_sd) = if params.filter_survey_noise && sd > 0.0 {
+                signal::wiener_estimate(on_grid, params.grid_step_m, |f| {
+                    signal::interpolated_white_noise_density(sd, spacing, f)
+                })
+            } else {
+                (on_grid.clone(), 0.0)
+            };
+            let removed: Vec<f64> = on_grid.iter().zip(&estimate).map(|(a, b)| a - b).collect();
+            noise.push(
+                name,
+                at.len(),
+                spacing,
+                sd,
+                signal::rms(&removed),
+                error_sd,
+                params.filter_survey_noise,
+            );
+            estimate
+        });
+        let rails = rails::rail_components(&ea, &ev, &eg, &ec);
 
         let channels: [(&str, &Vec<f64>); 4] = [("alignment", &ga), ("vertical", &gv), ("gauge", &gg), ("cross_level", &gc)];
         let mut q = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -338,6 +386,7 @@ impl Stage for Irregularities {
             grid.len(),
             params.grid_step_m
         )];
+        summary.push(noise.line());
         for (name, v) in channels {
             let mut line = format!("{name:<12} std {:.3} mm", signal::std_dev(v));
             for band in &params.bands {
@@ -386,10 +435,10 @@ impl Stage for Irregularities {
                 f64s("z_left_mm", rails.z_left_mm),
                 f64s("z_right_mm", rails.z_right_mm),
                 f64s("s_m", grid),
-                f64s("alignment_mm", ga),
-                f64s("vertical_mm", gv),
-                f64s("gauge_mm", gg),
-                f64s("cross_level_mm", gc),
+                f64s("alignment_mm", ea),
+                f64s("vertical_mm", ev),
+                f64s("gauge_mm", eg),
+                f64s("cross_level_mm", ec),
                 f64s("nominal_gauge_mm", vec![nominal; n_grid]),
             ])?
             .select([
@@ -405,6 +454,7 @@ impl Stage for Irregularities {
                 "nominal_gauge_mm",
             ])?,
         );
+        out.tables.insert("noise".into(), noise.frame()?);
         out.tables.insert(
             "quality".into(),
             table::frame(vec![
@@ -425,5 +475,63 @@ impl Stage for Irregularities {
             ])?,
         );
         Ok(out)
+    }
+}
+
+/// A channel for its noise estimate: its name, where it was read and what, and its
+/// values on the grid.
+type NoiseSource<'a> = (&'a str, &'a [f64], &'a [f64], &'a Vec<f64>);
+
+/// The `noise` table's rows, one per channel.
+#[derive(Default)]
+struct NoiseRows {
+    channel: Vec<String>,
+    points: Vec<i64>,
+    spacing_m: Vec<f64>,
+    noise_sd_mm: Vec<f64>,
+    removed_rms_mm: Vec<f64>,
+    estimate_error_sd_mm: Vec<f64>,
+    filtered: Vec<bool>,
+}
+
+impl NoiseRows {
+    #[allow(clippy::too_many_arguments)]
+    fn push(&mut self, channel: &str, points: usize, spacing_m: f64, sd: f64, removed: f64, error_sd: f64, filtered: bool) {
+        self.channel.push(channel.to_owned());
+        self.points.push(points as i64);
+        self.spacing_m.push(spacing_m);
+        self.noise_sd_mm.push(sd);
+        self.removed_rms_mm.push(removed);
+        self.estimate_error_sd_mm.push(error_sd);
+        self.filtered.push(filtered);
+    }
+
+    fn line(&self) -> String {
+        let parts: Vec<String> = (0..self.channel.len())
+            .map(|i| {
+                format!(
+                    "{} {:.3} mm (removed {:.3} mm)",
+                    self.channel[i], self.noise_sd_mm[i], self.removed_rms_mm[i]
+                )
+            })
+            .collect();
+        let verb = if self.filtered.iter().all(|f| *f) {
+            "filtered out of the rails"
+        } else {
+            "left in the rails"
+        };
+        format!("survey noise per reading, {verb}: {}", parts.join(", "))
+    }
+
+    fn frame(self) -> Result<polars_core::prelude::DataFrame, StageError> {
+        table::frame(vec![
+            strs("channel", self.channel),
+            i64s("points", self.points),
+            f64s("spacing_m", self.spacing_m),
+            f64s("noise_sd_mm", self.noise_sd_mm),
+            f64s("removed_rms_mm", self.removed_rms_mm),
+            f64s("estimate_error_sd_mm", self.estimate_error_sd_mm),
+            table::bools("filtered", self.filtered),
+        ])
     }
 }

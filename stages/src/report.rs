@@ -888,7 +888,7 @@ fn track_section(page: &mut Page, inputs: &Inputs) -> Result<TrackContext, Stage
     };
     page.figure(
         "2_38_rails_lateral",
-        "<b>Figure 2.38.</b> Components y<sup>lir</sup> and y<sup>rir</sup> of the track irregularity (Eq. 2.1), on the simulation's uniform grid.",
+        "<b>Figure 2.38.</b> Components y<sup>lir</sup> and y<sup>rir</sup> of the track irregularity (Eq. 2.1), on the simulation's uniform grid: each channel's Wiener estimate, the survey's noise per reading filtered out (irregularities.noise; docs/conventions.md 6).",
         &rail_chart("y_left_mm", "y_right_mm", "lateral (mm)")?,
         &[rails],
     )?;
@@ -2137,7 +2137,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             start,
         ]);
     }
-    t.note = "The runs' intervals are the wider of two: the bins' scatter about the model (with their autocorrelation) and the scatter between the runs (cluster-robust, Student's t on runs - 1 degrees of freedom), which holds each run's chaotic realisation and the biases that differ from run to run; a bias all runs share (the survey's, the gauges' calibration) is in neither (docs/conventions.md 8). The thesis's intervals come from its six rows. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that stopped at its start with the cost's gradient beyond its noise (its stop and test, below): its value is then the start's, not an identified one, and its calibrated simulations are the uncalibrated ones. Start: the simulation stages' default (a fit may be given a coarse start grid: calibration.identified, descent_start).".into();
+    t.note = "Where a descent stops, its point is simulated in five more realisations (a relative change of 1e-12 in the friction): the chaos they show is taken off the cost's curvature the differences see, and the chaos left in their mean is added to the interval. The runs' intervals are the wider of two, the bins' scatter about the model (with their autocorrelation) and the scatter between the runs (cluster-robust, Student's t on runs - 1 degrees of freedom), which holds each run's chaotic realisation and the biases that differ from run to run; a bias all runs share (the gauges' calibration, the track's geometry) is in none. The rails are the survey's with its noise filtered out (docs/conventions.md 6 and 8). Chaos share: the largest part of the cost's curvature, over the fitted params, that is the realisations' chaos. The thesis's intervals come from its six rows. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that stopped at its start with the cost's gradient beyond its noise (its stop and test, below): its value is then the start's, not an identified one, and its calibrated simulations are the uncalibrated ones. Start: the simulation stages' default (a fit may be given a coarse start grid: calibration.identified, descent_start).".into();
     t.sources = vec![identified.source.clone()];
     page.table(&t);
 
@@ -2155,6 +2155,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             "simulations",
             "stop",
             "gradient / noise",
+            "chaos share",
             "intervals",
         ],
     );
@@ -2163,6 +2164,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
         bool_column(fit, "at_optimum")?,
         str_column(fit, "interval_method")?,
     );
+    let chaos_share = optional_f64_column(fit, "chaos_share_of_curvature")?;
     let (fm, ft) = (str_column(fit, "model")?, str_column(fit, "target")?);
     let (n, before, after) = (
         i64_column(fit, "residuals")?,
@@ -2193,6 +2195,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
                     "beyond: the runs push one way; the optimum lies further, or the cost's roughness stopped the descent"
                 }
             ),
+            num(chaos_share[i], 2),
             method[i].clone(),
         ]);
     }

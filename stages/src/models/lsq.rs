@@ -36,9 +36,12 @@ use nalgebra::{DMatrix, DVector};
 /// square roots): (J^T J)^-1_ij = inverse_ij / (scale_i scale_j). None where a column is
 /// zero or not finite, or the scaled matrix fails a rank test (singular values below
 /// 1e-12 of the largest).
-fn scaled_normal_inverse(jacobian: &DMatrix<f64>) -> Option<(DMatrix<f64>, DVector<f64>)> {
+fn scaled_normal_inverse(jacobian: &DMatrix<f64>, noise: Option<DMatrix<f64>>) -> Option<(DMatrix<f64>, DVector<f64>)> {
     let n = jacobian.ncols();
-    let jtj = jacobian.transpose() * jacobian;
+    let mut jtj = jacobian.transpose() * jacobian;
+    if let Some(d) = noise {
+        jtj = without_noise(&jtj, &d)?;
+    }
     if (0..n).any(|j| !(jtj[(j, j)].is_finite() && jtj[(j, j)] > 0.0)) {
         return None;
     }
@@ -49,6 +52,39 @@ fn scaled_normal_inverse(jacobian: &DMatrix<f64>) -> Option<(DMatrix<f64>, DVect
         return None;
     }
     Some((scaled.try_inverse()?, scale))
+}
+
+/// (J^T J)^-1, the sandwich's bread, from `scaled_normal_inverse` (with its checks).
+fn bread(jacobian: &DMatrix<f64>, noise: Option<DMatrix<f64>>) -> Option<DMatrix<f64>> {
+    let (inv_scaled, scale) = scaled_normal_inverse(jacobian, noise)?;
+    let n = scale.len();
+    Some(DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j])))
+}
+
+/// The most of a direction's curvature that a noise estimate may take off J^T J: the
+/// estimate is itself noisy, and where it claims nearly all of a direction the
+/// difference, and its inverse, would be the estimate's noise (variance at most 4x).
+pub const MAX_NOISE_SHARE: f64 = 0.75;
+
+/// J^T J with the noise D taken off direction by direction: in the metric of J^T J
+/// (L L^T, Cholesky), the eigenvalues of L^-1 D L^-T are each direction's share of noise,
+/// capped at `MAX_NOISE_SHARE`. None where J^T J is not positive definite.
+fn without_noise(jtj: &DMatrix<f64>, d: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let (l, shares) = noise_shares(jtj, d)?;
+    let kept = DMatrix::from_diagonal(&shares.eigenvalues.map(|s| 1.0 - s.clamp(0.0, MAX_NOISE_SHARE)));
+    let v = &shares.eigenvectors;
+    Some(&l * v * kept * v.transpose() * l.transpose())
+}
+
+/// The Cholesky factor L of J^T J and the eigen decomposition of L^-1 D L^-T.
+fn noise_shares(jtj: &DMatrix<f64>, d: &DMatrix<f64>) -> Option<(DMatrix<f64>, nalgebra::SymmetricEigen<f64, nalgebra::Dyn>)> {
+    if jtj.nrows() == 0 || d.shape() != jtj.shape() {
+        return None;
+    }
+    let l = jtj.clone().cholesky()?.l();
+    let l_inv = l.clone().try_inverse()?;
+    let shares = (&l_inv * d * l_inv.transpose()).symmetric_eigen();
+    Some((l, shares))
 }
 
 /// The damped Gauss-Newton step: least squares on [J; sqrt(lambda D)] d = [-r; 0].
@@ -160,6 +196,11 @@ pub struct Report {
     /// (`Options::jacobian_at_solution` makes sure it was).
     pub jacobian: DMatrix<f64>,
     pub jacobian_at_params: bool,
+    /// The share of J^T J that the residuals' own noise puts into a Jacobian taken by
+    /// differences (over every parameter), set by a caller that knows that noise:
+    /// subtracted from J^T J in the covariances and the Gauss-Newton step. None: the
+    /// differences are exact.
+    pub jacobian_noise: Option<DMatrix<f64>>,
 }
 
 impl Report {
@@ -183,7 +224,7 @@ impl Report {
         }
         let jacobian = self.jacobian.select_columns(free);
         let variance = self.residuals.iter().map(|r| r * r).sum::<f64>() / (m - n) as f64 * variance_inflation;
-        let (inv, scale) = scaled_normal_inverse(&jacobian)?;
+        let (inv, scale) = scaled_normal_inverse(&jacobian, self.noise_of(free))?;
         Some(DMatrix::from_fn(n, n, |i, j| variance * inv[(i, j)] / (scale[i] * scale[j])))
     }
 
@@ -250,8 +291,7 @@ impl Report {
                 }
             }
         }
-        let (inv_scaled, scale) = scaled_normal_inverse(&jacobian)?;
-        let bread = DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j]));
+        let bread = bread(&jacobian, self.noise_of(free))?;
         let cov = &bread * meat * &bread;
         (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)
     }
@@ -282,8 +322,7 @@ impl Report {
         let jacobian = self.jacobian.select_columns(free);
         let scores = self.cluster_scores(cluster, &jacobian, groups);
         let meat = scores.iter().fold(DMatrix::<f64>::zeros(n, n), |acc, g| acc + g * g.transpose());
-        let (inv_scaled, scale) = scaled_normal_inverse(&jacobian)?;
-        let bread = DMatrix::from_fn(n, n, |i, j| inv_scaled[(i, j)] / (scale[i] * scale[j]));
+        let bread = bread(&jacobian, self.noise_of(free))?;
         let factor = used as f64 / (used - 1) as f64 * (m - 1) as f64 / (m - n) as f64;
         let cov = (&bread * meat * &bread) * factor;
         (0..n).all(|j| cov[(j, j)].is_finite() && cov[(j, j)] >= 0.0).then_some(cov)
@@ -315,6 +354,48 @@ impl Report {
                 })
                 .collect(),
         )
+    }
+
+    /// The undamped Gauss-Newton step -(J^T J)^-1 J^T r over the parameters `free`, for
+    /// residuals `r` other than the report's own (an ensemble's mean residual at the
+    /// solution, say): the minimum of the cost linearised about `params`. None where
+    /// the Jacobian was not formed there, J^T J is singular or the lengths differ.
+    pub fn gauss_newton_step(&self, r: &[f64], free: &[usize]) -> Option<DVector<f64>> {
+        let m = self.jacobian.nrows();
+        if !self.jacobian_at_params || r.len() != m || free.is_empty() || free.iter().any(|&j| j >= self.jacobian.ncols()) {
+            return None;
+        }
+        let jacobian = self.jacobian.select_columns(free);
+        let bread = bread(&jacobian, self.noise_of(free))?;
+        let gradient = jacobian.transpose() * DVector::from_column_slice(r);
+        let n = free.len();
+        let step = DVector::from_fn(n, |i, _| -(0..n).map(|j| bread[(i, j)] * gradient[j]).sum::<f64>());
+        step.iter().all(|x| x.is_finite()).then_some(step)
+    }
+
+    /// The largest share of J^T J's curvature, over the directions of the parameters
+    /// `free`, that `jacobian_noise` accounts for (before the cap `MAX_NOISE_SHARE`).
+    /// None without a noise estimate or a positive definite J^T J.
+    pub fn noise_share(&self, free: &[usize]) -> Option<f64> {
+        let d = self.noise_of(free)?;
+        let jacobian = self.jacobian.select_columns(free);
+        let (_, shares) = noise_shares(&(jacobian.transpose() * &jacobian), &d)?;
+        Some(shares.eigenvalues.max())
+    }
+
+    /// `jacobian_noise` over the parameters `free`.
+    fn noise_of(&self, free: &[usize]) -> Option<DMatrix<f64>> {
+        self.jacobian_noise.as_ref().map(|d| d.select_rows(free).select_columns(free))
+    }
+
+    /// The noise that differences of a noisy function put into J^T J (an errors-in-
+    /// variables bias): with residual i of variance `variances[i]` in every evaluation,
+    /// independent between evaluations, and one-sided steps `steps` from a shared base
+    /// point, E[J^T J] exceeds the exact one by sum_i var_i (1 + [k = l]) / (h_k h_l).
+    pub fn difference_noise(variances: &[f64], steps: &[f64]) -> DMatrix<f64> {
+        let total: f64 = variances.iter().sum();
+        let n = steps.len();
+        DMatrix::from_fn(n, n, |k, l| total * if k == l { 2.0 } else { 1.0 } / (steps[k] * steps[l]))
     }
 
     /// Per cluster, J_g^T r_g.
@@ -590,6 +671,7 @@ where
         residuals: r,
         jacobian: jac,
         jacobian_at_params,
+        jacobian_noise: None,
     })
 }
 
@@ -695,6 +777,77 @@ pub fn student_t_quantile(level: f64, dof: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A line fitted to points: the step for the report's own residuals is nil, and for
+    /// residuals raised by c everywhere (another realisation's offset) it moves the
+    /// intercept by -c and leaves the slope, as refitting would.
+    #[test]
+    fn the_gauss_newton_step_for_other_residuals_is_the_refit_s_move() {
+        let xs: Vec<f64> = (0..20).map(|i| i as f64 * 0.5).collect();
+        let ys: Vec<f64> = xs
+            .iter()
+            .enumerate()
+            .map(|(i, x)| 1.0 + 2.0 * x + 0.1 * ((i * 7 % 5) as f64 - 2.0))
+            .collect();
+        let r = |p: &[f64]| Ok(xs.iter().zip(&ys).map(|(x, y)| p[0] + p[1] * x - y).collect::<Vec<f64>>());
+        let opts = Options {
+            jacobian_at_solution: true,
+            ..Options::default()
+        };
+        let rep = minimise(r, &[0.0, 0.0], &[1.0, 1.0], &opts).unwrap();
+        let own = rep.gauss_newton_step(&rep.residuals, &[0, 1]).unwrap();
+        assert!(own.norm() < 1e-9, "{own}");
+        let raised: Vec<f64> = rep.residuals.iter().map(|v| v + 0.3).collect();
+        let step = rep.gauss_newton_step(&raised, &[0, 1]).unwrap();
+        assert!((step[0] + 0.3).abs() < 1e-9 && step[1].abs() < 1e-9, "{step}");
+        // the slope held: the intercept alone takes the offset
+        let held = rep.gauss_newton_step(&raised, &[0]).unwrap();
+        assert!((held[0] + 0.3).abs() < 1e-9);
+        assert!(rep.gauss_newton_step(&raised[1..], &[0, 1]).is_none());
+    }
+
+    /// A slope fitted through a function that gives a fresh noise draw at every call (a
+    /// chaotic simulation's residuals): differences at a small step see mostly noise in
+    /// J^T J, and taking off `difference_noise` gives back the true curvature.
+    #[test]
+    fn the_noise_a_jacobian_by_differences_carries_is_taken_off_its_normal_matrix() {
+        let xs: Vec<f64> = (0..400).map(|i| (i as f64 * 0.37).sin()).collect();
+        let calls = std::cell::Cell::new(0usize);
+        let sd = 0.05;
+        let r = |p: &[f64]| {
+            let call = calls.get();
+            calls.set(call + 1);
+            Ok(xs
+                .iter()
+                .enumerate()
+                .map(|(i, x)| (p[0] - 1.0) * x + sd * crate::models::ensemble::member_draw("noisy", 1 + call * 1000 + i))
+                .collect::<Vec<f64>>())
+        };
+        let h = 0.1;
+        let opts = Options {
+            jacobian_at_solution: true,
+            difference_steps: Some(vec![h]),
+            one_sided_differences: true,
+            max_iterations: 3,
+            ..Options::default()
+        };
+        let mut rep = minimise(r, &[0.8], &[1.0], &opts).unwrap();
+        let exact: f64 = xs.iter().map(|x| x * x).sum();
+        let seen = rep.jacobian.column(0).norm_squared();
+        // the noise's share is about half here: twice the curvature seen
+        assert!(seen > 1.6 * exact, "the differences should carry the noise: {seen} against {exact}");
+        let d = Report::difference_noise(&vec![sd * sd; xs.len()], &[h]);
+        assert!(
+            ((seen - d[(0, 0)]) / exact - 1.0).abs() < 0.3,
+            "{} against {exact}",
+            seen - d[(0, 0)]
+        );
+        // the intervals follow: with the noise taken off the covariance is the exact one's
+        let naive = rep.covariance_of(&[0], 1.0).unwrap()[(0, 0)];
+        rep.jacobian_noise = Some(d);
+        let corrected = rep.covariance_of(&[0], 1.0).unwrap()[(0, 0)];
+        assert!(corrected > 1.6 * naive, "{corrected} against {naive}");
+    }
 
     #[test]
     fn rosenbrock_converges_from_the_classic_start() {

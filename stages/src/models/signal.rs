@@ -146,9 +146,28 @@ fn fft(re: &mut [f64], im: &mut [f64], inverse: bool) {
 /// in the frequency domain (zero phase). `f64::INFINITY` as the maximum keeps the
 /// long waves (a low-pass by wavelength).
 pub fn band_pass(v: &[f64], step_m: f64, min_wavelength_m: f64, max_wavelength_m: f64) -> Vec<f64> {
+    let keep_mean = max_wavelength_m.is_infinite();
+    spectral_filter(v, step_m, keep_mean, |f, _| {
+        let keep = f > 0.0 && f <= 1.0 / min_wavelength_m && f >= 1.0 / max_wavelength_m;
+        if keep || (f == 0.0 && keep_mean) {
+            1.0
+        } else {
+            0.0
+        }
+    })
+    .0
+}
+
+/// A signal's spectrum scaled by `gain(f, power)`, zero phase: f in cycles per metre,
+/// power the periodogram (units of v squared times metres) averaged over +-10 % of f
+/// (at least two bins each side). Mean removed and restored where `keep_mean`, the
+/// signal mirrored at both ends against wrap-around. Also returns each bin of the
+/// spectrum's one side, from f = 0 to the Nyquist frequency: (f, gain); the FFT's
+/// length is twice their count less one.
+fn spectral_filter(v: &[f64], step_m: f64, keep_mean: bool, gain: impl Fn(f64, f64) -> f64) -> (Vec<f64>, Vec<(f64, f64)>) {
     let n = v.len();
     if n < 2 {
-        return v.to_vec();
+        return (v.to_vec(), Vec::new());
     }
     let mean = v.iter().sum::<f64>() / n as f64;
     let mut mirrored: Vec<f64> = v.iter().map(|x| x - mean).collect();
@@ -163,18 +182,104 @@ pub fn band_pass(v: &[f64], step_m: f64, min_wavelength_m: f64, max_wavelength_m
     let mut im = vec![0.0; size];
     fft(&mut re, &mut im, false);
     let length = size as f64 * step_m;
-    for k in 0..size {
-        let f = k.min(size - k) as f64 / length; // cycles per metre
-        let keep = f > 0.0 && f <= 1.0 / min_wavelength_m && f >= 1.0 / max_wavelength_m;
-        let keep = keep || (f == 0.0 && max_wavelength_m.is_infinite());
-        if !keep {
-            re[k] = 0.0;
-            im[k] = 0.0;
+    // the one-sided periodogram, then its running mean over a relative bandwidth
+    let half = size / 2;
+    let power: Vec<f64> = (0..=half).map(|k| (re[k] * re[k] + im[k] * im[k]) * step_m / size as f64).collect();
+    let mut cumulative = vec![0.0; power.len() + 1];
+    for k in 0..power.len() {
+        cumulative[k + 1] = cumulative[k] + power[k];
+    }
+    let smoothed: Vec<f64> = (0..power.len())
+        .map(|k| {
+            let h = (k / 10).max(2);
+            let (lo, hi) = (k.saturating_sub(h), (k + h + 1).min(power.len()));
+            (cumulative[hi] - cumulative[lo]) / (hi - lo) as f64
+        })
+        .collect();
+    let mut gains = Vec::with_capacity(half + 1);
+    for k in 0..=half {
+        let f = k as f64 / length; // cycles per metre
+        let g = gain(f, smoothed[k]);
+        gains.push((f, g));
+        re[k] *= g;
+        im[k] *= g;
+        if k != 0 && k != half {
+            re[size - k] *= g;
+            im[size - k] *= g;
         }
     }
     fft(&mut re, &mut im, true);
-    let dc = if max_wavelength_m.is_infinite() { mean } else { 0.0 };
-    re[..n].iter().map(|x| x + dc).collect()
+    let dc = if keep_mean { mean } else { 0.0 };
+    (re[..n].iter().map(|x| x + dc).collect(), gains)
+}
+
+/// The standard deviation of white noise on a smooth signal sampled at `s` (ascending),
+/// from the pseudo-residuals of Gasser, Sroka and Jennen-Steinmetz (1986, "Residual
+/// variance and residual pattern in nonlinear regression", Biometrika 73): each point
+/// against the line through its neighbours. The median of their squares over that of
+/// chi-square with one degree of freedom (0.4549), so that rail joints and the odd
+/// gross point do not count as noise. None for fewer than 3 points.
+pub fn difference_noise_sd(s: &[f64], x: &[f64]) -> Option<f64> {
+    let n = s.len().min(x.len());
+    if n < 3 {
+        return None;
+    }
+    let squares: Vec<f64> = (1..n - 1)
+        .filter_map(|i| {
+            let span = s[i + 1] - s[i - 1];
+            if span.is_nan() || span <= 0.0 {
+                return None;
+            }
+            let (a, b) = ((s[i + 1] - s[i]) / span, (s[i] - s[i - 1]) / span);
+            let e = a * x[i - 1] + b * x[i + 1] - x[i];
+            Some(e * e / (a * a + b * b + 1.0))
+        })
+        .collect();
+    (!squares.is_empty()).then(|| (median(squares) / CHI2_1_MEDIAN).sqrt())
+}
+
+/// The median of chi-square with one degree of freedom.
+const CHI2_1_MEDIAN: f64 = 0.454_936_423_119_572_8;
+
+/// The minimum mean-square-error estimate of a signal sampled every `step_m` under
+/// additive noise of two-sided power density `noise(f)` (v squared times metres, f in
+/// cycles per metre; white noise of variance sd^2 on the grid is sd^2 step_m): each
+/// frequency scaled by Wiener's gain 1 - noise / power, the measured power averaged
+/// over +-10 % of f, clipped to [0, 1]; the mean kept. Returns
+/// the estimate and the standard deviation of its remaining error, from the gains
+/// (the sum of gain * noise over the spectrum).
+pub fn wiener_estimate(v: &[f64], step_m: f64, noise: impl Fn(f64) -> f64) -> (Vec<f64>, f64) {
+    let (estimate, gains) = spectral_filter(v, step_m, true, |f, power| {
+        if f == 0.0 {
+            1.0
+        } else if power > 0.0 {
+            (1.0 - noise(f) / power).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    });
+    // Parseval over both sides of the spectrum: every bin but f = 0 and the Nyquist
+    // frequency stands for two
+    let last = gains.len().saturating_sub(1);
+    let size = 2.0 * last as f64;
+    let variance: f64 = gains
+        .iter()
+        .enumerate()
+        .map(|(k, (f, g))| {
+            let sides = if k == 0 || k == last { 1.0 } else { 2.0 };
+            sides * g * noise(*f) / (size * step_m)
+        })
+        .sum();
+    (estimate, variance.sqrt())
+}
+
+/// The two-sided power density of white noise of standard deviation `sd` at points
+/// `spacing_m` apart, linearly interpolated onto a finer grid: sd^2 spacing times the
+/// interpolation's transfer sinc^4 (the triangle's spectrum, squared).
+pub fn interpolated_white_noise_density(sd: f64, spacing_m: f64, f: f64) -> f64 {
+    let x = std::f64::consts::PI * f * spacing_m;
+    let sinc = if x == 0.0 { 1.0 } else { x.sin() / x };
+    sd * sd * spacing_m * sinc.powi(4)
 }
 
 /// The median (NaN of no values).
@@ -253,6 +358,34 @@ pub fn peaks(s: &[f64], v: &[f64], count: usize, separation_m: f64) -> Vec<(f64,
 
 #[cfg(test)]
 mod tests {
+
+    /// A rail-like channel: a 3 m wave of 1 mm and a 0.6 m wave of 0.3 mm, surveyed every
+    /// 50 mm with 0.1 mm of white noise and interpolated onto a 10 mm grid. The noise is
+    /// found from the points, and the estimate's error is the remaining error it says.
+    #[test]
+    fn the_survey_s_noise_is_found_from_its_points_and_filtered_out_of_the_rails() {
+        let truth = |s: f64| 1.0 * (std::f64::consts::TAU * s / 3.0).sin() + 0.3 * (std::f64::consts::TAU * s / 0.6 + 1.0).sin();
+        let points: Vec<f64> = (0..1600).map(|i| i as f64 * 0.05).collect();
+        let sd = 0.1;
+        let measured: Vec<f64> = points
+            .iter()
+            .enumerate()
+            .map(|(i, s)| truth(*s) + sd * crate::models::ensemble::member_draw("survey", i))
+            .collect();
+        let found = difference_noise_sd(&points, &measured).unwrap();
+        assert!((found / sd - 1.0).abs() < 0.1, "noise {found} against {sd}");
+        let grid = super::grid(0.0, 79.95, 0.01);
+        let on_grid = resample_linear(&points, &measured, &grid);
+        let (estimate, error_sd) = wiener_estimate(&on_grid, 0.01, |f| interpolated_white_noise_density(found, 0.05, f));
+        let inner = 100..grid.len() - 100;
+        let error = |v: &[f64]| rms(&inner.clone().map(|i| v[i] - truth(grid[i])).collect::<Vec<_>>());
+        let (raw, filtered) = (error(&on_grid), error(&estimate));
+        assert!(filtered < 0.5 * raw, "error {filtered} mm against the raw {raw} mm");
+        assert!((error_sd / filtered - 1.0).abs() < 0.5, "said {error_sd} mm, is {filtered} mm");
+        // the signal's waves pass: the 0.6 m wave keeps most of its amplitude
+        let short = band_pass(&estimate, 0.01, 0.4, 1.0);
+        assert!((rms(&short[inner.clone()]) / (0.3 / 2f64.sqrt()) - 1.0).abs() < 0.15);
+    }
 
     /// An AR(1) series x_k = phi x_(k-1) + e_k: the mean's variance is
     /// sigma_e^2 / (1 - phi)^2 / n for large n; white noise gives sigma / sqrt(n).
