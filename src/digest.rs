@@ -20,9 +20,9 @@ pub enum Params {}
 pub enum Build {}
 
 /// This binary's build identity, as a digest: the crates and the compiler fixed when
-/// it was built, and the floating-point arithmetic of the machine it runs on (the
-/// system's libm and faer's kernels choose their code by the CPU; see
-/// stages/src/arithmetic.rs).
+/// it was built, and the floating-point arithmetic of the machine it runs on, as
+/// stages/src/arithmetic.rs probes it (the same on every x86-64 CPU for one build; the
+/// guard should a path that depends on the CPU come back).
 pub fn this_build() -> Digest<Build> {
     static BUILD: std::sync::OnceLock<Digest<Build>> = std::sync::OnceLock::new();
     *BUILD.get_or_init(|| {

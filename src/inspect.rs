@@ -89,7 +89,7 @@ pub fn explain(p: &Pipeline, lock: &LockFile, stage: &str) -> Result<String, Str
     );
     let _ = writeln!(
         out,
-        "          this machine's floating-point arithmetic (libm, faer's kernels): {}",
+        "          this machine's floating-point arithmetic (the stages' libm and QR): {}",
         &identity.arithmetic[..16]
     );
     let same_params = locked.is_some_and(|l| l.params == s.params_digest);

@@ -338,8 +338,8 @@ pub struct BuildIdentity {
     /// `name version checksum` of every linked crate, sorted.
     pub crates: &'static [&'static str],
     /// Blake3 (hex) of this process's floating-point results on fixed arguments: the
-    /// system's libm and faer's kernels pick their code by the CPU, so one binary's
-    /// bits vary by machine.
+    /// guard that machines which share keys compute the same bits. The stages' own
+    /// libm and QR make it the same on every x86-64 CPU (arithmetic.rs).
     pub arithmetic: &'static str,
 }
 

@@ -1,19 +1,24 @@
 //! The arithmetic of the machine a stage runs on, as a fingerprint for the key's build
-//! part. The same binary does not compute the same bits everywhere: the system's libm
-//! (glibc) picks its sin, cos, exp, atan, tanh, log and pow at load time by the CPU
-//! (an FMA variant on AVX2 + FMA machines, SSE2 code otherwise), and faer's QR picks
-//! its SIMD kernels (with FMA) at run time. Measured: the binary run under
-//! `qemu-x86_64 -cpu Nehalem` (no AVX, no FMA) wrote another `geometry_fit` than on
-//! this machine, every table of it different in its last bits. So a key that named
-//! only the crates and the compiler would hand one machine's results out as another's,
-//! and a re-derivation on the other would not reproduce them.
+//! part: the guard that two machines which share keys compute the same bits.
 //!
-//! The fingerprint is the hash of what this process computes: every libm function the
-//! stages call, on fixed arguments across their ranges, and one damped least-squares
-//! step of the fits, which faer's QR solves. Machines that agree on all of it share
-//! keys; any bit of difference separates them. It takes well under a millisecond, once
-//! a process.
+//! It used to differ by CPU. glibc's libm picks its sin, cos, exp, atan, tanh, log and
+//! pow at load time by the CPU (an FMA variant on AVX2 + FMA machines, SSE2 code
+//! otherwise), and faer's QR picked its SIMD kernels (with FMA) at run time: the binary
+//! run under `qemu-x86_64 -cpu Nehalem` wrote another `geometry_fit`, every table of it
+//! different in its last bits. Now the stages and the twin take their elementary
+//! functions from math.rs (the libm crate, compiled in), nalgebra runs without
+//! matrixmultiply's dispatched kernels, and the fits' QR is plain loops (models/lsq.rs),
+//! so one build computes the same bits on every x86-64 level: measured equal natively
+//! (AVX-512) and under qemu's Nehalem, Haswell and Skylake-Server (tests/cli.rs).
+//!
+//! The fingerprint is the hash of what this process computes: every math.rs function
+//! the stages call, on fixed arguments across their ranges, a few nalgebra
+//! decompositions, and one damped least-squares step of the fits. Machines that agree
+//! on all of it share keys; any bit of difference (another target, a path that came to
+//! depend on the CPU) separates them. It takes well under a millisecond, once a
+//! process.
 
+use crate::math;
 use std::hint::black_box;
 
 /// Blake3 hex of the probes' bits, computed once a process.
@@ -44,35 +49,76 @@ fn probe_values() -> Vec<f64> {
     let unit: Vec<f64> = args.iter().map(|a| (a / 40.0).clamp(-1.0, 1.0) * 0.999).collect();
     let positive: Vec<f64> = args.iter().map(|a| a.abs() + 1e-3).collect();
     // nine results of each argument, one of each unit value, seven of each positive
-    // one, and the six of the least-squares solve
-    let mut out = Vec::with_capacity(17 * args.len() + 6);
+    // one, the six of the least-squares solve and the decompositions'
+    let mut out = Vec::with_capacity(17 * args.len() + 6 + 5 * 64);
     for &a in &args {
         let a = black_box(a);
-        let (s, c) = a.sin_cos();
-        out.extend([a.sin(), a.cos(), s, c, a.tan(), a.atan(), a.atan2(0.7), a.tanh(), (a / 4.0).exp()]);
+        let (s, c) = math::sin_cos(a);
+        out.extend([
+            math::sin(a),
+            math::cos(a),
+            s,
+            c,
+            math::tan(a),
+            math::atan(a),
+            math::atan2(a, 0.7),
+            math::tanh(a),
+            math::exp(a / 4.0),
+        ]);
     }
     for &u in &unit {
-        out.push(black_box(u).asin());
+        out.push(math::asin(black_box(u)));
     }
     for &p in &positive {
         let p = black_box(p);
-        out.extend([p.ln(), p.log10(), p.log2(), p.powf(1.37), p.powf(-0.5), p.cbrt(), p.hypot(0.3)]);
+        out.extend([
+            math::ln(p),
+            math::log10(p),
+            math::log2(p),
+            math::powf(p, 1.37),
+            math::powf(p, -0.5),
+            math::cbrt(p),
+            math::hypot(p, 0.3),
+        ]);
     }
     out.extend(least_squares_probe());
+    out.extend(decompositions_probe());
     out
 }
 
-/// One damped Gauss-Newton step of the fits' Levenberg-Marquardt (models/lsq.rs), the
-/// call that reaches faer's QR, on a fixed 40 x 6 system.
+/// One damped Gauss-Newton step of the fits' Levenberg-Marquardt (models/lsq.rs), its
+/// Householder QR, on a fixed 40 x 6 system.
 fn least_squares_probe() -> Vec<f64> {
     let (m, n) = (40, 6);
     let jac = nalgebra::DMatrix::<f64>::from_fn(m, n, |i, j| {
         black_box(((i * 7 + j * 13) % 17) as f64 / 17.0 - 0.4 + 0.01 * (i + j) as f64)
     });
-    let residual: Vec<f64> = (0..m).map(|i| black_box((i as f64 * 0.37).sin())).collect();
+    let residual: Vec<f64> = (0..m).map(|i| black_box(math::sin(i as f64 * 0.37))).collect();
     let scale: Vec<f64> = (0..n).map(|j| black_box(1.0 + 0.25 * j as f64)).collect();
     crate::models::lsq::damped_step(&jac, &residual, black_box(1e-3), &scale)
         .map_or_else(|| vec![f64::NAN; n], |step| step.iter().copied().collect())
+}
+
+/// The nalgebra decompositions the fits' covariances use (a product of dynamic
+/// matrices, Cholesky, the symmetric eigen decomposition, the SVD, the inverse), on a
+/// fixed 8 x 8 system: nalgebra takes their square roots and hypot from math.rs's libm
+/// (libm-force) and multiplies without matrixmultiply's dispatched kernels.
+fn decompositions_probe() -> Vec<f64> {
+    let n = 8;
+    let a = nalgebra::DMatrix::<f64>::from_fn(n, n, |i, j| {
+        black_box(math::sin((i * n + j) as f64 * 0.71) + if i == j { 3.0 } else { 0.0 })
+    });
+    let spd = a.transpose() * &a;
+    let mut out: Vec<f64> = spd.iter().copied().collect();
+    if let Some(c) = spd.clone().cholesky() {
+        out.extend(c.l().iter().copied());
+    }
+    out.extend(spd.clone().symmetric_eigen().eigenvalues.iter().copied());
+    out.extend(a.clone().svd(false, false).singular_values.iter().copied());
+    if let Some(inv) = a.try_inverse() {
+        out.extend(inv.iter().copied());
+    }
+    out
 }
 
 #[cfg(test)]
@@ -100,8 +146,8 @@ mod tests {
         let values = probe_values();
         // the first argument's sine and cosine, as this machine computes them
         let a = -40.0 + 80.0 * 0.0f64.powi(3);
-        assert_eq!(values[0].to_bits(), a.sin().to_bits());
-        assert_eq!(values[1].to_bits(), a.cos().to_bits());
+        assert_eq!(values[0].to_bits(), math::sin(a).to_bits());
+        assert_eq!(values[1].to_bits(), math::cos(a).to_bits());
         // every argument gives distinct sines: the arguments are not all alike
         let sines: std::collections::BTreeSet<u64> = values.iter().step_by(9).take(257).map(|v| v.to_bits()).collect();
         assert_eq!(sines.len(), 257);

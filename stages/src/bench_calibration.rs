@@ -13,6 +13,7 @@
 //! Every record's plateaus (a test's load step) are averaged after `settle_samples`;
 //! a plateau where a load cell sits at its full scale is flagged and left out.
 
+use crate::math;
 use serde::{Deserialize, Serialize};
 
 use crate::api::{ColumnDecl, InputDecl, Inputs, OutputDecl, Stage, StageError, StageOutput, Table};
@@ -713,7 +714,7 @@ impl Fem {
         self.coefficients
             .iter()
             .filter(|c| c.0 == point)
-            .map(|(_, k, y, z, _)| (y * fy + z * fz) * (*k as f64 * gamma).cos())
+            .map(|(_, k, y, z, _)| (y * fy + z * fz) * math::cos(*k as f64 * gamma))
             .sum()
     }
 

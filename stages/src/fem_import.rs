@@ -478,6 +478,7 @@ fn read_influence(t: &Table) -> Result<Vec<PointInfluence>, StageError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math;
 
     /// A synthetic FEM export: Fy even with an odd part of `odd` (relative), Fz even, Fx odd.
     fn inputs(odd: f64, skip_degree: Option<i64>) -> Inputs {
@@ -486,9 +487,9 @@ mod tests {
             let t = (d as f64).to_radians();
             point.push("P2".to_owned());
             angle.push(d);
-            fx.push(0.02 * t.sin() + 0.01 * (2.0 * t).sin());
-            fy.push(1.0 + 2.0 * t.cos() + 1.2 * (2.0 * t).cos() + 0.3 * (3.0 * t).cos() + odd * 2.0 * t.sin());
-            fz.push(0.002 * t.cos() + 0.0015 * (2.0 * t).cos());
+            fx.push(0.02 * math::sin(t) + 0.01 * math::sin(2.0 * t));
+            fy.push(1.0 + 2.0 * math::cos(t) + 1.2 * math::cos(2.0 * t) + 0.3 * math::cos(3.0 * t) + odd * 2.0 * math::sin(t));
+            fz.push(0.002 * math::cos(t) + 0.0015 * math::cos(2.0 * t));
         }
         let strain = table::frame(vec![
             strs("contact_point", point),

@@ -287,7 +287,7 @@ mod tests {
         let lock = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock")).unwrap();
         let crates = linked_crates(&lock, "stages");
         assert_eq!(crates, BUILD_CRATES);
-        assert!(crates.iter().any(|c| c.starts_with("polars-core ")) && crates.iter().any(|c| c.starts_with("faer ")));
+        assert!(crates.iter().any(|c| c.starts_with("polars-core ")) && crates.iter().any(|c| c.starts_with("nalgebra ")));
         // the crates of the engine alone are not the stages' build
         assert!(!crates.iter().any(|c| c.starts_with("indicatif ") || c.starts_with("clap ")));
         assert_eq!(build_identity(&crates, BUILD_RUSTC, BUILD_TARGET), BUILD);

@@ -16,6 +16,7 @@
 //! the first and last rows, a joint between two tangents, a final vertical row that
 //! changes nothing.
 
+use crate::math;
 use serde::{Deserialize, Serialize};
 
 use nalgebra::{DMatrix, Vector3};
@@ -627,7 +628,7 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
     let groups = curve_groups(rows);
     let first = points.p[0];
     let ahead = points.p[points.p.len().min(20) - 1];
-    let heading0 = (ahead.y - first.y).atan2(ahead.x - first.x);
+    let heading0 = math::atan2(ahead.y - first.y, ahead.x - first.x);
     let flat = [VerticalRow {
         s_m: 0.0,
         radius_m: 0.0,
@@ -646,12 +647,12 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
         }
         let track = Track::new(&table, &flat, gauge_m).map_err(|e| e.to_string())?;
         let heading = p[1];
-        let origin = first + Vector3::new(-heading.sin(), heading.cos(), 0.0) * p[0];
+        let origin = first + Vector3::new(-math::sin(heading), math::cos(heading), 0.0) * p[0];
         Ok((track, origin, heading))
     };
     let to_track = |origin: &Vector3<f64>, heading: f64, q: &Vector3<f64>| {
         let d = q - origin;
-        let (s, c) = heading.sin_cos();
+        let (s, c) = math::sin_cos(heading);
         (c * d.x + s * d.y, -s * d.x + c * d.y)
     };
     let mut start = vec![0.0, heading0];
@@ -707,7 +708,7 @@ pub fn fit_horizontal(points: &CentrePoints, params: &Params, gauge_m: f64) -> R
                 .map(|i| {
                     let (x, y) = to_track(&origin, heading, &points.p[i]);
                     let at = derivatives.at(track.project_plan(x, y, Some(hints[i])).0);
-                    let (sin, cos) = at.heading_rad.sin_cos();
+                    let (sin, cos) = math::sin_cos(at.heading_rad);
                     let along_normal = |v: [f64; 2]| -sin * v[0] + cos * v[1];
                     // Q = R(heading)^T (q - origin), origin = first + p0 (-sin, cos)(heading)
                     let mut row = vec![along_normal([0.0, -1.0]), along_normal([y + p[0], -x])];
@@ -1070,7 +1071,7 @@ pub fn fit_cant_and_run_outs(
                 .s_m
                 .iter()
                 .zip(&meter.superelevation_mm)
-                .map(|(s, h)| track.roll(*s).sin() * gauge_m * 1e3 - h)
+                .map(|(s, h)| math::sin(track.roll(*s)) * gauge_m * 1e3 - h)
                 .collect())
         };
         let opts = lsq::Options {
@@ -1113,7 +1114,7 @@ pub fn fit_cant(
             r.cant_mm = if i == j { 1.0 } else { 0.0 };
         }
         let track = Track::new(&unit, vertical, gauge_m).map_err(|e| StageError::Numerical(e.to_string()))?;
-        columns.push(meter.s_m.iter().map(|s| track.roll(*s).sin() * gauge_m * 1e3).collect());
+        columns.push(meter.s_m.iter().map(|s| math::sin(track.roll(*s)) * gauge_m * 1e3).collect());
     }
     // rows that no reading sees (the meter ends before them) are left as given
     let seen = |c: usize| columns[c].iter().map(|b| b * b).sum::<f64>() > 1e-9;
@@ -1182,7 +1183,7 @@ mod tests {
         let p = (0..=n)
             .map(|k| {
                 let s = k as f64 * step_m;
-                let off = Vector3::new(0.0, 5e-4 * (s / 1.7).sin() + next(), next());
+                let off = Vector3::new(0.0, 5e-4 * math::sin(s / 1.7) + next(), next());
                 place.apply(&(track.position(s) + track.frame(s) * off))
             })
             .collect();
@@ -1282,7 +1283,7 @@ mod tests {
         let s_m: Vec<f64> = (0..=n).map(|k| k as f64 * 0.05).collect();
         let superelevation_mm = s_m
             .iter()
-            .map(|&s| track.roll(s).sin() * GAUGE_M * 1e3 + 0.05 * (s * 7.3).sin())
+            .map(|&s| math::sin(track.roll(s)) * GAUGE_M * 1e3 + 0.05 * math::sin(s * 7.3))
             .collect();
         meter::MeterPoints {
             gauge_mm: vec![GAUGE_M * 1e3; s_m.len()],

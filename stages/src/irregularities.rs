@@ -15,6 +15,7 @@
 //!
 //! Wavelengths under 100 mm are not resolved by the 50 mm steps (thesis 2.4.1.1).
 
+use crate::math;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -328,7 +329,7 @@ impl Stage for Irregularities {
             .s_m
             .iter()
             .zip(&meter.superelevation_mm)
-            .map(|(s, h)| h - track.roll(*s).sin() * track.gauge_m() * 1e3)
+            .map(|(s, h)| h - math::sin(track.roll(*s)) * track.gauge_m() * 1e3)
             .collect();
 
         let gauge_at_points = signal::resample_linear(&meter.s_m, &gauge_irr, &s);

@@ -8,6 +8,7 @@ pub mod api;
 pub mod arithmetic;
 pub mod fingerprint;
 pub mod identified;
+pub mod math;
 pub mod models;
 pub mod parallel;
 pub mod table;

@@ -967,6 +967,7 @@ pub fn read_rails(t: &crate::api::Table) -> Result<RailGrid, StageError> {
 pub(crate) mod tests {
     use super::*;
     use crate::api::Table;
+    use crate::math;
 
     /// A 30 m track with a canted circle and a rail wave, for the stages' tests.
     pub(crate) fn inputs() -> Inputs {
@@ -984,7 +985,7 @@ pub(crate) mod tests {
         .unwrap();
         let n = 3001;
         let s: Vec<f64> = (0..n).map(|i| 0.01 * i as f64).collect();
-        let wave: Vec<f64> = s.iter().map(|x| 0.3 * (x * 2.0).sin()).collect();
+        let wave: Vec<f64> = s.iter().map(|x| 0.3 * math::sin(x * 2.0)).collect();
         let rails = table::frame(vec![
             f64s("s_m", s),
             f64s("y_left_mm", wave.clone()),

@@ -509,6 +509,7 @@ impl SampleRows {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math;
     use crate::table::{f64_column, str_column};
 
     /// A staircase of 8 stops 50 mm apart along x, 3 s holds, 1 s smooth moves, with
@@ -542,7 +543,7 @@ mod tests {
             if stop < 7 {
                 let mut u: f64 = 0.0;
                 while u < 1.0 {
-                    let f = 0.5 * (1.0 - (std::f64::consts::PI * u).cos());
+                    let f = 0.5 * (1.0 - math::cos(std::f64::consts::PI * u));
                     t.push(time);
                     x.push(10.0 + x0 + 0.05 * f);
                     y.push(5.0);

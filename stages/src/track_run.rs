@@ -1199,6 +1199,7 @@ impl Calibration {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math;
 
     #[test]
     fn spikes_are_rejected_on_a_steady_signal_and_on_a_moving_one() {
@@ -1214,7 +1215,7 @@ mod tests {
         // a suspension moving 0.2 mm a sample, as over a rail joint, with a spike of 2 mm
         // for three samples on its way: the motion stays, the spike goes
         let mut moving: Vec<f64> = (0..200)
-            .map(|i| 45.0 + 1.5 * (i as f64 * 0.13).sin() + 0.001 * ((i * 7) % 5) as f64)
+            .map(|i| 45.0 + 1.5 * math::sin(i as f64 * 0.13) + 0.001 * ((i * 7) % 5) as f64)
             .collect();
         let clean = moving.clone();
         for v in moving.iter_mut().take(123).skip(120) {

@@ -6,6 +6,7 @@
 
 use crate::config::IrregularityConfig;
 use crate::rng::Rng;
+use stages::math;
 
 /// The four channels on a uniform grid, in mm.
 #[derive(Debug, Clone)]
@@ -31,14 +32,14 @@ fn spectral(rng: &mut Rng, cfg: &IrregularityConfig, s: &[f64], rms_mm: f64) -> 
     let (lmin, lmax) = (cfg.shortest_wavelength_m, cfg.longest_wavelength_m);
     let comps: Vec<(f64, f64, f64)> = (0..cfg.components)
         .map(|_| {
-            let lambda = lmin * (lmax / lmin).powf(rng.uniform());
-            let amp = lambda.powf(cfg.amplitude_exponent);
+            let lambda = lmin * math::powf(lmax / lmin, rng.uniform());
+            let amp = math::powf(lambda, cfg.amplitude_exponent);
             (std::f64::consts::TAU / lambda, amp, rng.range(0.0, std::f64::consts::TAU))
         })
         .collect();
     let mut v: Vec<f64> = s
         .iter()
-        .map(|&x| comps.iter().map(|(k, a, ph)| a * (k * x + ph).sin()).sum())
+        .map(|&x| comps.iter().map(|(k, a, ph)| a * math::sin(k * x + ph)).sum())
         .collect();
     let mean = v.iter().sum::<f64>() / v.len() as f64;
     let rms = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
@@ -68,7 +69,7 @@ impl Irregularities {
             for (i, &x) in s.iter().enumerate() {
                 let d = (x - sj) / cfg.joint_width_m;
                 if d.abs() < 6.0 {
-                    let g = (-0.5 * d * d).exp();
+                    let g = math::exp(-0.5 * d * d);
                     vertical_mm[i] -= dip * g;
                     alignment_mm[i] += kink * g;
                     gauge_mm[i] += widen * g;

@@ -5,6 +5,7 @@
 //! from the true rails: gauge = mean gauge + gauge irregularity, signed superelevation
 //! (left rail higher > 0) = design cant on the outer rail + cross-level irregularity.
 
+use stages::math;
 use stages::models::track::Track;
 
 use crate::config::MeterConfig;
@@ -27,7 +28,7 @@ pub struct MeterRecord {
 
 /// Signed superelevation of the ideal track (mm, > 0 with the left rail higher).
 pub fn ideal_superelevation_mm(track: &Track, s: f64) -> f64 {
-    track.roll(s).sin() * track.gauge_m() * 1e3
+    math::sin(track.roll(s)) * track.gauge_m() * 1e3
 }
 
 /// Rounds to an instrument's resolution (none when `step` is 0).
@@ -67,7 +68,7 @@ pub fn simulate(seed: u64, track: &Track, irr: &Irregularities, mean_gauge_mm: f
         }
         let first_gauge = rec.gauge_true_mm.first().copied().unwrap_or(gauge);
         let lvdt = (lvdt_zero + gauge - first_gauge + 0.5 * cfg.lvdt_accuracy_mm * rng.normal()).clamp(0.0, cfg.lvdt_stroke_mm);
-        let tilt = (h / gauge).asin().to_degrees() + cfg.inclinometer_noise_deg * rng.normal();
+        let tilt = math::asin(h / gauge).to_degrees() + cfg.inclinometer_noise_deg * rng.normal();
         rec.step.push(k as i64);
         rec.s_mark_m.push(s_mark);
         rec.lvdt_mm.push(quantise(lvdt, 0.001));

@@ -27,6 +27,7 @@
 //! eps = h d2w/dr2 (the two faces at z = -+h/2 with eps_r = -z d2w/dr2).
 
 use nalgebra::{Matrix4, Vector4};
+use stages::math;
 
 /// What the plate is made of and where it is held and loaded.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,7 +65,7 @@ impl Basis {
     fn eval(self, r: f64) -> [f64; 4] {
         match self {
             Basis::Power { p, r_ref } => {
-                let f = (r / r_ref).powf(p);
+                let f = math::powf(r / r_ref, p);
                 [
                     f,
                     p * f / r,
@@ -74,8 +75,8 @@ impl Basis {
             }
             Basis::PowLog { q, b } => {
                 let rho = r / b;
-                let l = rho.ln();
-                let g = rho.powf(q);
+                let l = math::ln(rho);
+                let g = math::powf(rho, q);
                 // d/dr of (r/b)^q ln(r/b), written with g = (r/b)^q
                 [
                     g * l,
@@ -197,7 +198,7 @@ impl PlateGeometry {
         // a concentrated edge load P at theta = 0 has line density (P / b) delta(theta):
         // amplitude P / (2 pi b) at k = 0 and P / (pi b) above
         // spread by the tread ring: a wrapped Gaussian's Fourier coefficients
-        let spread = |k: usize| (-0.5 * (k as f64 * self.load_spread_rad).powi(2)).exp();
+        let spread = |k: usize| math::exp(-0.5 * (k as f64 * self.load_spread_rad).powi(2));
         let share = |k: usize| spread(k) * if k == 0 { 1.0 / (2.0 * pi * b) } else { 1.0 / (pi * b) };
         UnitResponses {
             lateral: self.response(|k| (share(k), 0.0)),
@@ -227,8 +228,8 @@ fn series(r: &Response, parity: Parity, theta: f64, term: impl Fn(usize) -> f64)
             let t = k as f64 * theta;
             term(k)
                 * match parity {
-                    Parity::Even => t.cos(),
-                    Parity::Odd => t.sin(),
+                    Parity::Even => math::cos(t),
+                    Parity::Odd => math::sin(t),
                 }
         })
         .sum()

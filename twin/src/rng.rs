@@ -2,6 +2,8 @@
 //! deviates by Box-Muller. Written here rather than taken from a crate so that a
 //! campaign's bytes depend on nothing but the seed and this file.
 
+use stages::math;
+
 pub struct Rng {
     s: [u64; 4],
     spare_normal: Option<f64>,
@@ -64,8 +66,8 @@ impl Rng {
         }
         let u1 = 1.0 - self.uniform();
         let u2 = self.uniform();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+        let r = (-2.0 * math::ln(u1)).sqrt();
+        let (s, c) = math::sin_cos(std::f64::consts::TAU * u2);
         self.spare_normal = Some(r * s);
         r * c
     }

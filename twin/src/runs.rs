@@ -26,6 +26,7 @@
 // channels are parallel fixed-size arrays: an index reads best
 #![allow(clippy::needless_range_loop)]
 
+use stages::math;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -295,7 +296,7 @@ fn drive(track: &Track, cfg: &RunsConfig, run: &RunSpec, start_m: f64, distance_
         let t = k as f64 * dt;
         let ripple_n_m = ripple
             .iter()
-            .map(|(f, ph)| 0.04 * (std::f64::consts::TAU * f * t + ph).sin())
+            .map(|(f, ph)| 0.04 * math::sin(std::f64::consts::TAU * f * t + ph))
             .sum::<f64>();
         let s = start_m + sign * sigma;
         let grade = track.slope(s) * sign;

@@ -6,6 +6,7 @@
 //! calibrated bars per linked pair are read from both set-ups.
 
 use nalgebra::Vector3;
+use stages::math;
 
 use stages::models::rigid::{EulerZxy, RigidTransform};
 use stages::models::track::Track;
@@ -84,7 +85,7 @@ fn place_station(track: &Track, cfg: &SurveyConfig, range: [f64; 2], rng: &mut R
     let s_mid = 0.5 * (range[0] + range[1]);
     let p = track.position(s_mid);
     let h = track.heading(s_mid);
-    let normal = Vector3::new(-h.sin(), h.cos(), 0.0);
+    let normal = Vector3::new(-math::sin(h), math::cos(h), 0.0);
     let samples: Vec<Vector3<f64>> = (0..=(track.length_m() / 0.5) as usize)
         .map(|i| track.position(track.s_start() + i as f64 * 0.5))
         .collect();
@@ -125,7 +126,7 @@ pub fn simulate(seed: u64, track: &Track, irr: &Irregularities, cfg: &SurveyConf
             let s = middle + offset;
             let base = track.position(s);
             let h = track.heading(s);
-            let lateral = Vector3::new(-h.sin(), h.cos(), 0.0);
+            let lateral = Vector3::new(-math::sin(h), math::cos(h), 0.0);
             let side = if b % 2 == 0 { 1.0 } else { -1.0 };
             for height in &cfg.bar_seat_heights_m {
                 point += 1;
@@ -207,7 +208,7 @@ fn simulate_setup(
             stop: index,
             t0: t,
             t1: t + hold,
-            settle_dir: Vector3::new(angle.cos(), angle.sin(), 0.0),
+            settle_dir: Vector3::new(math::cos(angle), math::sin(angle), 0.0),
             settle_mm: rng.range(cfg.settle_amplitude_mm[0], cfg.settle_amplitude_mm[1]),
         });
         stops.push(Stop {
@@ -268,8 +269,8 @@ fn simulate_setup(
                 ..
             } => {
                 let u = ti - t0;
-                let envelope = settle_mm * (-u / tau).exp();
-                let rock = settle_dir * envelope * (std::f64::consts::TAU * cfg.settle_frequency_hz * u).cos() * 1e-3;
+                let envelope = settle_mm * math::exp(-u / tau);
+                let rock = settle_dir * envelope * math::cos(std::f64::consts::TAU * cfg.settle_frequency_hz * u) * 1e-3;
                 let label = if !stops[*stop].valid {
                     Label::Unsettled
                 } else if envelope > cfg.settle_label_mm {
@@ -280,7 +281,7 @@ fn simulate_setup(
                 (stops[*stop].centre + rock, label, Some(*stop), stop_errors[*stop])
             }
             Segment::Move { from, to, t0, t1 } => {
-                let f = 0.5 * (1.0 - (std::f64::consts::PI * (ti - t0) / (t1 - t0)).cos());
+                let f = 0.5 * (1.0 - math::cos(std::f64::consts::PI * (ti - t0) / (t1 - t0)));
                 let p = stops[*from].centre + (stops[*to].centre - stops[*from].centre) * f;
                 let e = stop_errors[*from] + (stop_errors[*to] - stop_errors[*from]) * f;
                 (p, Label::Moving, None, e)

@@ -15,6 +15,7 @@ use crate::config::WheelConfig;
 use crate::meter::quantise;
 use crate::plate::{Parity, PlateGeometry, Response, UnitResponses};
 use crate::rng::Rng;
+use stages::math;
 
 pub const CONTACT_POINTS: [&str; 3] = ["P1", "P2", "P3"];
 pub const LASERS: [&str; 3] = ["upper", "central", "lower"];
@@ -104,7 +105,7 @@ impl Wheel {
         let h = &self.gauge_harmonics[point];
         let (mut x, mut y, mut z) = (0.0, 0.0, 0.0);
         for k in 0..h[1].len() {
-            let (s, c) = (k as f64 * gamma_rad).sin_cos();
+            let (s, c) = math::sin_cos(k as f64 * gamma_rad);
             x += h[0][k] * s;
             y += h[1][k] * c;
             z += h[2][k] * c;
@@ -172,7 +173,7 @@ impl Instruments {
             for (k, t) in terms.iter_mut().enumerate().skip(2) {
                 let amp = rng.range(0.4, 1.0) / k as f64;
                 let phase = rng.range(0.0, std::f64::consts::TAU);
-                *t = (amp * phase.cos(), amp * phase.sin());
+                *t = (amp * math::cos(phase), amp * math::sin(phase));
                 power += 0.5 * amp * amp;
             }
             let scale = cfg.roughness_rms_um[i] / power.sqrt();
@@ -182,7 +183,7 @@ impl Instruments {
             }
             // the wheel wobbles on its axle: a tilt seen in proportion to the position
             let wobble = cfg.wobble_urad * 1e-6 * cfg.laser_positions_mm[i] * 1e3;
-            terms[1] = (wobble * wobble_phase.cos(), wobble * wobble_phase.sin());
+            terms[1] = (wobble * math::cos(wobble_phase), wobble * math::sin(wobble_phase));
             terms
         });
         let spring_n_per_mm = std::array::from_fn(|_| cfg.spring_nominal_n_per_mm * (1.0 + cfg.spring_sd * rng.normal()));
@@ -203,7 +204,7 @@ impl Instruments {
             .iter()
             .enumerate()
             .map(|(k, (c, s))| {
-                let (sn, cs) = (k as f64 * theta_rad).sin_cos();
+                let (sn, cs) = math::sin_cos(k as f64 * theta_rad);
                 c * cs + s * sn
             })
             .sum()
@@ -256,7 +257,7 @@ pub fn laser_readings_um(
     lateral_n: f64,
     vertical_n: f64,
 ) -> [f64; 3] {
-    let play_um = cfg.bearing_play_um * (lateral_n / cfg.bearing_play_force_n).tanh();
+    let play_um = cfg.bearing_play_um * math::tanh(lateral_n / cfg.bearing_play_force_n);
     let roll_rad = cfg.bearing_roll_urad_per_n * 1e-6 * lateral_n;
     std::array::from_fn(|i| {
         let x = cfg.laser_positions_mm[i] * 1e-3;
@@ -376,7 +377,7 @@ impl WeightTest {
                 for s in 0..2 {
                     // the bogie settles on its springs after a weight is put on or taken off
                     let step = deflection_mm[s] - previous[s];
-                    let transient = -step * (-since / 0.15).exp() * (2.0 * std::f64::consts::PI * 6.0 * since).cos();
+                    let transient = -step * math::exp(-since / 0.15) * math::cos(2.0 * std::f64::consts::PI * 6.0 * since);
                     let reading =
                         inst.vertical_laser_zero_mm[s] - deflection_mm[s] - transient + cfg.vertical_laser_noise_um * 1e-3 * rng.normal();
                     rec.laser_mm[s].push(quantise(reading, 1e-3));

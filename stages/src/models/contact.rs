@@ -8,6 +8,8 @@
 //! - the linear creep law of Eq. 5.41, saturated by Shen, Hedrick and Elkins (1983) so
 //!   the tangential force never exceeds mu N.
 
+use crate::math;
+
 /// Semi-axis ratio g (b/a when a < b, as "a/b" rows; a/b when a > b, as "b/a" rows) and
 /// the coefficients for nu = 0, 0.25, 0.5: C11 x3, C22 x3, C23 x3, C33 x3.
 /// Rows run from a/b = 0.1 (ellipse long across the rail) through 1 to b/a = 0.1
@@ -111,10 +113,10 @@ pub fn hertz(normal_n: f64, wheel_radius_m: f64, rail_head_radius_m: f64, youngs
     } else {
         (r_lat, r_long, false)
     };
-    let k = 1.0339 * (ry / rx).powf(0.636);
+    let k = 1.0339 * math::powf(ry / rx, 0.636);
     let e_bar = 1.0003 + 0.5968 * rx / ry;
-    let semi_y = (6.0 * k * k * e_bar * n * r / (std::f64::consts::PI * e_prime)).cbrt();
-    let semi_x = (6.0 * e_bar * n * r / (std::f64::consts::PI * k * e_prime)).cbrt();
+    let semi_y = math::cbrt(6.0 * k * k * e_bar * n * r / (std::f64::consts::PI * e_prime));
+    let semi_x = math::cbrt(6.0 * e_bar * n * r / (std::f64::consts::PI * k * e_prime));
     if long_is_y {
         Ellipse { a_m: semi_y, b_m: semi_x }
     } else {
@@ -147,7 +149,7 @@ pub fn creep_stiffness(e: Ellipse, shear_modulus_pa: f64, nu: f64) -> CreepStiff
     CreepStiffness {
         f11_n: g * ab * c.c11,
         f22_n: g * ab * c.c22,
-        f23_n_m: g * ab.powf(1.5) * c.c23,
+        f23_n_m: g * math::powf(ab, 1.5) * c.c23,
         f33_n_m2: g * ab * ab * c.c33,
     }
 }
@@ -178,7 +180,7 @@ impl CreepLaw {
 
     /// The contact ellipse under normal force N.
     pub fn ellipse(&self, normal_n: f64) -> Ellipse {
-        let n13 = normal_n.max(0.0).cbrt();
+        let n13 = math::cbrt(normal_n.max(0.0));
         Ellipse {
             a_m: self.unit_ellipse.a_m * n13,
             b_m: self.unit_ellipse.b_m * n13,
@@ -186,7 +188,7 @@ impl CreepLaw {
     }
 
     pub fn at(&self, normal_n: f64) -> CreepStiffness {
-        let n13 = normal_n.max(0.0).cbrt();
+        let n13 = math::cbrt(normal_n.max(0.0));
         let n23 = n13 * n13;
         let u = &self.per_unit_load;
         CreepStiffness {
@@ -262,7 +264,7 @@ pub fn polach_forces(
         return none;
     }
     let mu =
-        mu0 * ((1.0 - p.friction_ratio_at_slip) * (-p.friction_decay_s_per_m * s_c * speed_m_s.abs()).exp() + p.friction_ratio_at_slip);
+        mu0 * ((1.0 - p.friction_ratio_at_slip) * math::exp(-p.friction_decay_s_per_m * s_c * speed_m_s.abs()) + p.friction_ratio_at_slip);
     let s = (xi_x * xi_x + xi_y * xi_y).sqrt();
     let c_jj = if s > 0.0 {
         ((c.c11 * xi_x).powi(2) + (c.c22 * xi_y).powi(2)).sqrt() / s
@@ -271,9 +273,9 @@ pub fn polach_forces(
     };
     let eps = std::f64::consts::PI * g * a * b * c_jj * s_c / (4.0 * normal_n * mu);
     let ka_eps = p.k_a * eps;
-    let f = 2.0 * normal_n * mu / std::f64::consts::PI * (ka_eps / (1.0 + ka_eps * ka_eps) + (p.k_s * eps).atan());
+    let f = 2.0 * normal_n * mu / std::f64::consts::PI * (ka_eps / (1.0 + ka_eps * ka_eps) + math::atan(p.k_s * eps));
     // lateral force of spin (Polach 1999)
-    let k_shape = 1.0 + 6.3 * (1.0 - (-a / b).exp());
+    let k_shape = 1.0 + 6.3 * (1.0 - math::exp(-a / b));
     let eps_m = 8.0 * b * (a * b).sqrt() * g * c.c23 * xi_yc.abs() / (3.0 * k_shape * normal_n * mu);
     let delta = (eps_m * eps_m - 1.0) / (eps_m * eps_m + 1.0);
     let f_spin = 9.0 / 16.0
@@ -365,7 +367,7 @@ mod tests {
         let (n, r, e, nu) = (100.0, 0.05, 210e9, 0.3);
         let c = hertz(n, r, r, e, nu);
         let e_star = e / (1.0 - nu * nu) / 2.0;
-        let a = (3.0 * n * r / (4.0 * e_star)).cbrt();
+        let a = math::cbrt(3.0 * n * r / (4.0 * e_star));
         assert!((c.a_m / c.b_m - 1.0339).abs() < 1e-3);
         assert!(((c.a_m * c.b_m).sqrt() / a - 1.0).abs() < 0.02, "{} vs {a}", (c.a_m * c.b_m).sqrt());
         // the scaled wheel on a 30 mm head: long along the rail, grows as N^(1/3)
@@ -408,7 +410,7 @@ mod tests {
         assert!((small.fx_n + f.f11_n * 1e-6).abs() < 1e-3 * f.f11_n * 1e-6);
         for xi in [1e-4, 1e-3, 1e-2, 0.1, 1.0] {
             let c = creep_forces(&f, xi, -2.0 * xi, 5.0 * xi, 59.0, 0.3);
-            assert!(c.fx_n.hypot(c.fy_n) <= 0.3 * 59.0 * (1.0 + 1e-12), "{xi}");
+            assert!(math::hypot(c.fx_n, c.fy_n) <= 0.3 * 59.0 * (1.0 + 1e-12), "{xi}");
         }
         // the precomputed law agrees with the ellipse computed at the load
         let law = CreepLaw::new(0.0635, 0.03, 210e9, 0.3, 80e9).at(59.0);

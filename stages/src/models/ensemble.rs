@@ -5,6 +5,8 @@
 //! index, so the same inputs give the same bytes; the members' spread is the chaotic
 //! (and integrator) scatter of a statistic, which no single run shows.
 
+use crate::math;
+
 /// The member's perturbation as a multiple of the ensemble's size: a standard normal
 /// draw seeded by the experiment's id and the member's index (member 0: none).
 pub fn member_draw(experiment: &str, member: usize) -> f64 {
@@ -22,7 +24,7 @@ pub fn member_draw(experiment: &str, member: usize) -> f64 {
     // Box-Muller on two uniforms in (0, 1] from splitmix64
     let u1 = uniform_open(&mut state);
     let u2 = uniform_open(&mut state);
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    (-2.0 * math::ln(u1)).sqrt() * math::cos(std::f64::consts::TAU * u2)
 }
 
 fn uniform_open(state: &mut u64) -> f64 {

@@ -20,6 +20,7 @@
 //! estimate is exact for influence functions without harmonics from N - 2 up; beyond
 //! that, the aliased harmonics ripple with the wheel angle.
 
+use crate::math;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -74,8 +75,8 @@ pub fn harmonic_sums(strains: &[f64], alpha_rad: f64) -> Result<HarmonicSums, Fo
     };
     for (j, eps) in strains.iter().enumerate() {
         let gamma = alpha_rad + std::f64::consts::TAU * j as f64 / n as f64;
-        let (s1, c1) = gamma.sin_cos();
-        let (s2, c2) = (2.0 * gamma).sin_cos();
+        let (s1, c1) = math::sin_cos(gamma);
+        let (s2, c2) = math::sin_cos(2.0 * gamma);
         sums.e_s += eps * c1;
         sums.e_a += eps * s1;
         sums.e_s2 += eps * c2;
@@ -221,8 +222,8 @@ mod tests {
             Influence { y, z, x }
         }
         fn strain(&self, gamma: f64, f: [f64; 3]) -> f64 {
-            let c = |a: &[f64]| a.iter().enumerate().map(|(k, a)| a * (k as f64 * gamma).cos()).sum::<f64>();
-            let s = |a: &[f64]| a.iter().enumerate().map(|(k, a)| a * (k as f64 * gamma).sin()).sum::<f64>();
+            let c = |a: &[f64]| a.iter().enumerate().map(|(k, a)| a * math::cos(k as f64 * gamma)).sum::<f64>();
+            let s = |a: &[f64]| a.iter().enumerate().map(|(k, a)| a * math::sin(k as f64 * gamma)).sum::<f64>();
             f[0] * s(&self.x) + f[1] * c(&self.y) + f[2] * c(&self.z)
         }
         fn coefficients(&self) -> HarmonicCoefficients {

@@ -3,6 +3,8 @@
 //! On a complete uniform grid the projection onto cos(k theta), sin(k theta) is the
 //! least-squares fit, and harmonics up to N/2 are orthogonal.
 
+use crate::math;
+
 /// f(theta) = sum_k cos[k] cos(k theta) + sin[k] sin(k theta), k from 0.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PeriodicSeries {
@@ -26,7 +28,7 @@ impl PeriodicSeries {
             for (i, v) in values.iter().enumerate() {
                 // reduce k i mod N first so the angle stays exact for large k
                 let theta = std::f64::consts::TAU * ((k * i) % len) as f64 / len as f64;
-                let (sn, cs) = theta.sin_cos();
+                let (sn, cs) = math::sin_cos(theta);
                 c += v * cs;
                 s += v * sn;
             }
@@ -49,7 +51,7 @@ impl PeriodicSeries {
             .zip(&self.sin)
             .enumerate()
             .map(|(k, (c, s))| {
-                let (sn, cs) = (k as f64 * theta_rad).sin_cos();
+                let (sn, cs) = math::sin_cos(k as f64 * theta_rad);
                 c * cs + s * sn
             })
             .sum()
@@ -69,13 +71,13 @@ mod tests {
 
     #[test]
     fn recovers_the_harmonics_of_a_sampled_function() {
-        let f = |t: f64| 1.5 + 2.0 * t.cos() - 0.7 * (3.0 * t).sin() + 0.01 * (12.0 * t).cos();
+        let f = |t: f64| 1.5 + 2.0 * math::cos(t) - 0.7 * math::sin(3.0 * t) + 0.01 * math::cos(12.0 * t);
         let values: Vec<f64> = (0..360).map(|d| f((d as f64).to_radians())).collect();
         let s = PeriodicSeries::fit_uniform(&values, 6);
         assert!((s.cos[0] - 1.5).abs() < 1e-12 && (s.cos[1] - 2.0).abs() < 1e-12 && (s.sin[3] + 0.7).abs() < 1e-12);
         // harmonic 12 is left out of a fit to 6 and does not leak into it
         assert!(s.cos[2].abs() < 1e-12 && s.cos[6].abs() < 1e-12);
-        assert!((s.eval(0.3) - (f(0.3) - 0.01 * 3.6f64.cos())).abs() < 1e-12);
+        assert!((s.eval(0.3) - (f(0.3) - 0.01 * math::cos(3.6f64))).abs() < 1e-12);
         let (even, odd) = s.even_odd_rms();
         assert!((odd - 0.7 / 2f64.sqrt()).abs() < 1e-12 && even > 1.5);
     }

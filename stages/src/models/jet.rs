@@ -12,6 +12,7 @@
 // the six partials are handled slot by slot
 #![allow(clippy::needless_range_loop)]
 
+use crate::math;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Coordinates per body (s, r_y, r_z, phi, theta, psi: Eq. 5.64).
@@ -60,18 +61,18 @@ impl Jet {
     }
 
     pub fn sin(self) -> Jet {
-        let (s, c) = self.v.sin_cos();
+        let (s, c) = math::sin_cos(self.v);
         self.chain(s, c, -s)
     }
 
     pub fn cos(self) -> Jet {
-        let (s, c) = self.v.sin_cos();
+        let (s, c) = math::sin_cos(self.v);
         self.chain(c, -s, -c)
     }
 
     /// (sin, cos) sharing one evaluation.
     pub fn sin_cos(self) -> (Jet, Jet) {
-        let (s, c) = self.v.sin_cos();
+        let (s, c) = math::sin_cos(self.v);
         (self.chain(s, c, -s), self.chain(c, -s, -c))
     }
 
@@ -336,7 +337,7 @@ mod tests {
         let qd = [0.4, 0.9, -0.6];
         let j: Vec<Jet> = (0..3).map(|k| Jet::coordinate(q[k], k, qd[k])).collect();
         let f = j[0].sin() * j[1] * j[1] / j[2].sqrt();
-        let (s0, c0) = q[0].sin_cos();
+        let (s0, c0) = math::sin_cos(q[0]);
         let r2 = q[2].sqrt();
         let grad = [c0 * q[1] * q[1] / r2, 2.0 * s0 * q[1] / r2, -0.5 * s0 * q[1] * q[1] / (q[2] * r2)];
         assert!((f.v - s0 * q[1] * q[1] / r2).abs() < 1e-14);

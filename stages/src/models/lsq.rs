@@ -11,8 +11,11 @@
 //!   max(|p_j|, typical_j); a residual function that fails (an infeasible table) makes
 //!   the step one-sided. Or the caller's closed form (`minimise_with_jacobian`).
 //! - Step: the damped subproblem min |J d + r|^2 + lambda |D^1/2 d|^2 solved as the
-//!   augmented least-squares system [J; sqrt(lambda D)] d = [-r; 0] by QR (faer), not
-//!   through the normal equations, which would square J's condition number.
+//!   augmented least-squares system [J; sqrt(lambda D)] d = [-r; 0] by Householder QR
+//!   (`householder_least_squares`), not through the normal equations, which would
+//!   square J's condition number. The QR is written here, in plain loops, so that its
+//!   bits do not depend on the CPU: faer's picks its SIMD kernels (FMA among them) at
+//!   run time.
 //! - Stopping: gradient, step and relative cost-reduction tolerances, or the iteration
 //!   limit; the reason and final figures are reported, never hidden. Steps that shrink
 //!   below the tolerance while rejected end the fit as converged (as MINPACK's xtol
@@ -28,8 +31,7 @@
 //!   steps keep the differences above the noise of an error-controlled integration,
 //!   and one-sided differences halve their cost.
 
-use faer::linalg::solvers::SolveLstsq;
-use faer::Mat;
+use crate::math;
 use nalgebra::{DMatrix, DVector};
 
 /// The inverse of J^T J scaled to a unit diagonal, with the scale (the diagonal's
@@ -91,19 +93,60 @@ fn noise_shares(jtj: &DMatrix<f64>, d: &DMatrix<f64>) -> Option<(DMatrix<f64>, n
 /// The arithmetic fingerprint (arithmetic.rs) probes this very call.
 pub(crate) fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
     let (m, n) = jac.shape();
-    let a = Mat::<f64>::from_fn(m + n, n, |i, j| {
-        if i < m {
-            jac[(i, j)]
-        } else if i - m == j {
-            (lambda * diag[j]).sqrt()
-        } else {
-            0.0
+    let rows = m + n;
+    // column-major, as the QR walks columns
+    let mut a = vec![0.0; rows * n];
+    for j in 0..n {
+        let column = &mut a[j * rows..(j + 1) * rows];
+        for (i, v) in column[..m].iter_mut().enumerate() {
+            *v = jac[(i, j)];
         }
-    });
-    let b = Mat::<f64>::from_fn(m + n, 1, |i, _| if i < m { -r[i] } else { 0.0 });
-    let x = a.qr().solve_lstsq(&b);
-    let step = DVector::from_fn(n, |j, _| x[(j, 0)]);
+        column[m + j] = (lambda * diag[j]).sqrt();
+    }
+    let mut b: Vec<f64> = r.iter().map(|v| -v).chain(std::iter::repeat_n(0.0, n)).collect();
+    let step = DVector::from_vec(householder_least_squares(&mut a, rows, n, &mut b)?);
     step.iter().all(|v| v.is_finite()).then_some(step)
+}
+
+/// min |A x - b| for a column-major rows x n matrix A of full column rank, by Householder
+/// QR (Golub and Van Loan, Matrix Computations, algorithms 5.1.1 and 5.3.2): Q^T is
+/// applied to b as the reflections are made, then R x = (Q^T b)_1..n is solved by back
+/// substitution. A and b are overwritten. Every sum runs in index order in plain f64
+/// (no FMA, no SIMD reassociation), so the bits are the same on every CPU. None where a
+/// column is zero or not finite at its turn (rank deficient).
+fn householder_least_squares(a: &mut [f64], rows: usize, n: usize, b: &mut [f64]) -> Option<Vec<f64>> {
+    debug_assert!(a.len() == rows * n && b.len() == rows && rows >= n);
+    let mut diagonal = vec![0.0; n];
+    for k in 0..n {
+        let (done, rest) = a.split_at_mut((k + 1) * rows);
+        let v = &mut done[k * rows + k..];
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(norm.is_finite() && norm > 0.0) {
+            return None;
+        }
+        // alpha of the sign opposite to v_0: v_0 - alpha never cancels
+        let alpha = if v[0] > 0.0 { -norm } else { norm };
+        v[0] -= alpha;
+        let v_norm2 = v.iter().map(|x| x * x).sum::<f64>();
+        let reflect = |x: &mut [f64]| {
+            let tau = 2.0 * v.iter().zip(x.iter()).map(|(vi, xi)| vi * xi).sum::<f64>() / v_norm2;
+            for (xi, vi) in x.iter_mut().zip(v.iter()) {
+                *xi -= tau * vi;
+            }
+        };
+        for j in k + 1..n {
+            reflect(&mut rest[(j - k - 1) * rows + k..(j - k) * rows]);
+        }
+        reflect(&mut b[k..]);
+        diagonal[k] = alpha;
+    }
+    // back substitution on R (diagonal apart, above it in place)
+    let mut x = vec![0.0; n];
+    for k in (0..n).rev() {
+        let above: f64 = (k + 1..n).map(|j| a[j * rows + k] * x[j]).sum();
+        x[k] = (b[k] - above) / diagonal[k];
+    }
+    Some(x)
 }
 
 #[derive(Debug, Clone)]
@@ -685,7 +728,7 @@ where
     E: FnMut(&[Vec<f64>]) -> Vec<Result<Vec<f64>, String>>,
 {
     let (m, n) = (r.len(), p.len());
-    let h_rel = f64::EPSILON.cbrt();
+    let h_rel = math::cbrt(f64::EPSILON);
     let inside = |j: usize, x: f64| opts.bounds.as_ref().is_none_or(|b| x >= b[j][0] && x <= b[j][1]);
     // per column: (step, whether a point above, whether a point below)
     let mut plan: Vec<(f64, bool, bool)> = Vec::with_capacity(n);
@@ -732,8 +775,8 @@ where
 /// (Abramowitz and Stegun 26.7.3, 26.7.4).
 pub fn student_t_two_sided(t: f64, dof: usize) -> f64 {
     let dof = dof.max(1);
-    let theta = (t.abs() / (dof as f64).sqrt()).atan();
-    let (s, c) = theta.sin_cos();
+    let theta = math::atan(t.abs() / (dof as f64).sqrt());
+    let (s, c) = math::sin_cos(theta);
     let c2 = c * c;
     if dof % 2 == 1 {
         // 1 + 2/3 c^2 + 2 4/(3 5) c^4 + ... up to c^(dof-3)
@@ -778,6 +821,48 @@ pub fn student_t_quantile(level: f64, dof: usize) -> f64 {
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_householder_qr_solves_least_squares_as_the_normal_equations_do_and_refuses_a_rank_deficient_matrix() {
+        let (rows, n) = (30, 4);
+        let at = |i: usize, j: usize| ((i * 7 + j * 13) % 11) as f64 / 11.0 - 0.3 + 0.05 * (i * j) as f64 / rows as f64;
+        let truth = [1.5, -0.25, 3.0, 0.125];
+        // a consistent system: the solution itself, to rounding
+        let column_major = |f: &dyn Fn(usize, usize) -> f64| {
+            (0..n)
+                .flat_map(|j| (0..rows).map(move |i| (i, j)))
+                .map(|(i, j)| f(i, j))
+                .collect::<Vec<f64>>()
+        };
+        let mut a = column_major(&at);
+        let mut b: Vec<f64> = (0..rows).map(|i| (0..n).map(|j| at(i, j) * truth[j]).sum()).collect();
+        let x = householder_least_squares(&mut a, rows, n, &mut b).unwrap();
+        for j in 0..n {
+            assert!((x[j] - truth[j]).abs() < 1e-12, "{j}: {}", x[j]);
+        }
+        // an inconsistent one: the normal equations' solution (well conditioned here)
+        let noisy: Vec<f64> = (0..rows)
+            .map(|i| (0..n).map(|j| at(i, j) * truth[j]).sum::<f64>() + 0.1 * ((i % 5) as f64 - 2.0))
+            .collect();
+        let jac = DMatrix::from_fn(rows, n, at);
+        let normal = (jac.transpose() * &jac)
+            .lu()
+            .solve(&(jac.transpose() * DVector::from_vec(noisy.clone())))
+            .unwrap();
+        let (mut a, mut b) = (column_major(&at), noisy);
+        let x = householder_least_squares(&mut a, rows, n, &mut b).unwrap();
+        for j in 0..n {
+            assert!((x[j] - normal[j]).abs() < 1e-10, "{j}: {} against {}", x[j], normal[j]);
+        }
+        // a repeated column: no solution claimed
+        let twin_columns = |i: usize, j: usize| at(i, j.min(2));
+        let (mut a, mut b) = (column_major(&twin_columns), vec![1.0; rows]);
+        let x = householder_least_squares(&mut a, rows, n, &mut b);
+        assert!(
+            x.is_none() || x.unwrap().iter().any(|v| v.abs() > 1e6),
+            "a rank-deficient matrix gave a finite, moderate solution"
+        );
+    }
+
     /// A line fitted to points: the step for the report's own residuals is nil, and for
     /// residuals raised by c everywhere (another realisation's offset) it moves the
     /// intercept by -c and leaves the slope, as refitting would.
@@ -811,7 +896,7 @@ mod tests {
     /// J^T J, and taking off `difference_noise` gives back the true curvature.
     #[test]
     fn the_noise_a_jacobian_by_differences_carries_is_taken_off_its_normal_matrix() {
-        let xs: Vec<f64> = (0..400).map(|i| (i as f64 * 0.37).sin()).collect();
+        let xs: Vec<f64> = (0..400).map(|i| math::sin(i as f64 * 0.37)).collect();
         let calls = std::cell::Cell::new(0usize);
         let sd = 0.05;
         let r = |p: &[f64]| {
@@ -865,8 +950,8 @@ mod tests {
     fn exponential_decay_fit_recovers_parameters_of_very_different_scales() {
         // y = a exp(-t / tau) with a ~ 1e3, tau ~ 1e-2
         let t: Vec<f64> = (0..50).map(|i| i as f64 * 1e-3).collect();
-        let y: Vec<f64> = t.iter().map(|t| 1500.0 * (-t / 0.012).exp()).collect();
-        let r = |p: &[f64]| Ok(t.iter().zip(&y).map(|(t, y)| p[0] * (-t / p[1]).exp() - y).collect());
+        let y: Vec<f64> = t.iter().map(|t| 1500.0 * math::exp(-t / 0.012)).collect();
+        let r = |p: &[f64]| Ok(t.iter().zip(&y).map(|(t, y)| p[0] * math::exp(-t / p[1]) - y).collect());
         let rep = minimise(r, &[1000.0, 0.02], &[1000.0, 0.01], &Options::default()).unwrap();
         assert!(rep.stop.converged());
         assert!(

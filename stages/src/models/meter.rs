@@ -3,6 +3,7 @@
 //! h = sin(alpha) * gauge (Eq. 2.10), > 0 with the left rail higher.
 
 use crate::api::{StageError, Table};
+use crate::math;
 use crate::table;
 
 #[derive(Debug, Clone)]
@@ -54,7 +55,7 @@ pub fn read(meter: &Table, calliper: &Table) -> Result<MeterPoints, StageError> 
         }
     }
     let gauge_mm: Vec<f64> = lvdt.iter().map(|l| first + l - lvdt[0]).collect();
-    let superelevation_mm = tilt.iter().zip(&gauge_mm).map(|(a, g)| a.to_radians().sin() * g).collect();
+    let superelevation_mm = tilt.iter().zip(&gauge_mm).map(|(a, g)| math::sin(a.to_radians()) * g).collect();
     Ok(MeterPoints {
         s_m: s,
         gauge_mm,

@@ -198,10 +198,11 @@ impl MeasuredSpeed {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math;
 
     #[test]
     fn a_window_of_a_history_runs_on_from_where_it_starts() {
-        let speed: Vec<f64> = (0..1000).map(|i| 1.0 + 0.5 * (i as f64 * 0.01).sin()).collect();
+        let speed: Vec<f64> = (0..1000).map(|i| 1.0 + 0.5 * math::sin(i as f64 * 0.01)).collect();
         let full = MeasuredSpeed::new(0.01, speed).unwrap();
         let (part, before) = full.window(2.0, 5.0).unwrap();
         assert!((2.0..2.0 + 0.02).contains(&before), "{before}");

@@ -46,6 +46,7 @@
 
 pub mod profile;
 
+use crate::math;
 use nalgebra::{Matrix3, Matrix5, Matrix6, SMatrix, Vector3, Vector5, Vector6};
 
 use crate::models::contact::{self, CreepForces, CreepLaw, PolachParams};
@@ -560,15 +561,15 @@ impl<'a> Vehicle3d<'a> {
                 if penetration <= 0.0 {
                     continue;
                 }
-                let f_n = (p.flange_stiffness_n_per_m_n * penetration.powf(p.flange_exponent)
+                let f_n = (p.flange_stiffness_n_per_m_n * math::powf(penetration, p.flange_exponent)
                     + p.flange_damping_n_s_per_m2 * g.t_rate * penetration)
                     .max(0.0);
                 let sign = if side == 0 { 1.0 } else { -1.0 };
-                let n_f = bodies[w].carrier_rotation * Vector3::new(0.0, -sign * beta.sin(), beta.cos());
+                let n_f = bodies[w].carrier_rotation * Vector3::new(0.0, -sign * math::sin(beta), math::cos(beta));
                 let sliding = g.slip - n_f * g.slip.dot(&n_f);
                 let speed = sliding.norm();
                 let friction = if speed > 0.0 {
-                    -sliding / speed * (p.friction_coefficient * f_n * (speed / FLANGE_SLIP_REGULARISATION_M_S).tanh())
+                    -sliding / speed * (p.friction_coefficient * f_n * math::tanh(speed / FLANGE_SLIP_REGULARISATION_M_S))
                 } else {
                     Vector3::zeros()
                 };
@@ -738,7 +739,7 @@ impl<'a> Vehicle3d<'a> {
                     longitudinal_n: total.x,
                     vertical_n: total.z,
                     tread_position_m: -sign * g.t,
-                    tangential_n: creep[w][side].fx_n.hypot(creep[w][side].fy_n),
+                    tangential_n: math::hypot(creep[w][side].fx_n, creep[w][side].fy_n),
                     saturation: creep[w][side].factor,
                 };
             }

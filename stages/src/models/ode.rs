@@ -14,6 +14,8 @@
 //! Deterministic: no threads, no clocks. A non-finite value of f, or a step size
 //! collapsing, is an error naming the time.
 
+use crate::math;
+
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum OdeError {
     #[error("the right-hand side is not finite at t = {t_s:.6} s ({detail})")]
@@ -586,7 +588,7 @@ pub fn integrate<S: System>(
                 rejected_in_a_row = 0;
                 last_trial_failure = None;
                 let factor = if err > 0.0 {
-                    (0.8 * err.powf(-1.0 / 3.0)).clamp(0.2, 5.0)
+                    (0.8 * math::powf(err, -1.0 / 3.0)).clamp(0.2, 5.0)
                 } else {
                     5.0
                 };
@@ -604,7 +606,7 @@ pub fn integrate<S: System>(
                 rejected_in_a_row += 1;
                 let err = other.map_or(f64::INFINITY, |o| o.2);
                 h *= if err.is_finite() {
-                    (0.8 * err.powf(-1.0 / 3.0)).clamp(0.1, 0.5)
+                    (0.8 * math::powf(err, -1.0 / 3.0)).clamp(0.1, 0.5)
                 } else {
                     0.25
                 };
@@ -727,7 +729,7 @@ mod tests {
             let w = 2.0 * std::f64::consts::PI;
             dy[0] = y[1];
             dy[1] = -w * w * y[0] - 0.2 * w * y[1];
-            dy[2] = -self.lambda * (y[2] - t.cos());
+            dy[2] = -self.lambda * (y[2] - math::cos(t));
             Ok(())
         }
     }
@@ -758,11 +760,11 @@ mod tests {
             .unwrap();
             let w = 2.0 * std::f64::consts::PI;
             let (zeta, wd) = (0.1, w * (1.0f64 - 0.01).sqrt());
-            let exact = |t: f64| (-zeta * w * t).exp() * ((wd * t).cos() + zeta * w / wd * (wd * t).sin());
+            let exact = |t: f64| math::exp(-zeta * w * t) * (math::cos(wd * t) + zeta * w / wd * math::sin(wd * t));
             for (t, y) in &at {
                 assert!((y[0] - exact(*t)).abs() < 2e-3, "{method:?} t {t}: {} vs {}", y[0], exact(*t));
                 // the stiff component sits on its slow manifold, z = cos t + O(1/lambda)
-                assert!((y[2] - t.cos()).abs() < 1e-4, "{method:?} t {t}: {}", y[2]);
+                assert!((y[2] - math::cos(*t)).abs() < 1e-4, "{method:?} t {t}: {}", y[2]);
             }
             // an explicit method would need ~1e6 steps for stability
             assert!(stats.steps < 3000, "{method:?} {stats:?}");
@@ -780,7 +782,7 @@ mod tests {
         }
         fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) -> Result<(), String> {
             dy[0] = -2.0 * t * y[0] * y[0];
-            dy[1] = -y[1] + t.sin();
+            dy[1] = -y[1] + math::sin(t);
             Ok(())
         }
     }
@@ -807,14 +809,14 @@ mod tests {
         .unwrap();
         assert_eq!(stats.rejected, 0, "{stats:?}");
         let t: f64 = 2.0;
-        let exact = [1.0 / (1.0 + t * t), 0.5 * (t.sin() - t.cos() + (-t).exp())];
-        (end[0] - exact[0]).hypot(end[1] - exact[1])
+        let exact = [1.0 / (1.0 + t * t), 0.5 * (math::sin(t) - math::cos(t) + math::exp(-t))];
+        math::hypot(end[0] - exact[0], end[1] - exact[1])
     }
 
     #[test]
     fn ros34pw2_converges_at_third_order_with_a_fresh_or_a_stale_jacobian() {
         // halving the step divides the error by 2^order
-        let order = |method, age| (fixed_step_error(method, 0.1, age) / fixed_step_error(method, 0.05, age)).log2();
+        let order = |method, age| math::log2(fixed_step_error(method, 0.1, age) / fixed_step_error(method, 0.05, age));
         let fresh = order(Method::Ros34pw2, 1);
         // the Jacobian of t = 0 only (where df0/dy0 = 0): a W-method keeps its order
         let stale = order(Method::Ros34pw2, usize::MAX);

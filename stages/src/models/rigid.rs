@@ -3,6 +3,7 @@
 //! of the cross-covariance, with the reflection case guarded), and the yaw-roll-pitch
 //! angles of A = A_psi A_phi A_theta (rotations about Z, X, Y; docs/conventions.md 1).
 
+use crate::math;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::models::track::{rot_x, rot_y, rot_z};
@@ -61,9 +62,9 @@ impl RigidTransform {
     /// sin(roll), cos(roll) cos(pitch)) and the second column's first two entries give yaw.
     pub fn euler(&self) -> EulerZxy {
         let a = &self.rotation;
-        let roll = a[(2, 1)].clamp(-1.0, 1.0).asin();
-        let pitch = (-a[(2, 0)]).atan2(a[(2, 2)]);
-        let yaw = (-a[(0, 1)]).atan2(a[(1, 1)]);
+        let roll = math::asin(a[(2, 1)].clamp(-1.0, 1.0));
+        let pitch = math::atan2(-a[(2, 0)], a[(2, 2)]);
+        let yaw = math::atan2(-a[(0, 1)], a[(1, 1)]);
         EulerZxy { yaw, roll, pitch }
     }
 }

@@ -9,6 +9,7 @@
 //! Everything is sampled once on a uniform grid; positions and rails are interpolated
 //! by cubic Catmull-Rom splines (continuous slopes), frame quantities linearly.
 
+use crate::math;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::models::jet::{Jet, M3, V3};
@@ -187,7 +188,7 @@ impl RunTrack {
             rotation.push(placed.frame() * turn);
             // the track frame is R_z(heading) R_y(-atan(slope)) R_x(roll); turned round by
             // R_z(pi), R_y(a) R_x(b) R_z(pi) = R_z(pi) R_y(-a) R_x(-b)
-            let (heading, pitch, roll) = (placed.heading_rad, -placed.slope.atan(), placed.roll_rad);
+            let (heading, pitch, roll) = (placed.heading_rad, -math::atan(placed.slope), placed.roll_rad);
             let (heading, pitch, roll) = match direction {
                 Direction::Forward => (heading, pitch, roll),
                 Direction::Backward => (heading + std::f64::consts::PI, -pitch, -roll),
@@ -249,7 +250,7 @@ impl RunTrack {
             let weight = if sigma <= from_sigma_m {
                 0.0
             } else if length_m > 0.0 && sigma < from_sigma_m + length_m {
-                0.5 * (1.0 - (std::f64::consts::PI * (sigma - from_sigma_m) / length_m).cos())
+                0.5 * (1.0 - math::cos(std::f64::consts::PI * (sigma - from_sigma_m) / length_m))
             } else {
                 1.0
             };
@@ -401,7 +402,7 @@ mod tests {
         let grid = RailGrid {
             s0_m: 0.0,
             step_m: 0.01,
-            y_left_m: (0..n).map(|i| 1e-3 * (i as f64 * 0.01).sin()).collect(),
+            y_left_m: (0..n).map(|i| 1e-3 * math::sin(i as f64 * 0.01)).collect(),
             y_right_m: vec![2e-4; n],
             z_left_m: vec![-1e-4; n],
             z_right_m: vec![3e-4; n],
@@ -409,6 +410,6 @@ mod tests {
         let bwd = RunTrack::new(&track, Some(&grid), Direction::Backward, 87.0, 0.0, 10.0, 0.005);
         let r = bwd.rails(2.0);
         assert!((r.y_left[0] + 2e-4).abs() < 1e-12 && (r.z_left[0] - 3e-4).abs() < 1e-12 && (r.z_right[0] + 1e-4).abs() < 1e-12);
-        assert!((r.y_right[0] + 1e-3 * 85f64.sin()).abs() < 1e-8, "{}", r.y_right[0]);
+        assert!((r.y_right[0] + 1e-3 * math::sin(85f64)).abs() < 1e-8, "{}", r.y_right[0]);
     }
 }

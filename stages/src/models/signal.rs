@@ -2,6 +2,8 @@
 //! grid, a zero-phase FFT band-pass by wavelength, standard deviation, and the largest
 //! isolated peaks.
 
+use crate::math;
+
 /// Linear interpolation of (s, v), s increasing, at each of `at` (clamped at the ends).
 pub fn resample_linear(s: &[f64], v: &[f64], at: &[f64]) -> Vec<f64> {
     let n = s.len();
@@ -38,7 +40,7 @@ type Twiddles = std::rc::Rc<[(f64, f64)]>;
 /// len) to the last bit, and the table gives what a sine and cosine per level would.
 fn twiddles(n: usize, inverse: bool) -> Twiddles {
     let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / n as f64;
-    (0..n / 2).map(|k| (angle * k as f64).sin_cos()).collect()
+    (0..n / 2).map(|k| math::sin_cos(angle * k as f64)).collect()
 }
 
 /// Each level's twiddles in the order its butterflies use them: the level of blocks
@@ -278,7 +280,7 @@ pub fn wiener_estimate(v: &[f64], step_m: f64, noise: impl Fn(f64) -> f64) -> (V
 /// interpolation's transfer sinc^4 (the triangle's spectrum, squared).
 pub fn interpolated_white_noise_density(sd: f64, spacing_m: f64, f: f64) -> f64 {
     let x = std::f64::consts::PI * f * spacing_m;
-    let sinc = if x == 0.0 { 1.0 } else { x.sin() / x };
+    let sinc = if x == 0.0 { 1.0 } else { math::sin(x) / x };
     sd * sd * spacing_m * sinc.powi(4)
 }
 
@@ -364,7 +366,7 @@ mod tests {
     /// found from the points, and the estimate's error is the remaining error it says.
     #[test]
     fn the_survey_s_noise_is_found_from_its_points_and_filtered_out_of_the_rails() {
-        let truth = |s: f64| 1.0 * (std::f64::consts::TAU * s / 3.0).sin() + 0.3 * (std::f64::consts::TAU * s / 0.6 + 1.0).sin();
+        let truth = |s: f64| 1.0 * math::sin(std::f64::consts::TAU * s / 3.0) + 0.3 * math::sin(std::f64::consts::TAU * s / 0.6 + 1.0);
         let points: Vec<f64> = (0..1600).map(|i| i as f64 * 0.05).collect();
         let sd = 0.1;
         let measured: Vec<f64> = points
@@ -413,7 +415,7 @@ mod tests {
     fn band_pass_keeps_the_band_and_removes_the_rest() {
         let step = 0.01;
         let s = grid(0.0, 60.0, step);
-        let wave = |l: f64, a: f64| s.iter().map(|x| a * (std::f64::consts::TAU * x / l).sin()).collect::<Vec<f64>>();
+        let wave = |l: f64, a: f64| s.iter().map(|x| a * math::sin(std::f64::consts::TAU * x / l)).collect::<Vec<f64>>();
         let (short, mid, long) = (wave(0.12, 1.0), wave(1.0, 2.0), wave(12.0, 3.0));
         let sum: Vec<f64> = (0..s.len()).map(|i| short[i] + mid[i] + long[i]).collect();
         let out = band_pass(&sum, step, 0.3, 2.5);
@@ -435,7 +437,7 @@ mod tests {
             while len <= n {
                 let angle = if inverse { 2.0 } else { -2.0 } * std::f64::consts::PI / len as f64;
                 for k in 0..len / 2 {
-                    let own = (angle * k as f64).sin_cos();
+                    let own = math::sin_cos(angle * k as f64);
                     let shared = (table.sin[len / 2 - 1 + k], table.cos[len / 2 - 1 + k]);
                     assert_eq!(
                         (own.0.to_bits(), own.1.to_bits()),
@@ -458,7 +460,7 @@ mod tests {
         for k in 0..n {
             let (mut sr, mut si) = (0.0, 0.0);
             for j in 0..n {
-                let (s, c) = (-std::f64::consts::TAU * (j * k) as f64 / n as f64).sin_cos();
+                let (s, c) = math::sin_cos(-std::f64::consts::TAU * (j * k) as f64 / n as f64);
                 sr += re0[j] * c - im0[j] * s;
                 si += re0[j] * s + im0[j] * c;
             }

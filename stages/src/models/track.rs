@@ -8,6 +8,7 @@
 //! its cosine and sine: evaluated by Gauss-Legendre quadrature over pieces of at most
 //! `NODE_SPACING_M`, exact to rounding for these smooth integrands.
 
+use crate::math;
 use nalgebra::{Matrix3, Vector3};
 
 /// One row of the horizontal table: the curvature and the cant at `s_m`. From there a
@@ -218,7 +219,7 @@ impl Section {
     /// heading at the section start: Gauss-Legendre on the unit tangent.
     fn plan_offset(&self, h0: f64, u0: f64, u1: f64) -> (f64, f64) {
         gauss_legendre6(u0, u1, |u| {
-            let (sin, cos) = (h0 + self.heading_gain(u)).sin_cos();
+            let (sin, cos) = math::sin_cos(h0 + self.heading_gain(u));
             (cos, sin)
         })
     }
@@ -403,7 +404,7 @@ impl Track {
                 let h0 = heading - sec.heading_gain(u0);
                 let (dx, dy) = gauss_legendre(u0, u1, |u| {
                     let h = h0 + sec.heading_gain(u);
-                    (h.cos(), h.sin())
+                    (math::cos(h), math::sin(h))
                 });
                 x += dx;
                 y += dy;
@@ -540,7 +541,7 @@ impl Track {
     /// needs at every Newton step.
     fn plan_point(&self, s: f64) -> PlanPoint {
         let (x_m, y_m, heading_rad, direction) = self.plan_and_free_direction(s);
-        let (sin, cos) = direction.unwrap_or_else(|| heading_rad.sin_cos());
+        let (sin, cos) = direction.unwrap_or_else(|| math::sin_cos(heading_rad));
         PlanPoint { x_m, y_m, sin, cos }
     }
 
@@ -552,7 +553,7 @@ impl Track {
         if s <= first.s || s >= last.s {
             let end = if s <= first.s { first } else { last };
             let d = s - end.s;
-            let (sin, cos) = end.heading.sin_cos();
+            let (sin, cos) = math::sin_cos(end.heading);
             return (end.x + d * cos, end.y + d * sin, end.heading, Some((sin, cos)));
         }
         let node = &self.nodes[self.node_index(s)];
@@ -565,7 +566,7 @@ impl Track {
             // a tangent (k0 = k1 = 0): its heading gain is +0 at every u (0 u is a signed zero, and
             // adding 0.5 dk u^2 = +0 makes it +0), so every quadrature node's angle has
             // the bits of `heading`: one sin_cos, and the same sum as taking six
-            let (sin, cos) = heading.sin_cos();
+            let (sin, cos) = math::sin_cos(heading);
             let (dx, dy) = gauss_legendre6(u0, u1, |_| (cos, sin));
             return (node.x + dx, node.y + dy, heading, Some((sin, cos)));
         }
@@ -652,7 +653,7 @@ impl Track {
         if h == 0.0 || sec.side == 0.0 {
             0.0
         } else {
-            -sec.side * (h / self.gauge_m).asin()
+            -sec.side * math::asin(h / self.gauge_m)
         }
     }
 
@@ -1033,7 +1034,7 @@ fn check_rows(table: &'static str, rows: impl Iterator<Item = (f64, [f64; 2])>) 
 
 /// A track frame from its angles: A_t = R_z(heading) R_y(-atan(slope)) R_x(roll).
 pub fn frame_of(heading_rad: f64, slope: f64, roll_rad: f64) -> Matrix3<f64> {
-    rot_z(heading_rad) * rot_y(-slope.atan()) * rot_x(roll_rad)
+    rot_z(heading_rad) * rot_y(-math::atan(slope)) * rot_x(roll_rad)
 }
 
 /// The centre line at one s (`Track::placement`): its point in the global frame and
@@ -1055,18 +1056,18 @@ impl Placement {
 }
 
 pub fn rot_x(a: f64) -> Matrix3<f64> {
-    rot_x_of(a.sin_cos())
+    rot_x_of(math::sin_cos(a))
 }
 /// `rot_x` from the angle's sine and cosine, for a caller that needs them too.
 pub fn rot_x_of((s, c): (f64, f64)) -> Matrix3<f64> {
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
 pub fn rot_y(a: f64) -> Matrix3<f64> {
-    let (s, c) = a.sin_cos();
+    let (s, c) = math::sin_cos(a);
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 pub fn rot_z(a: f64) -> Matrix3<f64> {
-    let (s, c) = a.sin_cos();
+    let (s, c) = math::sin_cos(a);
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
@@ -1084,7 +1085,7 @@ mod tests {
             let Some((sin, cos)) = direction else { continue };
             assert_eq!(
                 (sin.to_bits(), cos.to_bits()),
-                (heading.sin().to_bits(), heading.cos().to_bits()),
+                (math::sin(heading).to_bits(), math::cos(heading).to_bits()),
                 "s = {s}"
             );
             if s <= track.nodes[0].s || s >= track.nodes[track.nodes.len() - 1].s {
@@ -1170,8 +1171,8 @@ mod tests {
         for n in 0..20 {
             let p = (4 * n + 1) as f64;
             let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
-            x += sign * a.powi(2 * n as i32) * u.powf(p) / (p * fact(2 * n));
-            y += sign * a.powi(2 * n as i32 + 1) * u.powf(p + 2.0) / ((p + 2.0) * fact(2 * n + 1));
+            x += sign * a.powi(2 * n as i32) * math::powf(u, p) / (p * fact(2 * n));
+            y += sign * a.powi(2 * n as i32 + 1) * math::powf(u, p + 2.0) / ((p + 2.0) * fact(2 * n + 1));
         }
         (x, y)
     }
@@ -1195,7 +1196,7 @@ mod tests {
         let r = 20.0;
         let e = t.position(15.0);
         let h = t.heading(15.0);
-        let centre = Vector3::new(e.x - r * h.sin(), e.y + r * h.cos(), 0.0);
+        let centre = Vector3::new(e.x - r * math::sin(h), e.y + r * math::cos(h), 0.0);
         for s in [16.0, 20.0, 25.0] {
             let p = t.position(s);
             let d = ((p.x - centre.x).powi(2) + (p.y - centre.y).powi(2)).sqrt();
@@ -1231,7 +1232,7 @@ mod tests {
         assert_eq!(t.cant_mm(20.0), 4.0);
         // left-hand curve lifts the right rail: negative roll
         assert!(t.roll(20.0) < 0.0);
-        assert!((t.roll(20.0) + (0.004 / DESIGN_GAUGE_M).asin()).abs() < 1e-15);
+        assert!((t.roll(20.0) + math::asin(0.004 / DESIGN_GAUGE_M)).abs() < 1e-15);
         let thesis = Track::new(&thesis_optimised_horizontal(), &thesis_optimised_vertical(), DESIGN_GAUGE_M).unwrap();
         assert!(thesis.roll(30.0) > 0.0, "right-hand first curve lifts the left rail");
         assert!(thesis.roll(65.0) < 0.0);
@@ -1325,7 +1326,7 @@ mod tests {
             let q = t.project(&p, None);
             assert!((q.s_m - s).abs() < 1e-9, "s {s} -> {}", q.s_m);
             assert!((q.local - off).norm() < 1e-9, "offset at {s}");
-            let pp = t.position(s) + Vector3::new(-t.heading(s).sin(), t.heading(s).cos(), 0.0) * off.y;
+            let pp = t.position(s) + Vector3::new(-math::sin(t.heading(s)), math::cos(t.heading(s)), 0.0) * off.y;
             let (sp, lateral) = t.project_plan(pp.x, pp.y, Some(s + 0.1));
             assert!((sp - s).abs() < 1e-9 && (lateral - off.y).abs() < 1e-9, "plan projection at {s}");
         }

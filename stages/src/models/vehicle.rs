@@ -27,6 +27,7 @@
 //! Forward motion is imposed on the rear wheelset by a speed profile; all bodies move at
 //! that speed (the longitudinal dynamics is not modelled, thesis 5.2.8).
 
+use crate::math;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::models::contact::{self, CreepForces};
@@ -270,8 +271,8 @@ impl<'a> Vehicle<'a> {
             p.poisson_ratio,
             p.shear_modulus_pa,
         );
-        let sin_cos_conicity = p.conicity.sin_cos();
-        let sin_cos_flange = p.flange_angle_deg.to_radians().sin_cos();
+        let sin_cos_conicity = math::sin_cos(p.conicity);
+        let sin_cos_flange = math::sin_cos(p.flange_angle_deg.to_radians());
         Vehicle {
             params,
             track,
@@ -308,7 +309,7 @@ impl<'a> Vehicle<'a> {
         let p = &self.params;
         let x = body_offsets(p);
         let wheelset = |w: usize| {
-            let roll_sin_cos = ke[w].roll_rad.sin_cos();
+            let roll_sin_cos = math::sin_cos(ke[w].roll_rad);
             Pose {
                 frame: under[w].0,
                 rails: under[w].1,
@@ -318,7 +319,7 @@ impl<'a> Vehicle<'a> {
                 yaw_rad: q[2 * w + 1],
             }
         };
-        let roll_sin_cos = q[FRAME + 2].sin_cos();
+        let roll_sin_cos = math::sin_cos(q[FRAME + 2]);
         let frame = Pose {
             frame: self.track.frame(sigma + x[2]),
             rails: Rails::default(),
@@ -542,7 +543,8 @@ impl<'a> Vehicle<'a> {
         let h = p.flange_clearance_m;
         let flange = |delta: f64, delta_rate: f64| {
             if delta > 0.0 {
-                (p.flange_stiffness_n_per_m_n * delta.powf(p.flange_exponent) + p.flange_damping_n_s_per_m2 * delta_rate * delta).max(0.0)
+                (p.flange_stiffness_n_per_m_n * math::powf(delta, p.flange_exponent) + p.flange_damping_n_s_per_m2 * delta_rate * delta)
+                    .max(0.0)
             } else {
                 0.0
             }
@@ -551,7 +553,7 @@ impl<'a> Vehicle<'a> {
         let f_rf = flange(ke.s_right_m - h, ke_rate.s_right_m);
         let nf_l = yaw_roll_normal(rolled_by(self.sin_cos_flange, 1.0));
         let nf_r = yaw_roll_normal(rolled_by(self.sin_cos_flange, -1.0));
-        let fric = p.friction_coefficient * (v / 0.05).tanh();
+        let fric = p.friction_coefficient * math::tanh(v / 0.05);
         let forward = Vector3::new(cos_psi, sin_psi, 0.0);
         let rf_l = arm(-h, 1.0);
         let rf_r = arm(h, -1.0);
@@ -609,7 +611,7 @@ impl<'a> Vehicle<'a> {
                 longitudinal_n: local.x,
                 vertical_n: local.z,
                 tread_position_m: s,
-                tangential_n: creep[k].fx_n.hypot(creep[k].fy_n),
+                tangential_n: math::hypot(creep[k].fx_n, creep[k].fy_n),
                 saturation: creep[k].factor,
             }
         };
@@ -1066,7 +1068,7 @@ mod tests {
             // on each wheel, none net
             let w = s.wheels[1][side];
             assert!(
-                w.flange_n == 0.0 && (w.lateral_n - w.normal_n * p.conicity.sin()).abs() < 1e-3,
+                w.flange_n == 0.0 && (w.lateral_n - w.normal_n * math::sin(p.conicity)).abs() < 1e-3,
                 "{w:?}"
             );
         }
@@ -1118,10 +1120,10 @@ mod tests {
         let grid = RailGrid {
             s0_m: 0.0,
             step_m: 0.01,
-            y_left_m: (0..n).map(|i| -2.7e-3 + 2e-4 * (3.0 * at(i)).sin()).collect(),
-            y_right_m: (0..n).map(|i| -2.3e-3 + 2e-4 * (3.0 * at(i)).sin()).collect(),
-            z_left_m: (0..n).map(|i| 4e-4 * (2.0 * at(i)).cos()).collect(),
-            z_right_m: (0..n).map(|i| 4e-4 * (2.0 * at(i)).sin()).collect(),
+            y_left_m: (0..n).map(|i| -2.7e-3 + 2e-4 * math::sin(3.0 * at(i))).collect(),
+            y_right_m: (0..n).map(|i| -2.3e-3 + 2e-4 * math::sin(3.0 * at(i))).collect(),
+            z_left_m: (0..n).map(|i| 4e-4 * math::cos(2.0 * at(i))).collect(),
+            z_right_m: (0..n).map(|i| 4e-4 * math::sin(2.0 * at(i))).collect(),
         };
         let p = VehicleParams::default();
         let weight = p.weight_n();

@@ -3,6 +3,7 @@
 //! x axis; along the track the curves are shaded. Long signals are decimated per pixel
 //! column by min and max, so peaks survive and a figure stays a few tens of kB.
 
+use crate::math;
 use plotters::prelude::*;
 
 /// Width of every chart, px; the page scales it down on a narrow window.
@@ -237,7 +238,7 @@ fn tick(v: f64, span: f64) -> String {
     } else if span >= 0.5 {
         2
     } else {
-        ((-span.log10()).ceil() as usize + 2).min(8)
+        ((-math::log10(span)).ceil() as usize + 2).min(8)
     };
     let text = format!("{v:.digits$}");
     // "-0.0" reads as a sign error
@@ -420,7 +421,7 @@ mod tests {
     #[test]
     fn decimation_keeps_the_ends_and_every_columns_extremes() {
         // a 1 Hz sine sampled densely, with one narrow spike
-        let mut points: Vec<(f64, f64)> = (0..20_000).map(|i| (i as f64 * 1e-3, (i as f64 * 1e-3).sin())).collect();
+        let mut points: Vec<(f64, f64)> = (0..20_000).map(|i| (i as f64 * 1e-3, math::sin(i as f64 * 1e-3))).collect();
         points[12_345].1 = 9.0;
         let kept = decimate(&points, (0.0, 20.0), 500);
         assert!(plot_columns(WIDTH_PX) > 600);

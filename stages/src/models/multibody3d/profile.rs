@@ -19,6 +19,8 @@
 //! hybrid contact, thesis 5.3.5), and the root arc lets the contact climb smoothly
 //! should the flange force ever be overcome.
 
+use crate::math;
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EquivalentProfile {
     r0: f64,
@@ -35,10 +37,10 @@ pub struct EquivalentProfile {
 
 impl EquivalentProfile {
     pub fn new(r0: f64, conicity: f64, clearance_m: f64, flange_angle_deg: f64, root_radius_m: f64) -> EquivalentProfile {
-        let gamma0 = conicity.atan();
+        let gamma0 = math::atan(conicity);
         let gamma1 = flange_angle_deg.to_radians();
-        let t1 = clearance_m + root_radius_m * (gamma1.sin() - gamma0.sin());
-        let r1 = r0 + conicity * clearance_m + root_radius_m * (gamma0.cos() - gamma1.cos());
+        let t1 = clearance_m + root_radius_m * (math::sin(gamma1) - math::sin(gamma0));
+        let r1 = r0 + conicity * clearance_m + root_radius_m * (math::cos(gamma0) - math::cos(gamma1));
         EquivalentProfile {
             r0,
             conicity,
@@ -61,12 +63,12 @@ impl EquivalentProfile {
         if t <= self.clearance || self.root_radius <= 0.0 {
             (self.r0 + self.conicity * t, self.conicity, 0.0)
         } else if t < self.t1 {
-            let sin_g = self.gamma0.sin() + (t - self.clearance) / self.root_radius;
+            let sin_g = math::sin(self.gamma0) + (t - self.clearance) / self.root_radius;
             let cos_g = (1.0 - sin_g * sin_g).sqrt();
-            let r = self.r0 + self.conicity * self.clearance + self.root_radius * (self.gamma0.cos() - cos_g);
+            let r = self.r0 + self.conicity * self.clearance + self.root_radius * (math::cos(self.gamma0) - cos_g);
             (r, sin_g / cos_g, 1.0 / (self.root_radius * cos_g * cos_g * cos_g))
         } else {
-            let slope = self.gamma1.tan();
+            let slope = math::tan(self.gamma1);
             (self.r1 + slope * (t - self.t1), slope, 0.0)
         }
     }
@@ -92,7 +94,7 @@ mod tests {
             assert!(slope >= last - 1e-12);
             last = slope;
         }
-        assert!((last - 75f64.to_radians().tan()).abs() < 1e-12);
+        assert!((last - math::tan(75f64.to_radians())).abs() < 1e-12);
         // r' and r'' are the derivatives of r
         for t in [0.0021, 0.0025, 0.003] {
             let h = 1e-8;
