@@ -2407,37 +2407,79 @@ fn a_job_spec_from_a_host_of_other_arithmetic_is_refused_before_the_stage_runs()
     assert!(!p.path("artifacts/station_sync").exists(), "the stage ran");
 }
 
-#[test]
-fn a_machine_without_fma_is_another_build_with_its_own_keys() {
-    // qemu's user-mode emulator runs this binary as a CPU without AVX or FMA would:
-    // glibc's libm and faer then take their SSE2 code, whose last bits differ
-    let qemu = Command::new("qemu-x86_64")
+/// qemu's user-mode CPU models of three x86-64 levels: v2 (SSE4.2, no AVX, no FMA), v3
+/// (AVX2 and FMA) and v4 (AVX-512; qemu 7.2's TCG lacks it and says so on stderr, and
+/// runs the model without it).
+const EMULATED_CPUS: [&str; 3] = ["Nehalem", "Haswell", "Skylake-Server"];
+
+/// Whether qemu-x86_64 runs here (Debian's qemu-user; scripts/install-test-services.sh
+/// installs it). Without it the test skips, unless WHEELRAIL_REQUIRE_SERVICES is set
+/// (CI), where that is a failure.
+fn qemu_x86_64() -> bool {
+    if !cfg!(target_arch = "x86_64") {
+        eprintln!("skipped: not an x86-64 build");
+        return false;
+    }
+    let ok = Command::new("qemu-x86_64")
         .arg("-version")
         .output()
         .is_ok_and(|o| o.status.success());
-    if !qemu || !cfg!(target_arch = "x86_64") {
+    let required = std::env::var_os("WHEELRAIL_REQUIRE_SERVICES").is_some();
+    assert!(ok || !required, "qemu-x86_64 does not run; run scripts/install-test-services.sh");
+    if !ok {
         eprintln!("skipped: no qemu-x86_64 here (apt-get install qemu-user)");
+    }
+    ok
+}
+
+#[test]
+fn every_x86_64_level_computes_the_same_bits_so_an_emulated_nehalem_writes_the_native_lock() {
+    if !qemu_x86_64() {
         return;
     }
     let p = Scratch::new("arithmetic");
-    let here = explained_build(&p.ok(&["explain", "station_sync"]));
-    let emulated = |cpu: &str| {
+    let emulated = |cpu: &str, args: &[&str]| {
         let out = Command::new("qemu-x86_64")
             .args(["-cpu", cpu, BIN, "-C"])
             .arg(&p.dir)
-            .args(["explain", "station_sync"])
+            .args(args)
+            .env_remove("WHEELRAIL_DATA")
+            .env_remove("WHEELRAIL_STORE")
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", text(&out.stderr));
-        explained_build(&text(&out.stdout))
+        assert!(out.status.success(), "{cpu}: wheelrail {args:?}\n{}", text(&out.stderr));
+        text(&out.stdout)
     };
-    let old = emulated("Nehalem");
-    assert_ne!(old.1, here.1, "the probes computed the same bits without FMA");
-    assert_ne!(old.0, here.0, "the same build part for other arithmetic");
-    // a CPU with AVX2 and FMA computes as this one does, if this one has them
-    let has_fma = std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|c| c.contains(" fma ") && c.contains(" avx2 "));
-    if has_fma {
-        assert_eq!(emulated("Haswell"), here, "an emulated Haswell is another build");
+    // one fingerprint, so one build part of the key, on every level
+    let here = explained_build(&p.ok(&["explain", "station_sync"]));
+    for cpu in EMULATED_CPUS {
+        assert_eq!(
+            explained_build(&emulated(cpu, &["explain", "station_sync"])),
+            here,
+            "{cpu} is another build"
+        );
+    }
+    // a cold run without AVX or FMA, up to the first run's simulations by both models
+    // (the 3D one is chaotic: a last bit anywhere would show in its curve means)
+    emulated("Nehalem", &["run", "-q", "simulation@exp1", "simulation_3d@exp1"]);
+    let native = ran_store(&SMALL_RUNS);
+    let native_lock: Value = serde_yaml_ng::from_str(&std::fs::read_to_string(native.join("pipeline.lock")).unwrap()).unwrap();
+    let ran = p.lock()["stages"].as_mapping().unwrap().clone();
+    let names: Vec<&str> = ran.keys().filter_map(|k| k.as_str()).collect();
+    for stage in ["geometry_fit", "irregularities", "simulation@exp1", "simulation_3d@exp1"] {
+        assert!(names.contains(&stage), "{stage} did not run: {names:?}");
+    }
+    for (stage, entry) in &ran {
+        let stage = stage.as_str().unwrap();
+        assert_eq!(
+            entry, &native_lock["stages"][stage],
+            "{stage}: the emulated Nehalem's lock entry differs"
+        );
+        // and the bytes themselves, file by file
+        for e in std::fs::read_dir(p.path(&format!("artifacts/{stage}"))).unwrap().flatten() {
+            let theirs = std::fs::read(native.join(format!("artifacts/{stage}")).join(e.file_name())).unwrap();
+            assert!(std::fs::read(e.path()).unwrap() == theirs, "{stage}/{:?} differs", e.file_name());
+        }
     }
 }
 

@@ -639,11 +639,17 @@ where
         // inner loop: find an accepted step
         let mut accepted = false;
         for _ in 0..60 {
-            let Some(step) = damped_step(&jac, &r, lambda, &diag) else {
+            let Some(mut step) = damped_step(&jac, &r, lambda, &diag) else {
                 lambda *= nu;
                 nu *= 2.0;
                 continue;
             };
+            // a held parameter stays exactly where it is: its zeroed column leaves a
+            // rounding-sized step in the QR's solution (2e-14 seen), which would take
+            // it off its bound and out of the active set
+            for j in (0..n).filter(|&j| active[j]) {
+                step[j] = 0.0;
+            }
             let mut trial: Vec<f64> = p.iter().zip(step.iter()).map(|(x, d)| x + d).collect();
             // at a bound, the step made is the projected one
             let step = if opts.bounds.is_some() {
