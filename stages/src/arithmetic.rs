@@ -113,7 +113,7 @@ fn decompositions_probe() -> Vec<f64> {
     if let Some(c) = spd.clone().cholesky() {
         out.extend(c.l().iter().copied());
     }
-    out.extend(spd.clone().symmetric_eigen().eigenvalues.iter().copied());
+    out.extend(spd.symmetric_eigen().eigenvalues.iter().copied());
     out.extend(a.clone().svd(false, false).singular_values.iter().copied());
     if let Some(inv) = a.try_inverse() {
         out.extend(inv.iter().copied());

@@ -94,13 +94,10 @@ fn noise_shares(jtj: &DMatrix<f64>, d: &DMatrix<f64>) -> Option<(DMatrix<f64>, n
 pub(crate) fn damped_step(jac: &DMatrix<f64>, r: &[f64], lambda: f64, diag: &[f64]) -> Option<DVector<f64>> {
     let (m, n) = jac.shape();
     let rows = m + n;
-    // column-major, as the QR walks columns
+    // column-major, as the QR walks columns (and as nalgebra stores J)
     let mut a = vec![0.0; rows * n];
-    for j in 0..n {
-        let column = &mut a[j * rows..(j + 1) * rows];
-        for (i, v) in column[..m].iter_mut().enumerate() {
-            *v = jac[(i, j)];
-        }
+    for (j, column) in a.chunks_exact_mut(rows).enumerate() {
+        column[..m].copy_from_slice(&jac.as_slice()[j * m..(j + 1) * m]);
         column[m + j] = (lambda * diag[j]).sqrt();
     }
     let mut b: Vec<f64> = r.iter().map(|v| -v).chain(std::iter::repeat_n(0.0, n)).collect();
