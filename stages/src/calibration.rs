@@ -29,11 +29,13 @@
 //! physics (projected steps, an active set at a bound), the Jacobian by one-sided
 //! differences of whole simulations at fixed steps (above the noise of the
 //! integrator's error control), the simulations of one Jacobian or trial run in
-//! parallel (`parallel.rs`; results independent of the thread count). The 95 %
-//! intervals come from the Jacobian at the optimum, s^2 (J^T J)^-1 with Student's t;
-//! for `runs` the residuals' variance is inflated, and their count deflated, by their
-//! lag-one autocorrelation (an AR(1) reading of the bins: neighbouring bins share the
-//! model's error), without which the intervals would be several times too narrow.
+//! parallel (`parallel.rs`; results independent of the thread count). At the
+//! descent's end, more realisations of the chaotic model give the ensemble's cost
+//! (`ensemble_cost`: each residual weighted by its chaos), one Gauss-Newton step on it
+//! the identified value, and its Jacobian the 95 % intervals: s^2 (J^T J)^-1 with
+//! Student's t, for `runs` the residuals' variance inflated, and their count deflated,
+//! by their lag-one autocorrelation (an AR(1) reading of the bins), or the scatter
+//! between the runs where that is wider (docs/conventions.md 8).
 
 use std::time::Instant;
 
@@ -122,18 +124,18 @@ pub struct Params {
     pub start_grid_friction: Vec<f64>,
     pub start_grid_flange_clearance_m: Vec<f64>,
     /// Realisations simulated at the descent's end besides its own (docs/conventions.md
-    /// 8): their scatter per residual is the chaos's share taken off J^T J, the scatter
-    /// of the steps they ask for the chaotic part of the interval. 0: none, the
-    /// descent's own intervals as they are.
+    /// 8): with them, the cost the step and the intervals read is the ensemble's, each
+    /// residual weighted by its scatter between them. 0: none, the descent's own cost
+    /// and intervals as they are.
     pub optimum_members: usize,
     /// Each of them runs at the friction coefficient times 1 + this times its seeded
     /// standard normal draw: far below any physical meaning, enough for the 3D
     /// model's chaos to give another realisation.
     pub optimum_perturbation: f64,
-    /// Take the Gauss-Newton step on the fresh members' mean residual as the identified
-    /// value. Off by default: on twin seeds 1-8 it moved the 3D friction down by
-    /// 0.005-0.02 from descents that ended 0.001-0.009 from the truth, and by 0.039 on
-    /// a campaign made at 0.4 (the note of issue 38); the value is then the descent's end.
+    /// Take one Gauss-Newton step on the ensemble's cost from the descent's end as the
+    /// identified value: the descent's end is the optimum of member 0's realisation, and
+    /// its accepted steps were those its chaos favoured. Off: the value is the descent's
+    /// end, with the ensemble's intervals.
     pub optimum_step: bool,
 }
 
@@ -176,7 +178,7 @@ impl Default for Params {
             start_grid_flange_clearance_m: vec![1e-3, 2e-3, 3e-3],
             optimum_members: 5,
             optimum_perturbation: 1e-12,
-            optimum_step: false,
+            optimum_step: true,
         }
     }
 }
@@ -385,7 +387,7 @@ const IDENTIFIED_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "model" => "reduced (thesis 5.2) or full_3d (thesis 5.3)",
     "target" => "runs (the campaign's measured runs along both curves) or thesis_table_6_2 (the six strain-gauge means of Table 6.2)",
     "parameter" => "the VehicleParams field fitted",
-    "value" => "identified value, in `units`: the descent's end, or with the param optimum_step one Gauss-Newton step from there on the mean residual of its later realisations",
+    "value" => "identified value, in `units`: one Gauss-Newton step from the descent's end on the ensemble's cost of its realisations there (the param optimum_step; without it or without realisations, the descent's end)",
     "ci_low" => "95 % interval (calibration.fit's interval_method), within the bounds from physics (lower, upper); null on a bound, for a singular Jacobian, or for a fit that found no descent from its start (calibration.fit's stop)",
     "ci_high" => "upper end of the interval",
     "units" => "units of value and interval (- for a ratio)",
@@ -905,9 +907,8 @@ struct Fit {
     descent_start_point: Vec<f64>,
     /// Points of the start grid evaluated (0 without one).
     grid_points: usize,
-    /// Where the descent stopped, and the identified value: the same, or with
-    /// `optimum_step` one Gauss-Newton step from there on the later realisations' mean
-    /// residual.
+    /// Where the descent stopped, and the identified value: with `optimum_step` one
+    /// Gauss-Newton step from there on the ensemble's cost, else the same.
     descent_end: Vec<f64>,
     identified: Vec<f64>,
     /// Realisations at the descent's end behind the residuals, member 0 included.
@@ -1080,16 +1081,15 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
     };
     let before_n = means_at(&default_start);
     let mut after_n = means_at(&report.params);
-    // the descent's end in other realisations: their mean residual is the ensemble's
-    // objective there, their scatter the chaos in the differences and in the value
-    // (docs/conventions.md 8)
+    // the descent's end in other realisations: the ensemble's cost there, each residual
+    // weighted by its chaos (docs/conventions.md 8)
     let descent_end = report.params.clone();
     let at_end = optimum_members(setting, model, target, cases, &report, &after_n);
     simulations += at_end.simulated;
     let realisations = at_end.residuals.len();
+    let steps: Vec<f64> = parameters.iter().map(|x| p.step(*x)).collect();
     if realisations > 1 {
-        report.residuals = at_end.mean_residuals.clone();
-        report.cost = 0.5 * report.residuals.iter().map(|r| r * r).sum::<f64>();
+        ensemble_cost(&mut report, &at_end.residuals, &steps);
         after_n = at_end.mean_case_means.clone();
     }
     let default_cost = grid_costs
@@ -1139,40 +1139,39 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             std::iter::repeat_n(c, count)
         })
         .collect();
-    // the Jacobian's differences carry each realisation's chaos: its share of J^T J,
-    // from the realisations' scatter per residual, is taken off (else the intervals
-    // shrink and the steps shorten with the chaos)
-    if realisations > 1 {
-        let r = realisations as f64;
-        let variances: Vec<f64> = (0..report.residuals.len())
-            .map(|i| {
-                let mean = at_end.residuals.iter().map(|x| x[i]).sum::<f64>() / r;
-                at_end.residuals.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (r - 1.0)
-            })
-            .collect();
-        let steps: Vec<f64> = parameters.iter().map(|x| p.step(*x)).collect();
-        report.jacobian_noise = Some(lsq::Report::difference_noise(&variances, &steps));
-    }
     // the chaos's largest share of the curvature the differences show
     let chaos_share = report.noise_share(&free);
-    let steps: Vec<nalgebra::DVector<f64>> = at_end
-        .residuals
-        .iter()
-        .skip(1)
-        .filter_map(|r| report.gauss_newton_step(r, &free))
-        .collect();
-    let chaos_covariance = (steps.len() >= 2 && steps.len() + 1 == realisations).then(|| {
-        let n = steps.len() as f64;
-        let mean = steps.iter().fold(nalgebra::DVector::zeros(free.len()), |acc, d| acc + d) / n;
-        steps.iter().fold(nalgebra::DMatrix::zeros(free.len(), free.len()), |acc, d| {
-            acc + (d - &mean) * (d - &mean).transpose()
-        }) / ((n - 1.0) * n)
-    });
     let gradient_z = report.gradient_in_noise(&cluster, &free).unwrap_or_default();
     // the optimum's test: the cost's gradient within its noise (a rough cost's pit
     // included); a fit that stopped at its start passes it or has no optimum
     let at_optimum = !gradient_z.is_empty() && gradient_z.iter().all(|z| z.abs() <= OPTIMUM_GRADIENT_Z);
-    let covariance = match (report.stop, at_optimum) {
+    // with `optimum_step`, one Gauss-Newton step on the ensemble's cost from the
+    // descent's end, within the differences' span: beyond it the Jacobian
+    // extrapolates (the whole step shortened alike, and the point no optimum)
+    let step = (p.optimum_step && realisations > 1)
+        .then(|| report.gauss_newton_step(&report.residuals, &free))
+        .flatten()
+        .map(|d| {
+            let reach = free
+                .iter()
+                .enumerate()
+                .map(|(k, &j)| d[k].abs() / p.step(parameters[j]))
+                .fold(0.0, f64::max);
+            (d, reach)
+        });
+    let mut identified = descent_end.clone();
+    if let Some((d, reach)) = &step {
+        let scale = if *reach > 1.0 { 1.0 / reach } else { 1.0 };
+        for (k, &j) in free.iter().enumerate() {
+            let [lo, hi] = p.bounds(parameters[j]);
+            identified[j] = (descent_end[j] + scale * d[k]).clamp(lo, hi);
+        }
+    }
+    // a step within the span reaches the linearised optimum, wherever the descent
+    // stopped; a descent that never left its start and fails the optimum's test has
+    // found none otherwise
+    let stepped_to_optimum = step.as_ref().is_some_and(|(_, reach)| *reach <= 1.0);
+    let covariance = match (report.stop, at_optimum || stepped_to_optimum) {
         (lsq::Stop::NoDescent, false) => None,
         _ => report.covariance_of(&free, inflation),
     };
@@ -1211,48 +1210,10 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
             _ => (f64::NAN, f64::NAN),
         })
         .collect();
-    // the chaos left in the mean of the realisations, added in quadrature (each part
-    // with its own Student's t: conservative where the two overlap)
-    let intervals = match (&covariance, &chaos_covariance) {
-        (Some(_), Some(chaos)) => {
-            let fresh = realisations - 1;
-            let t_chaos = lsq::student_t_quantile(0.95, fresh - 1);
-            interval_method = format!(
-                "{interval_method}, and the scatter of {fresh} more realisations at the optimum (Student's t on {} degrees of freedom)",
-                fresh - 1
-            );
-            intervals
-                .iter()
-                .enumerate()
-                .map(|(j, &(se, half))| match free.iter().position(|&f| f == j) {
-                    Some(k) => {
-                        let c = chaos[(k, k)].max(0.0);
-                        ((se * se + c).sqrt(), (half * half + t_chaos * t_chaos * c).sqrt())
-                    }
-                    None => (se, half),
-                })
-                .collect()
-        }
-        _ => intervals,
-    };
-    // with `optimum_step`, one step on the later realisations' mean residual, within
-    // the differences' span: beyond it the Jacobian extrapolates, and a long step
-    // there is the noise's (the whole step shortened alike)
-    let mut identified = descent_end.clone();
-    let step = (p.optimum_step && covariance.is_some() && chaos_covariance.is_some())
-        .then(|| report.gauss_newton_step(&report.residuals, &free))
-        .flatten();
-    if let Some(d) = step {
-        let reach = free
-            .iter()
-            .enumerate()
-            .map(|(k, &j)| d[k].abs() / p.step(parameters[j]))
-            .fold(0.0, f64::max);
-        let scale = if reach > 1.0 { 1.0 / reach } else { 1.0 };
-        for (k, &j) in free.iter().enumerate() {
-            let [lo, hi] = p.bounds(parameters[j]);
-            identified[j] = (descent_end[j] + scale * d[k]).clamp(lo, hi);
-        }
+    if covariance.is_some() && realisations > 1 {
+        interval_method = format!(
+            "{interval_method}, on the ensemble's cost of {realisations} realisations at the descent's end (each residual weighted by its chaos)"
+        );
     }
     Ok(Fit {
         model,
@@ -1283,7 +1244,6 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
 /// times its seeded draw. A member whose simulations fail is left out.
 struct AtOptimum {
     residuals: Vec<Vec<f64>>,
-    mean_residuals: Vec<f64>,
     mean_case_means: CaseMeans,
     simulated: usize,
 }
@@ -1313,18 +1273,6 @@ fn optimum_members(
             means.push(m);
         }
     }
-    // the mean of the members after the first: member 0's residuals are the base of
-    // the Jacobian's differences, so its chaos is in J as well, and J^T r would carry
-    // it twice (a bias of -sum var_i / (h R) in each component of the gradient)
-    let fresh = &residuals[residuals.len().min(1)..];
-    let mean_residuals = if fresh.is_empty() {
-        report.residuals.clone()
-    } else {
-        let n = fresh.len() as f64;
-        (0..report.residuals.len())
-            .map(|i| fresh.iter().map(|r| r[i]).sum::<f64>() / n)
-            .collect()
-    };
     // a case's mean over the members that reached the second curve
     let mean_case_means = (0..cases.len())
         .map(|c| {
@@ -1340,10 +1288,65 @@ fn optimum_members(
         .collect();
     AtOptimum {
         residuals,
-        mean_residuals,
         mean_case_means,
         simulated: vehicles.len() * cases.len(),
     }
+}
+
+/// The ensemble's cost at a descent's end, from its realisations there (member 0 the
+/// descent's own, the base of the Jacobian's differences): `report`'s Jacobian and
+/// residuals become those of the cost
+///   1/2 sum_i w_i rbar_i^2,   w_i = 1 / (s^2 + var_i (1 + 1/n)),
+/// and its `jacobian_noise` the chaos the differences still carry (docs/conventions.md 8).
+/// The realisations are split in two halves, so that the chaos of the one does not bias
+/// the other: the first half's mean is the differences' base (each column rebased from
+/// member 0 onto it), the second half's mean (n realisations) is rbar. var_i is the
+/// residual's variance between all the realisations: a bin where a flange contact
+/// starts or ends scatters by several newtons from one realisation to the next, in the
+/// model as in the measured run (one realisation of the same flange), and says little
+/// about the params; s^2 is what the residuals scatter beyond the chaos (at least a tenth
+/// of their mean square). `report.cost` stays the unweighted cost of rbar. The weights
+/// and D come from the same few realisations, so D is a little short (a bin whose
+/// variance they overestimate weighs less), and the step with it: by a few % of its
+/// length (the unit test below).
+fn ensemble_cost(report: &mut lsq::Report, realisations: &[Vec<f64>], steps: &[f64]) {
+    let count = realisations.len();
+    let m = report.residuals.len();
+    if count < 2 || !report.jacobian_at_params || report.jacobian.nrows() != m || steps.len() != report.jacobian.ncols() {
+        return;
+    }
+    let mean_of = |members: &[Vec<f64>]| -> Vec<f64> {
+        let n = members.len() as f64;
+        (0..m).map(|i| members.iter().map(|r| r[i]).sum::<f64>() / n).collect()
+    };
+    let (base_half, later_half) = realisations.split_at(count / 2);
+    let (base, later) = (mean_of(base_half), mean_of(later_half));
+    let all = mean_of(realisations);
+    let variances: Vec<f64> = (0..m)
+        .map(|i| realisations.iter().map(|r| (r[i] - all[i]).powi(2)).sum::<f64>() / (count - 1) as f64)
+        .collect();
+    let later_count = later_half.len() as f64;
+    let chaos: Vec<f64> = variances.iter().map(|v| v * (1.0 + 1.0 / later_count)).collect();
+    let mean_square = later.iter().map(|r| r * r).sum::<f64>() / m as f64;
+    let beyond = (mean_square - chaos.iter().sum::<f64>() / m as f64).max(0.1 * mean_square);
+    let raw: Vec<f64> = chaos
+        .iter()
+        .map(|c| if beyond + c > 0.0 { 1.0 / (beyond + c) } else { 1.0 })
+        .collect();
+    // weights of mean 1: the residuals keep their units' scale
+    let scale = m as f64 / raw.iter().sum::<f64>();
+    let weights: Vec<f64> = raw.iter().map(|w| w * scale).collect();
+    let member_0 = &realisations[0];
+    for i in 0..m {
+        let root = weights[i].sqrt();
+        for (k, h) in steps.iter().enumerate() {
+            report.jacobian[(i, k)] = root * (report.jacobian[(i, k)] + (member_0[i] - base[i]) / h);
+        }
+    }
+    report.cost = 0.5 * later.iter().map(|r| r * r).sum::<f64>();
+    report.residuals = later.iter().zip(&weights).map(|(r, w)| r * w.sqrt()).collect();
+    let weighted: Vec<f64> = variances.iter().zip(&weights).map(|(v, w)| v * w).collect();
+    report.jacobian_noise = Some(lsq::Report::difference_noise(&weighted, steps, base_half.len()));
 }
 
 /// The gradient of a fit's cost counts as within its noise up to this many of its
@@ -1932,6 +1935,103 @@ mod tests {
         // the six runs of the thesis, on the ramped profile (no measured run to borrow)
         assert_eq!(table::optional_i64_column(&runs, "thesis_experiment").unwrap().len(), 6);
         assert_eq!(runs.frame.column("experiment").unwrap().null_count(), 6);
+    }
+
+    /// A linear model whose residuals carry chaos of uneven size (a few bins, as where a
+    /// flange contact starts, a hundred times the variance of the rest), measured once
+    /// and simulated in six realisations at a descent's end off the optimum: the step
+    /// on the ensemble's cost lands on the optimum without bias, and closer than the
+    /// unweighted step on the fresh members' mean from member 0's base (biased by
+    /// 0.0034 here: the chaos in its differences shortens it); with D taken off,
+    /// J^T W J is the exact curvature on average.
+    #[test]
+    fn the_ensemble_cost_weighs_the_chaotic_bins_down_and_its_step_finds_the_optimum() {
+        let (truth, end, h) = (0.33, 0.345, 0.02);
+        let bins = 132;
+        let slope = |i: usize| 20.0 + 40.0 * (i % 7) as f64 / 6.0;
+        let chaos_sd = |i: usize| if i % 13 == 5 { 4.0 } else { 0.3 };
+        let draw = |trial: usize, what: &str, i: usize, k: usize| crate::models::ensemble::member_draw(&format!("{trial} {what} {i}"), k);
+        let trials = 300;
+        let (mut weighted, mut plain, mut curvature) = (Vec::new(), Vec::new(), Vec::new());
+        for trial in 0..trials {
+            let measured: Vec<f64> = (0..bins)
+                .map(|i| slope(i) * truth + chaos_sd(i) * draw(trial, "measured", i, 0) + 0.2 * draw(trial, "bias", i, 0))
+                .collect();
+            let realisation = |theta: f64, k: usize| -> Vec<f64> {
+                (0..bins)
+                    .map(|i| slope(i) * theta + chaos_sd(i) * draw(trial, "model", i, k) - measured[i])
+                    .collect()
+            };
+            let members: Vec<Vec<f64>> = (0..6).map(|k| realisation(end, k)).collect();
+            let shifted = realisation(end + h, 99);
+            let jacobian = nalgebra::DMatrix::from_fn(bins, 1, |i, _| (shifted[i] - members[0][i]) / h);
+            let report = lsq::Report {
+                params: vec![end],
+                initial_cost: 0.0,
+                cost: 0.0,
+                residual_count: bins,
+                iterations: 1,
+                evaluations: 2,
+                failed_evaluations: 0,
+                last_failure: None,
+                gradient_norm: 0.0,
+                stop: lsq::Stop::Step,
+                residuals: members[0].clone(),
+                jacobian: jacobian.clone(),
+                jacobian_at_params: true,
+                jacobian_noise: None,
+            };
+            // the unweighted step on the fresh members' mean from member 0's base
+            let fresh: Vec<f64> = (0..bins).map(|i| members[1..].iter().map(|r| r[i]).sum::<f64>() / 5.0).collect();
+            let jtj: f64 = jacobian.iter().map(|j| j * j).sum();
+            let jtr: f64 = jacobian.iter().zip(&fresh).map(|(j, r)| j * r).sum();
+            plain.push(end - jtr / jtj - truth);
+            let mut ensemble = report;
+            ensemble_cost(&mut ensemble, &members, &[h]);
+            let step = ensemble.gauss_newton_step(&ensemble.residuals, &[0]).unwrap();
+            weighted.push(end + step[0] - truth);
+            // the curvature with D taken off, against the exact sum_i w_i a_i^2 (each
+            // weight read back from how the column was scaled from its rebased value)
+            let noise = ensemble.jacobian_noise.as_ref().unwrap()[(0, 0)];
+            let seen: f64 = ensemble.jacobian.iter().map(|j| j * j).sum();
+            let exact: f64 = (0..bins)
+                .map(|i| {
+                    let base = members[..3].iter().map(|r| r[i]).sum::<f64>() / 3.0;
+                    let weight = (ensemble.jacobian[(i, 0)] / ((shifted[i] - base) / h)).powi(2);
+                    weight * slope(i) * slope(i)
+                })
+                .sum();
+            curvature.push((seen - noise, seen, exact));
+        }
+        let rms = |e: &[f64]| (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+        let mean = weighted.iter().sum::<f64>() / trials as f64;
+        let (rms_weighted, rms_plain) = (rms(&weighted), rms(&plain));
+        // the weights and D come from the same six realisations: a bin whose variance
+        // they overestimate weighs less, so D is a little short and so is the step (by
+        // 6 % here, where the chaos is a fifth of the differences' curvature; on the
+        // twin it is a tenth)
+        assert!(
+            mean.abs() < 0.1 * (end - truth),
+            "the weighted step's mean error {mean} against its RMS {rms_weighted}"
+        );
+        assert!(
+            rms_weighted < 0.7 * rms_plain,
+            "RMS error weighted {rms_weighted}, unweighted {rms_plain}"
+        );
+        assert!(rms_weighted < 0.004, "RMS error {rms_weighted}");
+        // what the differences show is the curvature plus D: on average, D off it
+        // leaves nearly the exact one (D short by the weights' bias above: 6 % over
+        // here, against 19 % over without D off)
+        let average = |f: fn(&(f64, f64, f64)) -> f64| curvature.iter().map(f).sum::<f64>() / trials as f64;
+        let (kept, seen, exact) = (average(|c| c.0), average(|c| c.1), average(|c| c.2));
+        assert!(
+            ((kept - exact) / exact).abs() < 0.1,
+            "curvature {kept} with D off, {seen} without, exact {exact}"
+        );
+        assert!(
+            seen > 1.05 * exact,
+            "the differences' chaos {seen} against {exact}: the test has no noise to take off"
+        );
     }
 
     #[test]

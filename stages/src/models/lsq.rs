@@ -430,12 +430,14 @@ impl Report {
 
     /// The noise that differences of a noisy function put into J^T J (an errors-in-
     /// variables bias): with residual i of variance `variances[i]` in every evaluation,
-    /// independent between evaluations, and one-sided steps `steps` from a shared base
-    /// point, E[J^T J] exceeds the exact one by sum_i var_i (1 + [k = l]) / (h_k h_l).
-    pub fn difference_noise(variances: &[f64], steps: &[f64]) -> DMatrix<f64> {
+    /// independent between evaluations, one-sided steps `steps` from a shared base point,
+    /// and that base the mean of `base_evaluations` evaluations, E[J^T J] exceeds the
+    /// exact one by sum_i var_i ([k = l] + 1 / base_evaluations) / (h_k h_l).
+    pub fn difference_noise(variances: &[f64], steps: &[f64], base_evaluations: usize) -> DMatrix<f64> {
         let total: f64 = variances.iter().sum();
+        let base = 1.0 / base_evaluations.max(1) as f64;
         let n = steps.len();
-        DMatrix::from_fn(n, n, |k, l| total * if k == l { 2.0 } else { 1.0 } / (steps[k] * steps[l]))
+        DMatrix::from_fn(n, n, |k, l| total * (if k == l { 1.0 } else { 0.0 } + base) / (steps[k] * steps[l]))
     }
 
     /// Per cluster, J_g^T r_g.
@@ -924,7 +926,7 @@ mod tests {
         let seen = rep.jacobian.column(0).norm_squared();
         // the noise's share is about half here: twice the curvature seen
         assert!(seen > 1.6 * exact, "the differences should carry the noise: {seen} against {exact}");
-        let d = Report::difference_noise(&vec![sd * sd; xs.len()], &[h]);
+        let d = Report::difference_noise(&vec![sd * sd; xs.len()], &[h], 1);
         assert!(
             ((seen - d[(0, 0)]) / exact - 1.0).abs() < 0.3,
             "{} against {exact}",
