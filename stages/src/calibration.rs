@@ -405,9 +405,9 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "simulated_runs" => "runs simulated per evaluation",
     "residuals" => "residuals (runs: bins along the curves; thesis: Table 6.2 rows)",
     "cost_before_n2" => "1/2 sum of squared residuals at the start values",
-    "cost_after_n2" => "1/2 sum of squared residuals at the descent's end (the mean residual of its realisations)",
+    "cost_after_n2" => "1/2 sum of squared residuals at the descent's end (unweighted: the mean residual of the later half of its realisations, the one the ensemble's cost reads)",
     "rms_before_n" => "RMS residual at the start values",
-    "rms_after_n" => "RMS residual at the optimum",
+    "rms_after_n" => "RMS residual at the descent's end (from cost_after_n2)",
     "iterations" => "Levenberg-Marquardt iterations",
     "simulations" => "simulations run (evaluations times runs)",
     "failed_evaluations" => "parameter points whose simulations failed (a trial step there was rejected and the fit went on; a difference there was taken one-sided)",
@@ -421,6 +421,7 @@ const FIT_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
     "at_optimum" => "whether the gradient is within its noise (|.| <= 2): the point is an optimum to the cost's roughness, whatever the stop",
     "interval_method" => "how the 95 % intervals were formed",
     "optimum_realisations" => "realisations simulated at the descent's end, member 0 included (1: the descent's own alone)",
+    "ensemble_step" => "whether the identified value is one Gauss-Newton step from the descent's end on the ensemble's cost, within the differences' span (the param optimum_step): the ensemble's linearised optimum, wherever the descent stopped",
     "chaos_share_of_curvature" => "largest share, over the directions of the free params, of the curvature J^T J that the realisations' chaos puts there (taken off for the intervals, at most 0.75 of any direction); null with one realisation",
 ];
 const SURFACE_COLUMNS: &[crate::api::ColumnDecl] = crate::columns![
@@ -916,6 +917,8 @@ struct Fit {
     /// The largest share, over the directions of the free params, of the cost's
     /// curvature J^T J that is the realisations' chaos; None with one realisation.
     chaos_share: Option<f64>,
+    /// Whether `identified` is the step on the ensemble's cost, within the span.
+    stepped: bool,
 }
 
 /// The vehicle at a point of the fitted params.
@@ -1236,6 +1239,7 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         identified,
         realisations,
         chaos_share,
+        stepped: stepped_to_optimum,
     })
 }
 
@@ -1575,6 +1579,7 @@ struct FitRows {
     at_optimum: Vec<bool>,
     interval_method: Vec<String>,
     realisations: Vec<i64>,
+    stepped: Vec<bool>,
     chaos_share: Vec<Option<f64>>,
 }
 
@@ -1601,6 +1606,7 @@ impl FitRows {
         self.at_optimum.push(fit.at_optimum);
         self.interval_method.push(fit.interval_method.clone());
         self.realisations.push(fit.realisations as i64);
+        self.stepped.push(fit.stepped);
         self.chaos_share.push(fit.chaos_share);
     }
 
@@ -1629,6 +1635,7 @@ impl FitRows {
             bools("at_optimum", self.at_optimum),
             strs("interval_method", self.interval_method),
             i64s("optimum_realisations", self.realisations),
+            bools("ensemble_step", self.stepped),
             optional_f64s("chaos_share_of_curvature", self.chaos_share),
         ])
     }

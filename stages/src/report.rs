@@ -2137,14 +2137,14 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             start,
         ]);
     }
-    t.note = "Where a descent stops, its point is simulated in five more realisations (a relative change of 1e-12 in the friction). Their scatter weights each residual (a bin where a flange contact starts or ends scatters by newtons between realisations and says little about the params) and is taken off the cost's curvature the differences see; the value is one Gauss-Newton step from the descent's end on that ensemble's cost, whose optimum the descent, on one realisation, can only approach. The runs' intervals are the wider of two, the bins' scatter about the model (with their autocorrelation) and the scatter between the runs (cluster-robust, Student's t on runs - 1 degrees of freedom), which holds each run's chaotic realisation and the biases that differ from run to run; a bias all runs share (the gauges' calibration, the track's geometry) is in none. The rails are the survey's with its noise filtered out (docs/conventions.md 6 and 8). Chaos share: the largest part of the cost's curvature, over the fitted params, that is the realisations' chaos. The thesis's intervals come from its six rows. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that stopped at its start with the cost's gradient beyond its noise (its stop and test, below): its value is then the start's, not an identified one, and its calibrated simulations are the uncalibrated ones. Start: the simulation stages' default (a fit may be given a coarse start grid: calibration.identified, descent_start).".into();
+    t.note = "Where a descent stops, its point is simulated in five more realisations (a relative change of 1e-12 in the friction). Their scatter weights each residual (a bin where a flange contact starts or ends scatters by newtons between realisations and says little about the params) and is taken off the cost's curvature the differences see; the value is one Gauss-Newton step from the descent's end on that ensemble's cost, whose optimum the descent, on one realisation, can only approach. The runs' intervals are the wider of two, the bins' scatter about the model (with their autocorrelation) and the scatter between the runs (cluster-robust, Student's t on runs - 1 degrees of freedom), which holds each run's chaotic realisation and the biases that differ from run to run; a bias all runs share (the gauges' calibration, the track's geometry) is in none. The rails are the survey's with its noise filtered out (docs/conventions.md 6 and 8). Chaos share: the largest part of the cost's curvature, over the fitted params, that is the realisations' chaos. The thesis's intervals come from its six rows. A value at its bound means the data ask for one beyond the bounds from physics (friction 0.1-0.6, clearance 0.5-4 mm). No interval (-): a singular Jacobian, or a fit that stopped at its start with the cost's gradient beyond its noise (its stop and test, below) and no step on the ensemble's cost within the differences' span: its value is then the start's, not an identified one, and its calibrated simulations are the uncalibrated ones. Start: the simulation stages' default (a fit may be given a coarse start grid: calibration.identified, descent_start).".into();
     t.sources = vec![identified.source.clone()];
     page.table(&t);
 
     // the fits' costs
     let mut c = HtmlTable::new(
         "table-calibration-fit",
-        "Each fit: its residuals, the RMS residual before (at the simulation stages' default values) and after, its work, why it stopped, and the optimum's test: the cost's largest gradient over its noise (from the scatter between runs, or rows), within 2 at an optimum found to the cost's roughness.",
+        "Each fit: its residuals, the RMS residual before (at the simulation stages' default values) and after (the ensemble's mean residual at the descent's end), its work, why the descent stopped, and the optimum's test there: the ensemble cost's largest gradient over its noise (from the scatter between runs, or rows), within 2 at an optimum found to the cost's roughness.",
         &[
             "model",
             "target",
@@ -2165,6 +2165,7 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
         str_column(fit, "interval_method")?,
     );
     let chaos_share = optional_f64_column(fit, "chaos_share_of_curvature")?;
+    let stepped = bool_column(fit, "ensemble_step")?;
     let (fm, ft) = (str_column(fit, "model")?, str_column(fit, "target")?);
     let (n, before, after) = (
         i64_column(fit, "residuals")?,
@@ -2189,10 +2190,12 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
             format!(
                 "{} ({})",
                 num(gradient_z[i], 2),
-                if at_optimum[i] {
-                    "an optimum"
-                } else {
-                    "beyond: the runs push one way; the optimum lies further, or the cost's roughness stopped the descent"
+                match (at_optimum[i], stepped[i]) {
+                    (true, _) => "an optimum",
+                    (false, true) =>
+                        "beyond at the descent's end: the runs push one way, and the value is the step on the ensemble's cost from there",
+                    (false, false) =>
+                        "beyond: the runs push one way; the optimum lies further, or the cost's roughness stopped the descent",
                 }
             ),
             num(chaos_share[i], 2),
