@@ -22,6 +22,8 @@ pub mod vehicle_models;
 pub mod vehicle_params;
 
 #[cfg(test)]
+mod classical;
+#[cfg(test)]
 mod comparison;
 #[cfg(test)]
 pub(crate) mod test_tracks;
