@@ -6,24 +6,13 @@
 use crate::math;
 use crate::models::multibody3d::{self, Vehicle3d};
 use crate::models::run_track::Direction;
-use crate::models::test_tracks::{profile, run_track, track, GAUGE};
+use crate::models::test_tracks::{crossing_period as wavelength, profile, run_track, track, GAUGE};
 use crate::models::vehicle::{self, Vehicle};
 use crate::models::vehicle_params::VehicleParams;
 
 /// The reduced model's lateral displacements of the rear wheelset, the front one and
 /// the frame, in its state (`vehicle::DOF`'s order).
 const REDUCED_LATERAL_STATES: [usize; 3] = [0, 2, 4];
-
-/// The mean distance between upward zero crossings of `v` over `s` (the first and the
-/// last crossing's span over their count).
-fn wavelength(s: &[f64], v: &[f64]) -> f64 {
-    let ups: Vec<f64> = (1..v.len())
-        .filter(|&i| v[i - 1] < 0.0 && v[i] >= 0.0)
-        .map(|i| s[i - 1] + (s[i] - s[i - 1]) * (-v[i - 1] / (v[i] - v[i - 1])))
-        .collect();
-    assert!(ups.len() >= 3, "{} crossings", ups.len());
-    (ups[ups.len() - 1] - ups[0]) / (ups.len() - 1) as f64
-}
 
 /// A lone wheelset: the suspension carries the frame's weight and nothing else (no
 /// shear in the springs, no traction rods, no damping), so each wheelset moves on its

@@ -1001,6 +1001,7 @@ mod tests {
     use crate::models::motion::SpeedProfile;
     use crate::models::run_track::{Direction, RailGrid};
     use crate::models::suspension::ElementKind;
+    use crate::models::test_tracks::crossing_period;
     use crate::models::track::{HorizontalRow, Track, VerticalRow};
 
     const GAUGE: f64 = 0.1279;
@@ -1250,15 +1251,6 @@ mod tests {
     }
 
     /// Zero crossings of v against s, upwards: the mean spacing.
-    fn period(s: &[f64], v: &[f64]) -> f64 {
-        let ups: Vec<f64> = (1..v.len())
-            .filter(|&i| v[i - 1] < 0.0 && v[i] >= 0.0)
-            .map(|i| s[i - 1] + (s[i] - s[i - 1]) * (-v[i - 1] / (v[i] - v[i - 1])))
-            .collect();
-        assert!(ups.len() >= 3, "{} crossings", ups.len());
-        (ups[ups.len() - 1] - ups[0]) / (ups.len() - 1) as f64
-    }
-
     #[test]
     fn the_frame_bounces_on_its_springs_at_the_analytic_frequency() {
         let t = straight();
@@ -1275,7 +1267,7 @@ mod tests {
         let (samples, _) = simulate(&mut v, &x, -2.0, -1.0, 1e-4, &default_options(1e-3)).unwrap();
         let ts: Vec<f64> = samples.iter().map(|s| s.snapshot.t_s).collect();
         let z: Vec<f64> = samples.iter().map(|s| s.state[FRAME + 1] - z0).collect();
-        let measured = 1.0 / period(&ts, &z);
+        let measured = 1.0 / crossing_period(&ts, &z);
         // springs, plus the vertical share of the slightly inclined traction rods
         let [ux, _, uz] = p.rod_wheelset_point_m;
         let [fx, _, fz] = p.rod_frame_point_m;
@@ -1302,7 +1294,7 @@ mod tests {
         let s: Vec<f64> = keep.iter().map(|k| k.snapshot.sigma_m).collect();
         let y_front: Vec<f64> = keep.iter().map(|k| k.state[2]).collect();
         let y_rear: Vec<f64> = keep.iter().map(|k| k.state[0]).collect();
-        (period(&s, &y_front), period(&s, &y_rear))
+        (crossing_period(&s, &y_front), crossing_period(&s, &y_rear))
     }
 
     #[test]
