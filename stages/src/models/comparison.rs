@@ -122,15 +122,7 @@ fn in_steady_curving_both_models_settle_with_the_outer_front_wheel_on_its_flange
         mean(&reduced, |s| s.wheels[1][1].lateral_n),
     );
     assert!((a - b).abs() < 0.3 * b, "the flanging wheel's lateral force: {a} N and {b} N");
-    // the knife edge sits on the equivalent profile, and the flange pushes only past
-    // the clearance
+    // the knife edge sits on the equivalent profile (the flange's force itself is
+    // tested against Eq. 5.50 in multibody3d.rs)
     assert!(violation < 1e-6, "{violation} m");
-    let h = VehicleParams::default().flange_clearance_m;
-    for s in &full {
-        for (w, side) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-            let c = s.wheels[w][side];
-            let towards_flange = if side == 0 { -c.tread_position_m } else { c.tread_position_m };
-            assert_eq!(c.flange_n > 0.0, towards_flange > h, "{c:?}");
-        }
-    }
 }

@@ -111,8 +111,8 @@ pub enum Stabilisation {
 pub const PROJECTION_THRESHOLD_M: f64 = 1e-7;
 
 impl Stabilisation {
-    /// Critically damped at 200 1/s (a 5 ms time constant): the implicit integrator
-    /// takes its stiffness in its stride.
+    /// Critically damped at 1000 1/s (alpha = beta: a double root at -1000 1/s, a 1 ms
+    /// time constant): the implicit integrator takes its stiffness in its stride.
     pub const DEFAULT: Stabilisation = Stabilisation::Baumgarte {
         alpha_1_s: 1000.0,
         beta_1_s: 1000.0,
@@ -323,7 +323,8 @@ pub struct Vehicle3d<'a> {
     profile: EquivalentProfile,
     masses: [f64; BODIES],
     /// Principal inertias in body axes; a spinning wheelset is axisymmetric, its two
-    /// transverse inertias taken as the mean of Table 5.4's Ixx and Izz (0.3 % apart).
+    /// transverse inertias taken as the mean of Table 5.4's Ixx and Izz (0.3 % apart for
+    /// the front wheelset, 1.6 % for the rear one).
     inertias: [Vector3<f64>; BODIES],
     /// Height of each body frame above its track frame at r_z = 0, and its offset along.
     heights: [f64; BODIES],
@@ -1236,8 +1237,81 @@ mod tests {
         let (held, projected) = violation(Stabilisation::DEFAULT);
         let (drift, none) = violation(Stabilisation::Off);
         eprintln!("largest constraint violation over 3 s: {held:.2e} m stabilised ({projected} projections), {drift:.2e} m without");
-        assert_eq!(none, 0);
-        assert!(held < 1e-6 && drift > 100.0 * held, "{held} {drift}");
+        // Baumgarte's terms alone hold the knife edges here, within the threshold past
+        // which a step would be projected (1.0e-8 m today, none projected); without them
+        // the edges drift by millimetres
+        assert_eq!(none, 0, "the projection runs only with the stabilisation on");
+        assert!(
+            projected == 0 && held < PROJECTION_THRESHOLD_M,
+            "{held} m with {projected} projections"
+        );
+        assert!(drift > 1e4 * held, "{held} {drift}");
+    }
+
+    /// The flange's elastic contact is Eq. 5.50, f = k_f d^n_f + c_f d' |d|, at a given
+    /// indentation d past the clearance (at rest, d' = 0), and it starts without a jump:
+    /// just either side of the clearance the flange force and every acceleration of the
+    /// bogie agree.
+    #[test]
+    fn the_flange_force_is_eq_5_50_at_its_indentation_and_starts_without_a_jump() {
+        let t = track(&[(0.0, 0.0, 0.0), (10.0, 0.0, 0.0)]);
+        let rt = run_track(&t, Direction::Forward, 1.0);
+        let p = VehicleParams::default();
+        let mut v = Vehicle3d::new(p.clone(), &rt, profile(1.0, 0.5, 5.0), GAUGE);
+        let rest = v.equilibrium().unwrap();
+        // the whole bogie set off towards the left rail by dy, back on the profiles:
+        // the front left wheel's contact towards its flange, its flange force and the
+        // accelerations there
+        let mut at = |dy: f64| {
+            let mut x = rest;
+            for b in 0..BODIES {
+                x[PER_BODY * b + Y] += dy;
+            }
+            v.project(-1.0, &mut x).unwrap();
+            v.record = true;
+            let mut dx = [0.0; STATE];
+            v.rhs(-1.0, &x, &mut dx).unwrap();
+            v.record = false;
+            let w = v.last.wheels[1][0];
+            (-w.tread_position_m, w.flange_n, dx)
+        };
+        // the offset whose contact lies at `target` towards the flange (secant steps;
+        // the contact moves about 1.1 times the offset)
+        let mut reach = |target: f64| {
+            let mut dy = target;
+            for _ in 0..20 {
+                let (t, ..) = at(dy);
+                if (t - target).abs() < 1e-12 {
+                    break;
+                }
+                dy += (target - t) / 1.1;
+            }
+            at(dy)
+        };
+        let h = p.flange_clearance_m;
+        let d = 0.2e-3;
+        let (t, f, _) = reach(h + d);
+        let expected = p.flange_stiffness_n_per_m_n * math::powf(t - h, p.flange_exponent);
+        assert!(
+            ((f - expected) / expected).abs() < 1e-9,
+            "flange force {f} N at {} mm past the clearance, Eq. 5.50 {expected} N",
+            (t - h) * 1e3
+        );
+        let (earlier, before, after) = (reach(h - 3e-9), reach(h - 1e-9), reach(h + 1e-9));
+        assert_eq!(before.1, 0.0, "a flange force before the clearance");
+        assert!(
+            after.1 > 0.0 && after.1 < 1e-4,
+            "the flange force just past the clearance: {} N",
+            after.1
+        );
+        // across the onset the accelerations change no more than over as short a way
+        // before it (where the creep at rest of the states' tiny rates moves them too)
+        let change = |a: &[f64; STATE], b: &[f64; STATE]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let (jump, smooth) = (change(&before.2, &after.2), change(&earlier.2, &before.2));
+        assert!(
+            jump <= 3.0 * smooth + 1e-9,
+            "the accelerations jump by {jump} at the flange's onset, against {smooth} before it"
+        );
     }
 
     /// A crest of radius 0.6 m, sharper than v^2/g = 0.92 m, 0.15 m long, lifts a wheel
