@@ -1145,8 +1145,9 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
     // the chaos's largest share of the curvature the differences show
     let chaos_share = report.noise_share(&free);
     let gradient_z = report.gradient_in_noise(&cluster, &free).unwrap_or_default();
-    // the optimum's test: the cost's gradient within its noise (a rough cost's pit
-    // included); a fit that stopped at its start passes it or has no optimum
+    // the optimum's test at the descent's end: the cost's gradient within its noise (a
+    // rough cost's pit included); a fit that stopped at its start and fails it has an
+    // optimum only through the step below
     let at_optimum = !gradient_z.is_empty() && gradient_z.iter().all(|z| z.abs() <= OPTIMUM_GRADIENT_Z);
     // with `optimum_step`, one Gauss-Newton step on the ensemble's cost from the
     // descent's end, within the differences' span: beyond it the Jacobian
@@ -1155,11 +1156,7 @@ fn fit(setting: &Setting, model: Model, target: Target, cases: &[Case]) -> Resul
         .then(|| report.gauss_newton_step(&report.residuals, &free))
         .flatten()
         .map(|d| {
-            let reach = free
-                .iter()
-                .enumerate()
-                .map(|(k, &j)| d[k].abs() / p.step(parameters[j]))
-                .fold(0.0, f64::max);
+            let reach = free.iter().enumerate().map(|(k, &j)| d[k].abs() / steps[j]).fold(0.0, f64::max);
             (d, reach)
         });
     let mut identified = descent_end.clone();
@@ -1945,9 +1942,10 @@ mod tests {
     }
 
     /// A linear model whose residuals carry chaos of uneven size (a few bins, as where a
-    /// flange contact starts, a hundred times the variance of the rest), measured once
+    /// flange contact starts, about 180 times the variance of the rest), measured once
     /// and simulated in six realisations at a descent's end off the optimum: the step
-    /// on the ensemble's cost lands on the optimum without bias, and closer than the
+    /// on the ensemble's cost lands on the optimum within a tenth of the descent's
+    /// offset on average, and closer than the
     /// unweighted step on the fresh members' mean from member 0's base (biased by
     /// 0.0034 here: the chaos in its differences shortens it); with D taken off,
     /// J^T W J is the exact curvature on average.

@@ -77,11 +77,12 @@ mod tests {
             frame: a.tables["summary"].clone(),
         };
         assert_eq!(table::str_column(&summary, "model").unwrap(), ["full_3d"]);
-        // (the summary's constraint violation is bounded by the projection's threshold
-        // whatever the model does: multibody3d's `without_the_stabilisation_...` test
-        // checks that Baumgarte's terms hold the knife edges without a projection)
+        // (the projection's threshold bounds the summary's constraint violation whatever
+        // the model does, so this guards the projection only: multibody3d's
+        // `without_the_stabilisation_...` test checks that Baumgarte's terms hold the
+        // knife edges without one)
         let violation = table::f64_column(&summary, "max_constraint_violation_m").unwrap()[0];
-        assert!(violation.is_finite() && violation >= 0.0, "{violation} m");
+        assert!(violation < 1e-6, "{violation} m");
         let back = Simulation3d::run(&params(Direction::Backward), &inputs()).unwrap();
         let t = Table {
             source: "f".into(),

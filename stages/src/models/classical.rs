@@ -5,8 +5,10 @@
 
 use crate::math;
 use crate::models::multibody3d::{self, Vehicle3d};
+use crate::models::ode::System;
 use crate::models::run_track::Direction;
 use crate::models::test_tracks::{crossing_period as wavelength, profile, run_track, track, GAUGE};
+use crate::models::track::Track;
 use crate::models::vehicle::{self, Vehicle};
 use crate::models::vehicle_params::VehicleParams;
 
@@ -14,54 +16,63 @@ use crate::models::vehicle_params::VehicleParams;
 /// the frame, in its state (`vehicle::DOF`'s order).
 const REDUCED_LATERAL_STATES: [usize; 3] = [0, 2, 4];
 
-/// A lone wheelset: the suspension carries the frame's weight and nothing else (no
-/// shear in the springs, no traction rods, no damping), so each wheelset moves on its
-/// own rails.
+/// A lone wheelset: the suspension carries the frame's weight and little else (springs
+/// with a fiftieth of their shear stiffness, no damping, the traction rods moved onto
+/// the centre line, where they hold each wheelset's place along the track and nothing
+/// else), so each wheelset moves on its own rails.
 fn lone(p: &VehicleParams) -> VehicleParams {
     let [x, _, z] = p.rod_wheelset_point_m;
     let [fx, _, fz] = p.rod_frame_point_m;
     VehicleParams {
         spring_shear_ratio: 0.02,
         spring_damping_n_s_per_m: 0.0,
-        // the rods on the centre line hold each wheelset's place along the track and
-        // nothing else
         rod_wheelset_point_m: [x, 0.0, z],
         rod_frame_point_m: [fx, 0.0, fz],
         ..p.clone()
     }
 }
 
-/// The front wheelset's lateral displacement along the run (s, y), both wheelsets and
-/// the frame set off sideways by `offset_m` at the start, at `speed` m/s on level
-/// straight track without irregularities.
-fn lateral_motion(full: bool, params: VehicleParams, speed: f64, offset_m: f64, distance_m: f64) -> (Vec<f64>, Vec<f64>) {
-    let t = track(&[(0.0, 0.0, 0.0), (distance_m + 4.0, 0.0, 0.0)]);
-    let rt = run_track(&t, Direction::Forward, 1.0);
+/// The front wheelset's lateral displacement along a run on `t` (s, y): either model
+/// from its static equilibrium, both wheelsets and the frame set off sideways by
+/// `offset_m` (the 3D state put back on the rails' profiles), at `speed` m/s over
+/// `distance_m`, sampled every `output_step_s`.
+fn front_lateral(
+    full: bool,
+    params: VehicleParams,
+    t: &Track,
+    speed: f64,
+    distance_m: f64,
+    offset_m: f64,
+    output_step_s: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let rt = run_track(t, Direction::Forward, 1.0);
     let motion = profile(speed, 0.5, distance_m);
     let end = motion.duration_s() - 0.5;
     if full {
         let mut v = Vehicle3d::new(params, &rt, motion, GAUGE);
         let mut x = v.equilibrium().unwrap();
+        // each body's lateral coordinate sits where the front wheelset's does in its own
+        let lateral = multibody3d::FRONT_LATERAL_STATE - multibody3d::PER_BODY;
         for b in 0..multibody3d::BODIES {
-            x[multibody3d::PER_BODY * b + 1] += offset_m;
+            x[multibody3d::PER_BODY * b + lateral] += offset_m;
         }
-        use crate::models::ode::System;
         v.project(0.0, &mut x).unwrap();
-        let run = multibody3d::simulate(&mut v, &x, 0.0, end, 2e-3, &multibody3d::default_options(2e-3)).unwrap();
-        let y0 = 0.0;
-        let s: Vec<f64> = run.samples.iter().map(|k| k.sigma_m).collect();
-        let y: Vec<f64> = run.states.iter().map(|k| k[multibody3d::FRONT_LATERAL_STATE] - y0).collect();
-        (s, y)
+        let run = multibody3d::simulate(&mut v, &x, 0.0, end, output_step_s, &multibody3d::default_options(output_step_s)).unwrap();
+        (
+            run.samples.iter().map(|k| k.sigma_m).collect(),
+            run.states.iter().map(|k| k[multibody3d::FRONT_LATERAL_STATE]).collect(),
+        )
     } else {
         let mut v = Vehicle::new(params, &rt, motion, GAUGE);
         let mut x = v.equilibrium().unwrap();
         for k in REDUCED_LATERAL_STATES {
             x[k] += offset_m;
         }
-        let (samples, _) = vehicle::simulate(&mut v, &x, 0.0, end, 2e-3, &vehicle::default_options(2e-3)).unwrap();
-        let s: Vec<f64> = samples.iter().map(|k| k.snapshot.sigma_m).collect();
-        let y: Vec<f64> = samples.iter().map(|k| k.state[vehicle::FRONT_LATERAL_STATE]).collect();
-        (s, y)
+        let (samples, _) = vehicle::simulate(&mut v, &x, 0.0, end, output_step_s, &vehicle::default_options(output_step_s)).unwrap();
+        (
+            samples.iter().map(|k| k.snapshot.sigma_m).collect(),
+            samples.iter().map(|k| k.state[vehicle::FRONT_LATERAL_STATE]).collect(),
+        )
     }
 }
 
@@ -87,7 +98,9 @@ fn klingel_wavelength(p: &VehicleParams) -> f64 {
 /// The lone wheelset's sway wavelength at 0.5 m/s from a 0.5 mm offset (well inside
 /// the flange clearance), measured past the first metre.
 fn lone_wavelength(full: bool) -> f64 {
-    let (s, y) = lateral_motion(full, lone(&VehicleParams::default()), 0.5, 0.5e-3, 14.0);
+    let distance = 14.0;
+    let t = track(&[(0.0, 0.0, 0.0), (distance + 4.0, 0.0, 0.0)]);
+    let (s, y) = front_lateral(full, lone(&VehicleParams::default()), &t, 0.5, distance, 0.5e-3, 2e-3);
     let skip = s.iter().position(|&x| x > 1.0).unwrap();
     wavelength(&s[skip..], &y[skip..])
 }
@@ -120,26 +133,7 @@ fn steady_offset_in_curve(full: bool, params: VehicleParams, radius_m: f64, spee
     let k = 1.0 / radius_m;
     let length = 30.0;
     let t = track(&[(0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (6.0, k, 0.0), (length, k, 0.0)]);
-    let rt = run_track(&t, Direction::Forward, 1.0);
-    let motion = profile(speed, 0.5, length - 3.0);
-    let end = motion.duration_s() - 0.5;
-    let (s, y): (Vec<f64>, Vec<f64>) = if full {
-        let mut v = Vehicle3d::new(params, &rt, motion, GAUGE);
-        let x = v.equilibrium().unwrap();
-        let run = multibody3d::simulate(&mut v, &x, 0.0, end, 5e-3, &multibody3d::default_options(5e-3)).unwrap();
-        (
-            run.samples.iter().map(|k| k.sigma_m).collect(),
-            run.states.iter().map(|k| k[multibody3d::FRONT_LATERAL_STATE]).collect(),
-        )
-    } else {
-        let mut v = Vehicle::new(params, &rt, motion, GAUGE);
-        let x = v.equilibrium().unwrap();
-        let (samples, _) = vehicle::simulate(&mut v, &x, 0.0, end, 5e-3, &vehicle::default_options(5e-3)).unwrap();
-        (
-            samples.iter().map(|k| k.snapshot.sigma_m).collect(),
-            samples.iter().map(|k| k.state[vehicle::FRONT_LATERAL_STATE]).collect(),
-        )
-    };
+    let (s, y) = front_lateral(full, params, &t, speed, length - 3.0, 0.0, 5e-3);
     let last = s.last().copied().unwrap_or(0.0);
     let kept: Vec<f64> = s.iter().zip(&y).filter(|(s, _)| **s > last - keep_m).map(|(_, y)| *y).collect();
     kept.iter().sum::<f64>() / kept.len() as f64

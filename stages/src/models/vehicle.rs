@@ -1250,7 +1250,6 @@ mod tests {
         }
     }
 
-    /// Zero crossings of v against s, upwards: the mean spacing.
     #[test]
     fn the_frame_bounces_on_its_springs_at_the_analytic_frequency() {
         let t = straight();
