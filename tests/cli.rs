@@ -2105,6 +2105,12 @@ fn a_matrix_sweep_expands_to_readable_unique_ids_and_one_more_value_runs_only_it
     );
 }
 
+/// Whether a missing test service is a failure rather than a skip: CI sets
+/// WHEELRAIL_REQUIRE_SERVICES after scripts/install-test-services.sh.
+fn services_required() -> bool {
+    std::env::var_os("WHEELRAIL_REQUIRE_SERVICES").is_some()
+}
+
 /// A real S3-protocol server on loopback for the cache tests: moto (from PyPI, as DVC
 /// tests its S3 remote), started here and stopped on drop. None when moto is not
 /// installed, unless WHEELRAIL_REQUIRE_SERVICES is set (CI), where that is a failure.
@@ -2115,7 +2121,7 @@ struct S3Server {
 
 impl S3Server {
     fn start() -> Option<S3Server> {
-        let required = std::env::var_os("WHEELRAIL_REQUIRE_SERVICES").is_some();
+        let required = services_required();
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let child = match Command::new("moto_server")
             .args(["-H", "127.0.0.1", "-p", &port.to_string()])
@@ -2424,7 +2430,7 @@ fn qemu_x86_64() -> bool {
         .arg("-version")
         .output()
         .is_ok_and(|o| o.status.success());
-    let required = std::env::var_os("WHEELRAIL_REQUIRE_SERVICES").is_some();
+    let required = services_required();
     assert!(ok || !required, "qemu-x86_64 does not run; run scripts/install-test-services.sh");
     if !ok {
         eprintln!("skipped: no qemu-x86_64 here (apt-get install qemu-user)");
