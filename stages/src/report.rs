@@ -644,6 +644,11 @@ struct TrackContext {
     spans: Vec<(f64, f64, f64)>,
 }
 
+/// Where calibration.fit's interval_method turns to the ensemble's part, which every
+/// fit with realisations shares (the calibration's wording: should it change, the
+/// cell shows the whole text).
+const ENSEMBLE_METHOD_SEPARATOR: &str = ", on the ensemble's cost";
+
 const CIRCLE_SHADE: f64 = 0.22;
 const TRANSITION_SHADE: f64 = 0.09;
 
@@ -2192,16 +2197,16 @@ fn calibration_section(page: &mut Page, inputs: &Inputs, track: &TrackContext) -
                 num(gradient_z[i], 2),
                 match (at_optimum[i], stepped[i]) {
                     (true, _) => "an optimum",
-                    (false, true) =>
-                        "beyond at the descent's end: the runs push one way, and the value is the step on the ensemble's cost from there",
-                    (false, false) =>
-                        "beyond: the runs push one way; the optimum lies further, or the cost's roughness stopped the descent",
+                    (false, true) => "beyond; the value is the step from there",
+                    (false, false) => "beyond: no optimum found",
                 }
             ),
             num(chaos_share[i], 2),
-            method[i].clone(),
+            // the ensemble's part, the same in every row, is said once in the note
+            method[i].split(ENSEMBLE_METHOD_SEPARATOR).next().unwrap_or_default().to_owned(),
         ]);
     }
+    c.note = "Gradient / noise beyond 2: every run pushes the same way at the descent's end. Where the value is the step on the ensemble's cost from there (calibration.fit, ensemble_step), it is that cost's linearised optimum; otherwise the optimum lies further, or the cost's roughness stopped the descent. Every interval is formed on the ensemble's cost at the descent's end (calibration.fit, interval_method): the residuals weighted by their chaos between the realisations.".into();
     c.sources = vec![fit.source.clone()];
     page.table(&c);
 
